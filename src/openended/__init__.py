@@ -1,0 +1,2 @@
+"""openended: open-ended reinforcement learning in JAX."""
+__version__ = "0.1.0"
