@@ -1,0 +1,157 @@
+"""Typed configuration for training runs. Every field is settable from the CLI (tyro)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from openended.rl.ppo import PPOConfig
+
+ALGOS = ("dr", "plr", "robust-plr", "accel")
+SCORES = ("pvl", "maxmc", "regret")
+GENERATORS = ("dr", "empty")
+EDIT_CRITERIA = ("easy", "batch")
+PRIORITIZATIONS = ("rank", "proportional")
+NETWORKS = ("lstm", "mlp")
+LSTM_CELLS = ("fused", "flax", "flax-optimized")
+
+
+@dataclass(frozen=True)
+class UEDConfig:
+    """Curriculum settings (thesis table B.7; staleness as in JaxUED)."""
+
+    replay_prob: float = 0.8
+    """Probability of a replay step once the buffer is filled past ``min_fill``."""
+    buffer_size: int = 4000
+    score: Literal["pvl", "maxmc", "regret"] = "pvl"
+    """pvl: positive value loss (eq. 4.1); maxmc; regret: exact optimal return minus return."""
+    prioritization: Literal["rank", "proportional"] = "rank"
+    temperature: float = 0.3
+    staleness_coef: float = 0.3
+    min_fill: float = 0.5
+    """Replay only once this fraction of the buffer is filled."""
+    generator: Literal["dr", "empty"] = "dr"
+    """Level generator for new levels: dr (uniform number of walls in [0, max_walls]) or empty."""
+    max_walls: int = 60
+    num_edits: int = 5
+    edit_criterion: Literal["easy", "batch"] = "easy"
+    """easy: edit the replayed levels with the highest return minus score; batch: edit them all."""
+    num_edit_parents: int = 4
+    """Under "easy", how many of the replayed levels are edited (each gets several children)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: an algorithm, an environment and a budget."""
+
+    algo: Literal["dr", "plr", "robust-plr", "accel"] = "accel"
+    env: Literal["maze"] = "maze"
+    total_steps: int = 10_000_000
+    """Environment steps, counting every rollout (training, exploratory and editing)."""
+    seed: int = 0
+    num_envs: int = 32
+    num_steps: int = 256
+    maze_size: int = 13
+    max_episode_steps: int = 250
+    network: Literal["lstm", "mlp"] = "lstm"
+    hidden_size: int = 256
+    lstm_cell: Literal["fused", "flax", "flax-optimized"] = "fused"
+    log_every: int = 10
+    """Training steps per jitted chunk; one metrics line per chunk."""
+    checkpoint_every: int = 10
+    """Chunks between checkpoints."""
+    eval_episodes: int = 10
+    """Zero-shot episodes per suite level at the end of the run."""
+    eval_suite: tuple[str, ...] = ()
+    """Suite levels to evaluate on (empty: the default suite)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    ued: UEDConfig = field(default_factory=UEDConfig)
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_iterations(self) -> int:
+        return -(-self.total_steps // self.steps_per_iteration)
+
+    def validate(self) -> TrainConfig:
+        def bad(name: str, value: Any, allowed: str) -> ValueError:
+            return ValueError(f"{name}={value!r} is invalid: allowed {allowed}")
+
+        choices = [
+            ("algo", self.algo, ALGOS),
+            ("env", self.env, ("maze",)),
+            ("network", self.network, NETWORKS),
+            ("lstm_cell", self.lstm_cell, LSTM_CELLS),
+            ("ued.score", self.ued.score, SCORES),
+            ("ued.generator", self.ued.generator, GENERATORS),
+            ("ued.edit_criterion", self.ued.edit_criterion, EDIT_CRITERIA),
+            ("ued.prioritization", self.ued.prioritization, PRIORITIZATIONS),
+        ]
+        for name, value, allowed in choices:
+            if value not in allowed:
+                raise bad(name, value, " | ".join(allowed))
+        ints = [
+            ("total_steps", self.total_steps, 1),
+            ("num_envs", self.num_envs, 1),
+            ("num_steps", self.num_steps, 1),
+            ("maze_size", self.maze_size, 3),
+            ("max_episode_steps", self.max_episode_steps, 1),
+            ("hidden_size", self.hidden_size, 1),
+            ("log_every", self.log_every, 1),
+            ("checkpoint_every", self.checkpoint_every, 1),
+            ("eval_episodes", self.eval_episodes, 1),
+            ("ued.buffer_size", self.ued.buffer_size, 1),
+            ("ued.num_edits", self.ued.num_edits, 1),
+            ("ued.num_edit_parents", self.ued.num_edit_parents, 1),
+        ]
+        for name, value, low in ints:
+            if not isinstance(value, int) or value < low:
+                raise bad(name, value, f"an integer >= {low}")
+        max_walls = self.maze_size**2 - 2
+        if not 0 <= self.ued.max_walls <= max_walls:
+            raise bad("ued.max_walls", self.ued.max_walls, f"0..{max_walls} for maze_size {self.maze_size}")
+        for name, value in [
+            ("ued.replay_prob", self.ued.replay_prob),
+            ("ued.staleness_coef", self.ued.staleness_coef),
+            ("ued.min_fill", self.ued.min_fill),
+        ]:
+            if not 0.0 <= value <= 1.0:
+                raise bad(name, value, "a number in [0, 1]")
+        if not self.ued.temperature > 0:
+            raise bad("ued.temperature", self.ued.temperature, "a number > 0")
+        if self.ued.num_edit_parents > self.num_envs:
+            raise bad("ued.num_edit_parents", self.ued.num_edit_parents, f"at most num_envs={self.num_envs}")
+        if self.algo != "dr" and self.ued.buffer_size < self.num_envs:
+            raise bad("ued.buffer_size", self.ued.buffer_size, f">= num_envs={self.num_envs}")
+        self.ppo.validate(self.num_envs)
+        return self
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def config_from_dict(d: dict[str, Any]) -> TrainConfig:
+    """Rebuild a config from ``config.json``; unknown keys are an error that names them."""
+    d = dict(d)
+    sub = {"ppo": PPOConfig, "ued": UEDConfig}
+    kwargs: dict[str, Any] = {}
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = set(d) - known
+    if unknown:
+        raise ValueError(f"unknown config keys {sorted(unknown)}; known: {sorted(known)}")
+    for k, v in d.items():
+        if k in sub:
+            fields = {f.name for f in dataclasses.fields(sub[k])}
+            extra = set(v) - fields
+            if extra:
+                raise ValueError(f"unknown config keys {sorted(extra)} in {k!r}; known: {sorted(fields)}")
+            kwargs[k] = sub[k](**v)
+        elif k == "eval_suite":
+            kwargs[k] = tuple(v)
+        else:
+            kwargs[k] = v
+    return TrainConfig(**kwargs)

@@ -1,0 +1,425 @@
+"""Markdown reports for one run directory and for comparisons across runs.
+
+A run directory holds ``config.json``, ``metrics.jsonl`` and ``eval.json`` (any may be
+missing while a run is in progress), optionally ``buffer_gallery.png`` and
+``episode.gif``. Reports are written next to them, atomically, so a report viewer
+polling the directory never reads a partial file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from openended.evaluate import plots
+from openended.evaluate.stats import (
+    CONFIDENCE,
+    METRICS,
+    aggregate_scores,
+    per_task_ci,
+    probability_of_improvement,
+    summarize_run_eval,
+)
+
+__all__ = ["write_report", "write_comparison_report"]
+
+_METRIC_LABELS = plots.METRIC_LABELS
+_GALLERY = "buffer_gallery.png"
+_GIF = "episode.gif"
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _atomic_write_text(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _read_json(path: Path) -> Any | None:
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON ({err})") from None
+
+
+def _find(tree: Any, key: str) -> Any | None:
+    """First value for ``key`` in a nested dict, shallowest match first.
+
+    Config fields such as ``algo`` may sit at the top level or inside a nested
+    dataclass depending on how the training config is organised.
+    """
+    queue = [tree]
+    while queue:
+        node = queue.pop(0)
+        if isinstance(node, Mapping):
+            if key in node and not isinstance(node[key], Mapping):
+                return node[key]
+            queue.extend(v for v in node.values() if isinstance(v, Mapping))
+    return None
+
+
+def _num(value: Any, digits: int = 3) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        return "n/a"
+    if not math.isfinite(float(value)):
+        return "n/a"
+    return f"{float(value):.{digits}f}"
+
+
+def _int(value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        return "n/a"
+    if not math.isfinite(float(value)):
+        return "n/a"
+    return str(int(value))
+
+
+def _ci(est: Mapping[str, Any]) -> str:
+    lo, hi = est["ci"]
+    return f"[{_num(float(lo))}, {_num(float(hi))}]"
+
+
+def _est(est: Mapping[str, Any]) -> str:
+    return f"{_num(float(est['point']))} {_ci(est)}"
+
+
+def _steps(value: Any) -> str:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        return f"{int(value):,}"
+    return "?"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
+    return out
+
+
+def _last_finite(col: np.ndarray) -> float | None:
+    finite = col[np.isfinite(col)]
+    return float(finite[-1]) if finite.size else None
+
+
+def _has_aggregate(block: Any) -> bool:
+    return isinstance(block, Mapping) and all(
+        isinstance(block.get(m), Mapping) and "point" in block[m] and "ci" in block[m]
+        for m in METRICS
+    )
+
+
+# --------------------------------------------------------------------------- one run
+
+
+def write_report(run_dir: str | os.PathLike[str], reps: int = 2000, seed: int = 0) -> Path:
+    """Make ``RUN/plots/*.png`` and write ``RUN/report.md`` from whatever the run holds.
+
+    Reads ``config.json``, ``metrics.jsonl`` and ``eval.json`` if present. If
+    ``eval.json`` lacks its ``"aggregate"`` block, it is computed here with
+    :func:`~openended.evaluate.stats.summarize_run_eval` (``reps``, ``seed``) for the
+    report only; ``eval.json`` itself is never modified.
+
+    Returns:
+      The path of ``report.md``.
+
+    Raises:
+      FileNotFoundError: ``run_dir`` is not a directory or holds none of the three files.
+    """
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise FileNotFoundError(f"run directory {run} does not exist")
+    cfg_file = _read_json(run / "config.json")
+    ev = _read_json(run / "eval.json")
+    metrics_path = run / "metrics.jsonl"
+    metrics = plots.read_metrics(metrics_path) if metrics_path.is_file() else None
+    if cfg_file is None and ev is None and metrics is None:
+        raise FileNotFoundError(
+            f"{run} holds none of config.json, metrics.jsonl, eval.json: nothing to report"
+        )
+    plot_dir = run / "plots"
+    cfg_file = cfg_file if isinstance(cfg_file, Mapping) else {}
+    cfg = cfg_file.get("config", cfg_file)
+
+    algo, run_seed, total = _find(cfg, "algo"), _find(cfg, "seed"), _find(cfg, "total_steps")
+    if cfg_file:
+        title = f"# {algo or 'unknown algorithm'} — seed {run_seed}, {_steps(total)} env steps"
+    else:
+        title = f"# Run report: {run.name}"
+    lines = [title, "", f"Run directory: `{run.resolve()}`"]
+    if cfg_file.get("created"):
+        lines.append(f"Created: {cfg_file['created']}")
+    lines.append(f"Report written: {datetime.now(timezone.utc).isoformat(timespec='seconds')}")
+    lines.append("")
+
+    versions = cfg_file.get("versions")
+    if isinstance(versions, Mapping) and versions:
+        lines += ["## Versions", ""]
+        lines += _table(["package", "version"], [[k, str(v)] for k, v in versions.items()])
+        lines.append("")
+    elif not cfg_file:
+        lines += ["_No config.json: algorithm, seed and versions unknown._", ""]
+
+    lines += _training_section(metrics, plot_dir)
+    lines += _eval_section(ev, plot_dir, reps, seed)
+
+    for name, heading, alt in (
+        (_GALLERY, "Buffer levels", "Buffer gallery"),
+        (_GIF, "Example episode", "Episode"),
+    ):
+        if (run / name).is_file():
+            lines += [f"## {heading}", "", f"![{alt}]({name})", ""]
+
+    return _atomic_write_text(run / "report.md", "\n".join(lines).rstrip() + "\n")
+
+
+def _training_section(metrics: dict[str, np.ndarray] | None, plot_dir: Path) -> list[str]:
+    lines = ["## Training", ""]
+    if metrics is None:
+        return lines + ["_No metrics.jsonl._", ""]
+    if not metrics:
+        return lines + ["_metrics.jsonl holds no numeric values yet._", ""]
+    n_lines = max(len(v) for v in metrics.values())
+    lines += [f"{n_lines} log lines. Last logged value of each metric:", ""]
+    rows = []
+    for key, col in metrics.items():
+        last = _last_finite(col)
+        integral = key in ("update", "env_steps") and last is not None
+        rows.append([key, _steps(last) if integral else _num(last, 4)])
+    lines += _table(["metric", "last value"], rows)
+    lines.append("")
+    plots.plot_training_curves(metrics, plot_dir / "training_curves.png")
+    lines += ["![Training curves](plots/training_curves.png)", ""]
+    if any(k.startswith(("complexity/train_", "complexity/buffer_")) for k in metrics):
+        plots.plot_complexity(metrics, plot_dir / "complexity.png")
+        lines += ["![Level complexity](plots/complexity.png)", ""]
+    return lines
+
+
+def _eval_section(ev: Any, plot_dir: Path, reps: int, seed: int) -> list[str]:
+    lines = ["## Zero-shot evaluation", ""]
+    if not isinstance(ev, Mapping):
+        return lines + ["_No eval.json._", ""]
+    levels = ev.get("levels")
+    if not isinstance(levels, Mapping) or not levels:
+        return lines + ["_eval.json lists no levels._", ""]
+    horizon = ev.get("horizon")
+    lines.append(
+        f"Checkpoint at update {_int(ev.get('checkpoint_update'))}; "
+        f"{_int(ev.get('episodes_per_level'))} episodes per level; "
+        f"episode horizon {_int(horizon)} steps (an episode not solved within the horizon "
+        "counts as unsolved)."
+    )
+    lines.append("")
+    # Only show a per-level horizon when some level was run with a different one.
+    odd = any(
+        isinstance(s, Mapping) and s.get("horizon") not in (None, horizon) for s in levels.values()
+    )
+    header = ["level", "solved rate", "return (mean)", "length (mean)", "optimal return"]
+    header += ["episodes"] + (["horizon"] if odd else [])
+    rows = []
+    for name, s in levels.items():
+        s = s if isinstance(s, Mapping) else {}
+        row = [str(name)] + [
+            _num(s.get(k)) for k in ("solved_rate", "return_mean", "length_mean", "optimal_return")
+        ]
+        rows.append(row + [_int(s.get("episodes"))] + ([_int(s.get("horizon"))] if odd else []))
+    lines += _table(header, rows)
+    lines.append("")
+
+    agg = ev.get("aggregate")
+    computed = not _has_aggregate(agg)
+    if computed:
+        agg = summarize_run_eval(levels, reps=reps, seed=seed)
+    lines += ["### Aggregate solved rate over levels", ""]
+    lines += _table(
+        ["metric", "point", f"{CONFIDENCE:.0%} CI"],
+        [[_METRIC_LABELS[m], _num(agg[m]["point"]), _ci(agg[m])] for m in METRICS],
+    )
+    lines.append("")
+    method = agg.get("ci_method", "bootstrap over levels")
+    note = f"CI: {method}"
+    if "reps" in agg:
+        note += f", {agg['reps']} resamples, seed {agg.get('seed')}"
+    note += ". Optimality gap is 1 − solved rate clipped at 0 (lower is better)."
+    if computed:
+        note += " eval.json has no aggregate block; computed for this report."
+    lines += [note, ""]
+
+    plots.plot_zero_shot(levels, plot_dir / "zero_shot.png", aggregate=agg)
+    plots.plot_aggregate(agg, plot_dir / "aggregate.png")
+    lines += [
+        "![Zero-shot solved rate](plots/zero_shot.png)",
+        "",
+        "![Aggregate solved rate](plots/aggregate.png)",
+        "",
+    ]
+    return lines
+
+
+# --------------------------------------------------------------------------- comparison
+
+
+def _load_run_scores(algo: str, run: Path) -> tuple[dict[str, float], Any, Any]:
+    ev = _read_json(run / "eval.json")
+    if ev is None:
+        raise FileNotFoundError(f"run {run} of {algo!r} has no eval.json")
+    levels = ev.get("levels") if isinstance(ev, Mapping) else None
+    if not isinstance(levels, Mapping) or not levels:
+        raise ValueError(f"{run / 'eval.json'} lists no levels")
+    rates: dict[str, float] = {}
+    for name, s in levels.items():
+        value = s.get("solved_rate") if isinstance(s, Mapping) else None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{run / 'eval.json'}: level {name!r} has solved_rate {value!r}")
+        rates[str(name)] = float(value)
+    cfg = _read_json(run / "config.json")
+    seed = _find(cfg.get("config", cfg), "seed") if isinstance(cfg, Mapping) else None
+    return rates, ev.get("horizon"), seed
+
+
+def write_comparison_report(
+    runs: Mapping[str, Sequence[str | os.PathLike[str]]],
+    out_dir: str | os.PathLike[str],
+    reps: int = 2000,
+    seed: int = 0,
+    pairs: Sequence[tuple[str, str]] | None = None,
+) -> Path:
+    """Compare algorithms across seeds from their runs' ``eval.json`` solved rates.
+
+    Args:
+      runs: algorithm name -> run directories (one per seed). Every run must be
+        evaluated on the same levels with the same horizon.
+      out_dir: receives ``comparison.md``, ``comparison.json`` and
+        ``plots/aggregate.png``, ``plots/zero_shot.png``.
+      reps, seed: bootstrap replications and seed for all CIs.
+      pairs: ``(x, y)`` pairs for probability of improvement; default every pair of
+        algorithms once, in the order given by ``runs``.
+
+    Returns:
+      The path of ``comparison.md``.
+    """
+    if not isinstance(runs, Mapping) or not runs:
+        raise ValueError("runs is empty: pass {algorithm: [run_dir, ...]}")
+    out = Path(out_dir)
+    level_names: list[str] | None = None
+    horizons: dict[str, Any] = {}
+    scores: dict[str, np.ndarray] = {}
+    run_info: dict[str, list[dict[str, Any]]] = {}
+    for algo, dirs in runs.items():
+        algo = str(algo)
+        if isinstance(dirs, (str, os.PathLike)) or not dirs:
+            raise ValueError(f"runs[{algo!r}] must be a non-empty list of run directories")
+        paths = [Path(d) for d in dirs]
+        resolved = [p.resolve() for p in paths]
+        if len(set(resolved)) != len(resolved):
+            raise ValueError(f"runs[{algo!r}] lists the same run directory more than once")
+        rows = []
+        run_info[algo] = []
+        for path in paths:
+            rates, horizon, run_seed = _load_run_scores(algo, path)
+            if level_names is None:
+                level_names = list(rates)
+            elif set(rates) != set(level_names):
+                missing = sorted(set(level_names) - set(rates))
+                extra = sorted(set(rates) - set(level_names))
+                raise ValueError(
+                    f"run {path} of {algo!r} was evaluated on different levels: "
+                    f"missing {missing}, extra {extra}"
+                )
+            horizons[str(path)] = horizon
+            rows.append([rates[name] for name in level_names])
+            run_info[algo].append({"path": str(path), "seed": run_seed})
+        scores[algo] = np.asarray(rows, dtype=np.float64)
+    assert level_names is not None
+    if len({json.dumps(h) for h in horizons.values()}) > 1:
+        raise ValueError(f"runs were evaluated with different horizons: {horizons}")
+    horizon = next(iter(horizons.values()))
+
+    algos = list(scores)
+    if pairs is None:
+        pairs = list(itertools.combinations(algos, 2))
+    agg = aggregate_scores(scores, reps=reps, seed=seed)
+    poi = probability_of_improvement(scores, pairs, reps=reps, seed=seed) if pairs else {}
+    per_level = per_task_ci(scores, reps=reps, seed=seed, task_names=level_names)
+
+    plots.plot_aggregate(agg, out / "plots" / "aggregate.png")
+    plots.plot_zero_shot(per_level, out / "plots" / "zero_shot.png", aggregate=agg)
+
+    result = {
+        "score": "solved_rate",
+        "algorithms": algos,
+        "levels": level_names,
+        "horizon": horizon,
+        "reps": int(reps),
+        "seed": int(seed),
+        "confidence": CONFIDENCE,
+        "runs": run_info,
+        "scores": {a: s.tolist() for a, s in scores.items()},
+        "aggregate": agg,
+        "probability_of_improvement": [{"x": x, "y": y, **est} for (x, y), est in poi.items()],
+        "per_level": per_level,
+    }
+    _atomic_write_text(out / "comparison.json", json.dumps(result, indent=2) + "\n")
+
+    lines = [
+        f"# Comparison: {', '.join(algos)}",
+        "",
+        f"Zero-shot solved rate on {len(level_names)} levels, episode horizon "
+        f"{_int(horizon)} steps. {CONFIDENCE:.0%} CIs from {reps} bootstrap resamples "
+        f"(seed {seed}).",
+        "",
+        "## Aggregate solved rate",
+        "",
+    ]
+    lines += _table(
+        ["algorithm", "runs"] + [_METRIC_LABELS[m] for m in METRICS],
+        [[a, str(len(scores[a]))] + [_est(agg[a][m]) for m in METRICS] for a in algos],
+    )
+    lines.append("")
+    for a in algos:
+        lines.append(f"- {a}: CI by {agg[a][METRICS[0]]['ci_method']}")
+    lines += [
+        "",
+        "Optimality gap is 1 − solved rate clipped at 0 (lower is better).",
+        "",
+        "![Aggregate solved rate](plots/aggregate.png)",
+        "",
+    ]
+    if poi:
+        lines += ["## Probability of improvement", ""]
+        lines += _table(
+            ["X", "Y", "P(X > Y)", f"{CONFIDENCE:.0%} CI", "CI method"],
+            [[x, y, _num(e["point"]), _ci(e), e["ci_method"]] for (x, y), e in poi.items()],
+        )
+        lines += ["", "P(X > Y) > 0.5 with a CI excluding 0.5 means X reliably beats Y.", ""]
+    lines += ["## Per-level solved rate (mean over runs)", ""]
+    lines += _table(
+        ["level"] + algos,
+        [[lv] + [_est(per_level[a][lv]) for a in algos] for lv in level_names],
+    )
+    lines += ["", "![Zero-shot solved rate per level](plots/zero_shot.png)", "", "## Runs", ""]
+    for a in algos:
+        for info in run_info[a]:
+            lines.append(f"- {a}, seed {info['seed']}: `{info['path']}`")
+    return _atomic_write_text(out / "comparison.md", "\n".join(lines) + "\n")

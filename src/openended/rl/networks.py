@@ -1,0 +1,132 @@
+"""Actor-critic networks with one calling convention, recurrent or not.
+
+Every network is called as ``net.apply(params, hidden, obs, done) -> (hidden, logits, value)``
+with time-major inputs ``[T, N, ...]``. ``done[t]`` marks that ``obs[t]`` starts a new episode,
+so a recurrent network resets its state there. A feed-forward network carries a dummy hidden
+state, which lets one rollout function and one PPO loss serve both.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class FusedLSTMCell(nn.Module):
+    """LSTM cell with a single matmul for all four gates over the concatenated [x, h].
+
+    One [in + H, 4H] matmul keeps the scan body to one GEMM per step, which is what bounds the
+    PPO update on a CPU. Gate order: input, forget, cell, output; forget bias starts at 1.
+    """
+
+    features: int
+
+    @nn.compact
+    def __call__(
+        self, carry: tuple[jax.Array, jax.Array], x: jax.Array
+    ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
+        c, h = carry
+        h_dim = self.features
+
+        def bias_init(key, shape, dtype=jnp.float32):
+            return jnp.zeros(shape, dtype).at[h_dim : 2 * h_dim].set(1.0)
+
+        z = nn.Dense(4 * h_dim, bias_init=bias_init, name="gates")(jnp.concatenate([x, h], -1))
+        i, f, g, o = jnp.split(z, 4, axis=-1)
+        c = nn.sigmoid(f) * c + nn.sigmoid(i) * jnp.tanh(g)
+        h = nn.sigmoid(o) * jnp.tanh(c)
+        return (c, h), h
+
+
+LSTM_CELLS = {
+    "fused": FusedLSTMCell,
+    "flax": nn.LSTMCell,
+    "flax-optimized": nn.OptimizedLSTMCell,
+}
+
+
+class ResetLSTM(nn.Module):
+    """Scan an LSTM cell over time, zeroing the state wherever a new episode starts."""
+
+    features: int
+    cell: str = "fused"
+    unroll: int = 1
+
+    @nn.compact
+    def __call__(
+        self, carry: tuple[jax.Array, jax.Array], xs: jax.Array, resets: jax.Array
+    ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
+        def step(cell, carry, inputs):
+            x, reset = inputs
+            carry = jax.tree.map(lambda s: jnp.where(reset[:, None], 0.0, s), carry)
+            return cell(carry, x)
+
+        scan = nn.scan(
+            step,
+            variable_broadcast="params",
+            split_rngs={"params": False},
+            in_axes=0,
+            out_axes=0,
+            unroll=self.unroll,
+        )
+        return scan(LSTM_CELLS[self.cell](self.features), carry, (xs, resets))
+
+
+class MazeEncoder(nn.Module):
+    """Conv over the egocentric view plus a learned embedding of the direction (maze peers)."""
+
+    @nn.compact
+    def __call__(self, obs: Any) -> jax.Array:
+        img = nn.Conv(16, kernel_size=(3, 3), padding="VALID")(obs.image)
+        img = nn.relu(img.reshape(*img.shape[:-3], -1))
+        direction = nn.Dense(5)(jax.nn.one_hot(obs.agent_dir, 4))
+        return jnp.concatenate([img, direction], axis=-1)
+
+
+class FlatEncoder(nn.Module):
+    """For vector observations: flatten whatever trailing dims there are."""
+
+    @nn.compact
+    def __call__(self, obs: Any) -> jax.Array:
+        return obs
+
+
+def _head(x: jax.Array, width: int, out: int, scale: float) -> jax.Array:
+    x = nn.relu(nn.Dense(width, kernel_init=nn.initializers.orthogonal(np.sqrt(2)))(x))
+    return nn.Dense(out, kernel_init=nn.initializers.orthogonal(scale))(x)
+
+
+class ActorCritic(nn.Module):
+    """Encoder -> (optional LSTM | MLP torso) -> policy logits and value."""
+
+    num_actions: int
+    encoder: str = "maze"  # "maze" | "flat"
+    recurrent: bool = True
+    hidden_size: int = 256
+    head_size: int = 32
+    cell: str = "fused"
+    unroll: int = 1
+
+    @nn.compact
+    def __call__(
+        self, hidden: Any, obs: Any, done: jax.Array
+    ) -> tuple[Any, jax.Array, jax.Array]:
+        emb = (MazeEncoder() if self.encoder == "maze" else FlatEncoder())(obs)
+        if self.recurrent:
+            hidden, emb = ResetLSTM(self.hidden_size, self.cell, self.unroll)(hidden, emb, done)
+        else:
+            emb = nn.tanh(nn.Dense(self.hidden_size)(emb))
+            emb = nn.tanh(nn.Dense(self.hidden_size)(emb))
+        logits = _head(emb, self.head_size, self.num_actions, 0.01)
+        value = _head(emb, self.head_size, 1, 1.0)[..., 0]
+        return hidden, logits, value
+
+    def initial_hidden(self, batch: int) -> Any:
+        if self.recurrent:
+            z = jnp.zeros((batch, self.hidden_size), jnp.float32)
+            return (z, z)
+        return jnp.zeros((batch, 1), jnp.float32)

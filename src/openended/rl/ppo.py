@@ -1,0 +1,227 @@
+"""PPO as pure functions: one rollout, one loss, one update, shared by every algorithm.
+
+The rollout runs a batch of environments for a fixed number of steps under ``lax.scan``; the
+update takes the whole time-major batch and does ``epochs x minibatches`` gradient steps, with
+minibatches split across environments so that recurrent policies see whole sequences.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+from flax.training.train_state import TrainState
+
+from openended.rl.gae import gae
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters; defaults are the maze peers' (thesis table B.7, JaxUED)."""
+
+    lr: float = 1e-4
+    anneal_lr: bool = True
+    gamma: float = 0.995
+    gae_lambda: float = 0.98
+    clip_eps: float = 0.2
+    clip_value: bool = True
+    vf_coef: float = 0.5
+    ent_coef: float = 1e-3
+    max_grad_norm: float = 0.5
+    adam_eps: float = 1e-5
+    epochs: int = 5
+    minibatches: int = 1
+
+    def validate(self, num_envs: int | None = None) -> None:
+        checks = [
+            ("lr", self.lr > 0, "> 0"),
+            ("gamma", 0 < self.gamma <= 1, "in (0, 1]"),
+            ("gae_lambda", 0 <= self.gae_lambda <= 1, "in [0, 1]"),
+            ("clip_eps", self.clip_eps > 0, "> 0"),
+            ("vf_coef", self.vf_coef >= 0, ">= 0"),
+            ("ent_coef", self.ent_coef >= 0, ">= 0"),
+            ("max_grad_norm", self.max_grad_norm > 0, "> 0"),
+            ("adam_eps", self.adam_eps > 0, "> 0"),
+            ("epochs", self.epochs >= 1, ">= 1"),
+            ("minibatches", self.minibatches >= 1, ">= 1"),
+        ]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"ppo.{name}={getattr(self, name)!r} is invalid: must be {allowed}")
+        if num_envs is not None and num_envs % self.minibatches:
+            raise ValueError(
+                f"ppo.minibatches={self.minibatches} must divide num_envs={num_envs}: "
+                "minibatches split the batch across environments"
+            )
+
+
+def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
+    # The learning rate lives in the optimizer state so that annealing (and, later, population
+    # schedulers) can set it as an array inside jit without recompiling.
+    return optax.chain(
+        optax.clip_by_global_norm(cfg.max_grad_norm),
+        optax.inject_hyperparams(optax.adam)(learning_rate=cfg.lr, eps=cfg.adam_eps),
+    )
+
+
+def set_learning_rate(state: TrainState, lr: jax.Array) -> TrainState:
+    opt_state = state.opt_state
+    hp = dict(opt_state[1].hyperparams)
+    hp["learning_rate"] = jnp.asarray(lr, jnp.float32)
+    return state.replace(opt_state=(opt_state[0], opt_state[1]._replace(hyperparams=hp)))
+
+
+def get_learning_rate(state: TrainState) -> jax.Array:
+    return state.opt_state[1].hyperparams["learning_rate"]
+
+
+@struct.dataclass
+class Transition:
+    obs: Any
+    start: jax.Array  # bool[N]: obs starts a new episode (reset the recurrent state)
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    done: jax.Array  # bool[N]: the episode ended with this step
+    solved: jax.Array
+
+
+@struct.dataclass
+class RolloutCarry:
+    obs: Any
+    env_state: Any
+    start: jax.Array
+    hidden: Any
+
+
+def _add_time(x: Any) -> Any:
+    return jax.tree.map(lambda a: a[None], x)
+
+
+def reset_carry(
+    key: jax.Array, env: Any, env_params: Any, levels: Any, hidden: Any
+) -> RolloutCarry:
+    """Start one episode per environment on the given (batched) levels."""
+    n = jax.tree.leaves(levels)[0].shape[0]
+    obs, env_state = jax.vmap(env.reset_to_level, (0, 0, None))(
+        jax.random.split(key, n), levels, env_params
+    )
+    return RolloutCarry(obs=obs, env_state=env_state, start=jnp.ones(n, bool), hidden=hidden)
+
+
+def rollout(
+    key: jax.Array,
+    params: Any,
+    apply_fn: Any,
+    env: Any,
+    env_params: Any,
+    carry: RolloutCarry,
+    num_steps: int,
+) -> tuple[RolloutCarry, Transition, jax.Array]:
+    """Run ``num_steps`` steps in every environment; returns the last value for bootstrapping."""
+    n = carry.start.shape[0]
+
+    def step(c: RolloutCarry, k: jax.Array) -> tuple[RolloutCarry, Transition]:
+        k_act, k_env = jax.random.split(k)
+        hidden, logits, value = apply_fn(params, c.hidden, _add_time(c.obs), c.start[None])
+        logits, value = logits[0], value[0]
+        action = jax.random.categorical(k_act, logits)
+        log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], -1)[:, 0]
+        obs, env_state, reward, done, info = jax.vmap(env.step, (0, 0, 0, None))(
+            jax.random.split(k_env, n), c.env_state, action, env_params
+        )
+        trans = Transition(
+            obs=c.obs,
+            start=c.start,
+            action=action,
+            log_prob=log_prob,
+            value=value,
+            reward=reward,
+            done=done,
+            solved=info["solved"],
+        )
+        return RolloutCarry(obs=obs, env_state=env_state, start=done, hidden=hidden), trans
+
+    carry, traj = jax.lax.scan(step, carry, jax.random.split(key, num_steps))
+    _, _, last_value = apply_fn(params, carry.hidden, _add_time(carry.obs), carry.start[None])
+    return carry, traj, last_value[0]
+
+
+def compute_advantages(traj: Transition, last_value: jax.Array, cfg: PPOConfig):
+    return gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
+
+
+def ppo_loss(
+    params: Any,
+    apply_fn: Any,
+    init_hidden: Any,
+    traj: Transition,
+    advantages: jax.Array,
+    targets: jax.Array,
+    cfg: PPOConfig,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    _, logits, value = apply_fn(params, init_hidden, traj.obs, traj.start)
+    log_probs = jax.nn.log_softmax(logits)
+    log_prob = jnp.take_along_axis(log_probs, traj.action[..., None], -1)[..., 0]
+    ratio = jnp.exp(log_prob - traj.log_prob)
+    adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    pg_loss = -jnp.minimum(
+        ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv
+    ).mean()
+    v_err = jnp.square(value - targets)
+    if cfg.clip_value:
+        v_clipped = traj.value + jnp.clip(value - traj.value, -cfg.clip_eps, cfg.clip_eps)
+        v_err = jnp.maximum(v_err, jnp.square(v_clipped - targets))
+    value_loss = 0.5 * v_err.mean()
+    entropy = -(jnp.exp(log_probs) * log_probs).sum(-1).mean()
+    total = pg_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
+    approx_kl = ((ratio - 1) - jnp.log(ratio)).mean()
+    clip_frac = (jnp.abs(ratio - 1) > cfg.clip_eps).mean()
+    return total, {
+        "loss/total": total,
+        "loss/policy": pg_loss,
+        "loss/value": value_loss,
+        "loss/entropy": entropy,
+        "loss/approx_kl": approx_kl,
+        "loss/clip_frac": clip_frac,
+    }
+
+
+def ppo_update(
+    key: jax.Array,
+    state: TrainState,
+    init_hidden: Any,
+    traj: Transition,
+    advantages: jax.Array,
+    targets: jax.Array,
+    cfg: PPOConfig,
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """``epochs`` passes over the batch, each split into ``minibatches`` groups of environments."""
+    n = traj.start.shape[1]
+    mb = n // cfg.minibatches
+    grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
+
+    def take(x: Any, idx: jax.Array, axis: int) -> Any:
+        return jax.tree.map(lambda a: jnp.take(a, idx, axis=axis), x)
+
+    def epoch(state: TrainState, k: jax.Array):
+        perm = jax.random.permutation(k, n) if cfg.minibatches > 1 else jnp.arange(n)
+
+        def minibatch(state: TrainState, idx: jax.Array):
+            batch = (take(init_hidden, idx, 0), take((traj, advantages, targets), idx, 1))
+            (_, metrics), grads = grad_fn(
+                state.params, state.apply_fn, batch[0], *batch[1], cfg
+            )
+            return state.apply_gradients(grads=grads), metrics
+
+        return jax.lax.scan(minibatch, state, perm.reshape(cfg.minibatches, mb))
+
+    state, metrics = jax.lax.scan(epoch, state, jax.random.split(key, cfg.epochs))
+    metrics = jax.tree.map(jnp.mean, metrics)
+    metrics["loss/grad_steps"] = jnp.asarray(cfg.epochs * cfg.minibatches, jnp.float32)
+    return state, metrics

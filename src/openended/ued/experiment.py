@@ -1,0 +1,250 @@
+"""The Python API behind ``openended train`` / ``eval``: a run directory from start to report."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from openended import runs
+from openended.config import TrainConfig, config_from_dict, config_to_dict
+from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN or infinite: the run stops before the bad state is checkpointed."""
+
+
+def load_run_config(run_dir: str | Path) -> TrainConfig:
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise runs.RunDirError(f"{run_dir} is not a run directory: {path} does not exist")
+    return config_from_dict(runs.read_json(path)["config"])
+
+
+def _check_resume_config(saved: TrainConfig, given: TrainConfig) -> None:
+    """A resumed run keeps its config; only the budget may grow."""
+    a, b = config_to_dict(saved), config_to_dict(given)
+    a.pop("total_steps"), b.pop("total_steps")
+    diffs = []
+    for k in a:
+        if isinstance(a[k], dict):
+            diffs += [f"{k}.{j}: saved {a[k][j]!r}, given {b[k][j]!r}"
+                      for j in a[k] if a[k][j] != b[k][j]]
+        elif a[k] != b[k]:
+            diffs.append(f"{k}: saved {a[k]!r}, given {b[k]!r}")
+    if diffs:
+        raise runs.RunDirError(
+            "cannot resume with a different config (only total_steps may change): "
+            + "; ".join(diffs)
+        )
+
+
+def _summarize(m: dict[str, np.ndarray], iteration: int, cfg: TrainConfig) -> dict[str, Any]:
+    """One metrics line per chunk: means over the chunk, losses over the steps that trained."""
+    trained = m["trained"] > 0
+    row: dict[str, Any] = {"iteration": iteration, "env_steps": iteration * cfg.steps_per_iteration}
+    for k, v in m.items():
+        if k in ("trained", "branch"):
+            continue
+        if k.startswith("loss/"):
+            if trained.any():
+                row[k] = float(np.mean(v[trained]))
+        elif k.startswith(("buffer/", "complexity/buffer")) or k == "lr":
+            row[k] = float(v[-1])
+        else:
+            row[k] = float(np.mean(v))
+    for i, name in enumerate(BRANCH_NAMES):
+        row[f"steps/{name}"] = int(np.sum(m["branch"] == i))
+    row["steps/trained"] = int(trained.sum())
+    return row
+
+
+def _check_finite(
+    m: dict[str, np.ndarray], first_iteration: int, first_update: int, steps_per_iteration: int
+) -> None:
+    trained = m["trained"] > 0
+    for k, v in m.items():
+        if not k.startswith("loss/"):
+            continue
+        bad = np.nonzero(trained & ~np.isfinite(v))[0]
+        if bad.size:
+            i = int(bad[0])
+            update = first_update + int(trained[:i].sum())
+            raise NonFiniteLossError(
+                f"{k} is {v[i]} at PPO update {update} (training step {first_iteration + i}, "
+                f"env step {(first_iteration + i) * steps_per_iteration}); the run stops here and its last "
+                "checkpoint is kept. Lower ppo.lr or check the config"
+            )
+
+
+def train(
+    cfg: TrainConfig,
+    out: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    evaluate: bool = True,
+    stop_after_chunks: int | None = None,
+) -> Path:
+    """Train (or resume) a run in ``out``; evaluates and writes the report when it finishes.
+
+    ``stop_after_chunks`` stops early after that many chunks, as an interruption would (tests).
+    """
+    cfg.validate()
+    run_dir = runs.prepare_run_dir(out, resume)
+    if resume:
+        saved = load_run_config(run_dir)
+        _check_resume_config(saved, cfg)
+        if saved.total_steps != cfg.total_steps:
+            runs.write_config(run_dir, config_to_dict(cfg), cfg.seed)
+    else:
+        runs.write_config(run_dir, config_to_dict(cfg), cfg.seed)
+
+    trainer = UEDTrainer(cfg)
+    state = trainer.init(jax.random.PRNGKey(cfg.seed))
+    log = runs.MetricsLog(run_dir)
+    elapsed = 0.0
+    if resume and (ckpt := runs.latest_checkpoint(run_dir)) is not None:
+        state = runs.load_checkpoint(ckpt, state)
+        state = jax.tree.map(jnp.asarray, state)
+        log.truncate_after(int(state.iteration))
+        prev = log.read()
+        elapsed = prev[-1]["time_s"] if prev else 0.0
+    elif resume:
+        log.truncate_after(0)
+
+    spi = cfg.steps_per_iteration
+    it, total = int(state.iteration), cfg.num_iterations
+    bar = tqdm(
+        total=total * spi, initial=it * spi, unit="step", unit_scale=True, dynamic_ncols=True,
+        disable=not progress, desc=f"{cfg.algo} seed {cfg.seed}",
+    )
+    chunks = 0
+    try:
+        while it < total:
+            n = min(cfg.log_every, total - it)
+            updates_before = int(state.grad_updates)
+            t0 = time.perf_counter()
+            state, m = trainer.train_chunk(state, n)
+            m = jax.device_get(m)  # blocks until the chunk has really run
+            dt = time.perf_counter() - t0
+            _check_finite(m, it, updates_before, spi)
+            it += n
+            elapsed += dt
+            row = _summarize(m, it, cfg)
+            row.update({"time_s": elapsed, "steps_per_s": n * spi / dt,
+                        "grad_updates": int(state.grad_updates)})
+            log.append(row)
+            bar.update(n * spi)
+            bar.set_postfix(sps=f"{row['steps_per_s']:.0f}", ret=f"{row['train/return']:.2f}",
+                            solved=f"{row['train/solved_rate']:.2f}")
+            chunks += 1
+            if chunks % cfg.checkpoint_every == 0 or it >= total:
+                runs.save_checkpoint(run_dir, it, state)
+            if stop_after_chunks is not None and chunks >= stop_after_chunks and it < total:
+                return run_dir
+    finally:
+        bar.close()
+    if evaluate:
+        finish_run(run_dir, trainer, state)
+    return run_dir
+
+
+def restore_run(run_dir: str | Path) -> tuple[TrainConfig, UEDTrainer, UEDState]:
+    cfg = load_run_config(run_dir)
+    trainer = UEDTrainer(cfg)
+    ckpt = runs.latest_checkpoint(Path(run_dir))
+    if ckpt is None:
+        raise runs.RunDirError(f"{run_dir} has no checkpoint to evaluate yet")
+    state = runs.load_checkpoint(ckpt, trainer.init(jax.random.PRNGKey(cfg.seed)))
+    return cfg, trainer, state
+
+
+def evaluate_run(run_dir: str | Path, episodes: int | None = None,
+                 names: list[str] | None = None) -> dict[str, Any]:
+    cfg, trainer, state = restore_run(run_dir)
+    return _write_eval(Path(run_dir), cfg, trainer, state, episodes, names)
+
+
+def _write_eval(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: UEDState,
+                episodes: int | None = None, names: list[str] | None = None) -> dict[str, Any]:
+    from openended.evaluate.stats import summarize_run_eval
+    from openended.evaluate.zeroshot import evaluate_suite
+
+    episodes = episodes or cfg.eval_episodes
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000_019)
+    levels = evaluate_suite(trainer.net, state.train_state.params, key,
+                            names or list(cfg.eval_suite) or None, episodes)
+    result = {
+        "horizon": cfg.max_episode_steps,
+        "horizon_note": "each level's own horizon is in levels[name]['horizon']",
+        "episodes_per_level": episodes,
+        "checkpoint_update": int(state.grad_updates),
+        "checkpoint_iteration": int(state.iteration),
+        "env_steps": int(state.iteration) * cfg.steps_per_iteration,
+        "levels": levels,
+        "aggregate": summarize_run_eval(levels),
+    }
+    runs.write_json(run_dir / "eval.json", result)
+    return result
+
+
+def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: UEDState) -> None:
+    """The buffer gallery (highest-scoring levels) and a GIF of the agent on a test maze."""
+    from openended.envs import maze as mz
+    from openended.envs.maze_render import render_episode, save_gif, save_level_gallery
+    from openended.envs.maze_suite import SUITE
+    from openended.evaluate.zeroshot import record_episode
+
+    buf = jax.device_get(state.buffer)
+    filled = np.nonzero(buf.filled)[0]
+    if filled.size:
+        top = filled[np.argsort(-buf.scores[filled])][:16]
+        levels = [mz.index_level(buf.levels, int(i)) for i in top]
+        titles = [
+            f"score {buf.scores[i]:.3f}\nwalls {int(buf.extras['walls'][i])} "
+            f"path {int(buf.extras['shortest_path'][i])}"
+            for i in top
+        ]
+        save_level_gallery(levels, titles, run_dir / "buffer_gallery.png", ncols=8)
+    name = "SixteenRooms" if "SixteenRooms" in SUITE else sorted(SUITE)[0]
+    entry = SUITE[name]
+    key = jax.random.PRNGKey(cfg.seed)
+    level = entry.sample(key)
+    states, info = record_episode(trainer.net, state.train_state.params, level, entry.max_steps,
+                                  key)
+    save_gif(render_episode(states), run_dir / "episode.gif")
+    runs.write_json(run_dir / "episode.json", {"level": name, **info})
+
+
+def finish_run(run_dir: Path, trainer: UEDTrainer, state: UEDState) -> None:
+    from openended.evaluate.report import write_report
+
+    cfg = trainer.cfg
+    _write_eval(run_dir, cfg, trainer, state)
+    write_pictures(run_dir, cfg, trainer, state)
+    write_report(run_dir)
+
+
+def replace(cfg: TrainConfig, **kw: Any) -> TrainConfig:
+    """``dataclasses.replace`` that also accepts ``ppo__lr=...`` style nested keys."""
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for k, v in kw.items():
+        if "__" in k:
+            a, b = k.split("__", 1)
+            nested.setdefault(a, {})[b] = v
+        else:
+            top[k] = v
+    for a, sub in nested.items():
+        top[a] = dataclasses.replace(getattr(cfg, a), **sub)
+    return dataclasses.replace(cfg, **top)
+
+
+__all__ = ["train", "evaluate_run", "restore_run", "finish_run", "replace", "NonFiniteLossError"]

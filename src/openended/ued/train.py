@@ -1,0 +1,302 @@
+"""DR, PLR, Robust PLR and ACCEL on mazes, as one jitted training step (thesis Alg. 5 and 6).
+
+Every training step runs exactly one rollout of ``num_envs x num_steps`` environment steps and
+is one of three kinds:
+
+- NEW: levels from the generator are rolled out and scored, and enter the buffer if their score
+  is high enough. Robust PLR and ACCEL do *not* train on these rollouts (the thesis'
+  stop-gradient: it is what makes the student's equilibrium minimax regret); DR and PLR do.
+- REPLAY: levels sampled from the buffer by score and staleness are rolled out, the student
+  trains on them with PPO, and their scores are refreshed.
+- EDIT (ACCEL only, always right after a REPLAY): the replayed levels are edited, the children
+  rolled out without training, scored, and inserted like new levels.
+
+The choice between NEW and REPLAY is a Bernoulli(replay_prob) draw once the buffer holds
+``min_fill`` of its capacity. All three branches live inside one ``lax.switch``, so the whole
+loop (sample or replay or edit, rollout, score, buffer update, PPO update) is a single jitted
+function; ``train_chunk`` scans it for ``log_every`` steps.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from flax.training.train_state import TrainState
+
+from openended.config import TrainConfig
+from openended.envs import maze as mz
+from openended.envs.maze_gen import edit_level, sample_dr, sample_empty
+from openended.envs.wrappers import AutoReplay
+from openended.rl.networks import ActorCritic
+from openended.rl.ppo import (
+    compute_advantages,
+    make_optimizer,
+    ppo_update,
+    reset_carry,
+    rollout,
+    set_learning_rate,
+)
+from openended.ued import buffer as lb
+from openended.ued.scores import episode_returns, max_mc, positive_value_loss, true_regret
+
+NEW, REPLAY, EDIT = 0, 1, 2
+BRANCH_NAMES = ("new", "replay", "edit")
+
+
+@struct.dataclass
+class UEDState:
+    train_state: TrainState
+    buffer: lb.LevelBuffer
+    key: jax.Array
+    iteration: jax.Array  # training steps done (one rollout each)
+    grad_updates: jax.Array  # PPO updates done (one per training rollout)
+    last_branch: jax.Array
+    replay_levels: Any  # the levels of the last REPLAY step: ACCEL's parents
+    replay_easy: jax.Array  # return minus score of those levels: the "easy" criterion
+
+
+def level_complexity(levels: Any, max_steps: int) -> dict[str, jax.Array]:
+    """Per-level walls, grid shortest path (-1 if unsolvable) and exact optimal return."""
+    return {
+        "walls": mz.num_walls(levels).astype(jnp.float32),
+        "shortest_path": jax.vmap(mz.shortest_path_length)(levels).astype(jnp.float32),
+        "optimal_return": jax.vmap(partial(mz.optimal_return, max_steps=max_steps))(levels),
+    }
+
+
+def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
+    return jnp.sum(jnp.where(mask, x, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
+
+
+class UEDTrainer:
+    """Holds the static parts (config, env, network); all state is in :class:`UEDState`."""
+
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg.validate()
+        self.env = AutoReplay(mz.Maze())
+        self.env_params = mz.MazeParams(max_steps=cfg.max_episode_steps)
+        self.net = ActorCritic(
+            num_actions=mz.NUM_ACTIONS,
+            encoder="maze",
+            recurrent=cfg.network == "lstm",
+            hidden_size=cfg.hidden_size,
+            cell=cfg.lstm_cell,
+        )
+        self.tx = make_optimizer(cfg.ppo)
+        algo = cfg.algo
+        self.uses_buffer = algo != "dr"
+        self.train_on_new = algo in ("dr", "plr")
+        self.edits = algo == "accel"
+        self.min_fill_size = max(1, int(np.ceil(cfg.ued.min_fill * cfg.ued.buffer_size)))
+        self.train_chunk = jax.jit(self._train_chunk, static_argnums=1, donate_argnums=0)
+
+    # -- levels -----------------------------------------------------------------------------
+
+    def generate(self, key: jax.Array, n: int | None = None) -> mz.MazeLevel:
+        n = self.cfg.num_envs if n is None else n
+        s, u = self.cfg.maze_size, self.cfg.ued
+        if u.generator == "empty":
+            gen = partial(sample_empty, height=s, width=s)
+        else:
+            gen = partial(sample_dr, height=s, width=s, max_walls=u.max_walls)
+        return jax.vmap(gen)(jax.random.split(key, n))
+
+    def _empty_levels(self, n: int) -> mz.MazeLevel:
+        s = self.cfg.maze_size
+        return mz.MazeLevel(
+            wall_map=jnp.zeros((n, s, s), bool),
+            goal_pos=jnp.zeros((n, 2), jnp.int32),
+            agent_pos=jnp.ones((n, 2), jnp.int32),
+            agent_dir=jnp.zeros((n,), jnp.int32),
+        )
+
+    # -- state ------------------------------------------------------------------------------
+
+    def init(self, key: jax.Array) -> UEDState:
+        cfg = self.cfg
+        k_net, k_state = jax.random.split(key)
+        example = self._empty_levels(1)
+        obs, _ = jax.vmap(self.env.reset_to_level, (0, 0, None))(
+            jax.random.split(k_net, 1), example, self.env_params
+        )
+        obs = jax.tree.map(lambda a: a[None], obs)
+        params = self.net.init(k_net, self.net.initial_hidden(1), obs, jnp.ones((1, 1), bool))
+        ts = TrainState.create(apply_fn=self.net.apply, params=params, tx=self.tx)
+        capacity = cfg.ued.buffer_size if self.uses_buffer else 1
+        f32 = ((), jnp.float32)
+        buffer = lb.buffer_init(
+            mz.index_level(example, 0),
+            capacity,
+            {"max_return": f32, "optimal_return": f32, "walls": f32, "shortest_path": f32},
+        )
+        n = cfg.num_envs
+        return UEDState(
+            train_state=ts,
+            buffer=buffer,
+            key=k_state,
+            iteration=jnp.zeros((), jnp.int32),
+            grad_updates=jnp.zeros((), jnp.int32),
+            last_branch=jnp.asarray(NEW, jnp.int32),
+            replay_levels=self._empty_levels(n),
+            replay_easy=jnp.zeros((n,), jnp.float32),
+        )
+
+    # -- one step ---------------------------------------------------------------------------
+
+    def _rollout(self, params: Any, levels: mz.MazeLevel, key: jax.Array):
+        k_reset, k_roll = jax.random.split(key)
+        hidden0 = self.net.initial_hidden(self.cfg.num_envs)
+        carry = reset_carry(k_reset, self.env, self.env_params, levels, hidden0)
+        _, traj, last_value = rollout(
+            k_roll, params, self.net.apply, self.env, self.env_params, carry, self.cfg.num_steps
+        )
+        adv, targets = compute_advantages(traj, last_value, self.cfg.ppo)
+        return hidden0, traj, adv, targets
+
+    def _update(self, state: UEDState, key: jax.Array, batch: tuple) -> tuple[TrainState, dict]:
+        cfg = self.cfg
+        ts = state.train_state
+        if cfg.ppo.anneal_lr:
+            frac = 1.0 - state.iteration.astype(jnp.float32) / cfg.num_iterations
+            ts = set_learning_rate(ts, cfg.ppo.lr * frac)
+        return ppo_update(key, ts, *batch, cfg.ppo)
+
+    def _no_update(self, state: UEDState, key: jax.Array, batch: tuple) -> tuple[TrainState, dict]:
+        shapes = jax.eval_shape(lambda: self._update(state, key, batch)[1])
+        return state.train_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+    def _score(self, traj: Any, adv: jax.Array, mean_return: jax.Array, max_return: jax.Array,
+               optimal: jax.Array) -> jax.Array:
+        kind = self.cfg.ued.score
+        if kind == "pvl":
+            return positive_value_loss(adv, traj.done)
+        if kind == "maxmc":
+            return max_mc(traj.value, max_return)
+        return true_regret(optimal, mean_return)
+
+    def _step_on(self, state: UEDState, key: jax.Array, levels: Any, train: bool,
+                 known: dict | None):
+        """Roll out on ``levels``, train if asked, and score. ``known`` holds buffer extras of
+        replayed levels (so their complexity need not be recomputed)."""
+        k_roll, k_upd = jax.random.split(key)
+        hidden0, traj, adv, targets = self._rollout(state.train_state.params, levels, k_roll)
+        batch = (hidden0, traj, adv, targets)
+        ts, losses = (self._update if train else self._no_update)(state, k_upd, batch)
+        ret_sum, ret_count, ret_max = episode_returns(traj.reward, traj.done)
+        mean_return = jnp.where(ret_count > 0, ret_sum / jnp.maximum(ret_count, 1), 0.0)
+        if known is None:
+            cx = level_complexity(levels, self.cfg.max_episode_steps)
+            max_return = ret_max
+        else:
+            cx = {k: known[k] for k in ("walls", "shortest_path", "optimal_return")}
+            max_return = jnp.maximum(known["max_return"], ret_max)
+        scores = self._score(traj, adv, mean_return, max_return, cx["optimal_return"])
+        extras = {**cx, "max_return": max_return}
+        done = traj.done
+        metrics = {
+            "train/return": jnp.sum(ret_sum) / jnp.maximum(jnp.sum(ret_count), 1),
+            "train/solved_rate": jnp.sum(traj.solved & done) / jnp.maximum(jnp.sum(done), 1),
+            "train/episodes": jnp.sum(done).astype(jnp.float32),
+            "train/score": jnp.mean(scores),
+            "train/true_regret": jnp.mean(true_regret(cx["optimal_return"], mean_return)),
+            "complexity/train_walls": jnp.mean(cx["walls"]),
+            "complexity/train_shortest_path": _masked_mean(
+                cx["shortest_path"], cx["shortest_path"] >= 0
+            ),
+            "complexity/train_solvable": jnp.mean(cx["shortest_path"] >= 0),
+            **losses,
+        }
+        ts_metrics = {"trained": jnp.asarray(train, jnp.float32)}
+        return ts, scores, mean_return, extras, {**metrics, **ts_metrics}
+
+    def _branch_new(self, state: UEDState, key: jax.Array):
+        k_gen, k_step = jax.random.split(key)
+        levels = self.generate(k_gen)
+        ts, scores, _, extras, m = self._step_on(state, k_step, levels, self.train_on_new, None)
+        buffer = state.buffer
+        if self.uses_buffer:
+            buffer, _ = lb.insert(buffer, levels, scores, extras)
+        return state.replace(train_state=ts, buffer=buffer), m
+
+    def _branch_replay(self, state: UEDState, key: jax.Array):
+        u = self.cfg.ued
+        k_sample, k_step = jax.random.split(key)
+        buffer, idx, levels = lb.sample(
+            state.buffer, k_sample, self.cfg.num_envs, u.prioritization, u.temperature,
+            u.staleness_coef,
+        )
+        known = jax.tree.map(lambda x: x[idx], buffer.extras)
+        ts, scores, mean_return, extras, m = self._step_on(state, k_step, levels, True, known)
+        buffer = lb.update(buffer, idx, scores, {"max_return": extras["max_return"]})
+        # "Easy" levels: high return and low estimated regret (thesis line 866, table B.4).
+        state = state.replace(replay_levels=levels, replay_easy=mean_return - scores)
+        return state.replace(train_state=ts, buffer=buffer), m
+
+    def edit_parents(self, easy: jax.Array) -> jax.Array:
+        """Which replayed level each of the ``num_envs`` children is edited from."""
+        n, u = self.cfg.num_envs, self.cfg.ued
+        if u.edit_criterion == "batch":
+            return jnp.arange(n)
+        easiest = jnp.argsort(-easy)[: u.num_edit_parents]
+        return easiest[jnp.arange(n) % u.num_edit_parents]
+
+    def _branch_edit(self, state: UEDState, key: jax.Array):
+        k_edit, k_step = jax.random.split(key)
+        parents = jax.tree.map(lambda x: x[self.edit_parents(state.replay_easy)],
+                               state.replay_levels)
+        children = jax.vmap(edit_level, (0, 0, None))(
+            jax.random.split(k_edit, self.cfg.num_envs), parents, self.cfg.ued.num_edits
+        )
+        ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None)
+        buffer, _ = lb.insert(state.buffer, children, scores, extras)
+        return state.replace(train_state=ts, buffer=buffer), m
+
+    def choose_branch(self, state: UEDState, key: jax.Array) -> jax.Array:
+        if not self.uses_buffer:
+            return jnp.asarray(NEW, jnp.int32)
+        can_replay = state.buffer.size >= self.min_fill_size
+        replay = (jax.random.uniform(key) < self.cfg.ued.replay_prob) & can_replay
+        branch = jnp.where(replay, REPLAY, NEW)
+        if self.edits:
+            branch = jnp.where(state.last_branch == REPLAY, EDIT, branch)
+        return branch.astype(jnp.int32)
+
+    def train_step(self, state: UEDState) -> tuple[UEDState, dict[str, jax.Array]]:
+        key, k_branch, k_step = jax.random.split(state.key, 3)
+        branch = self.choose_branch(state, k_branch)
+        branches = [self._branch_new]
+        if self.uses_buffer:
+            branches.append(self._branch_replay)
+        if self.edits:
+            branches.append(self._branch_edit)
+        new_state, m = jax.lax.switch(jnp.minimum(branch, len(branches) - 1), branches, state,
+                                      k_step)
+        buf = new_state.buffer
+        m.update(
+            {
+                "branch": branch.astype(jnp.float32),
+                "buffer/size": buf.size.astype(jnp.float32),
+                "buffer/score_mean": _masked_mean(buf.scores, buf.filled),
+                "complexity/buffer_walls": _masked_mean(buf.extras["walls"], buf.filled),
+                "complexity/buffer_shortest_path": _masked_mean(
+                    buf.extras["shortest_path"], buf.filled & (buf.extras["shortest_path"] >= 0)
+                ),
+                "lr": jnp.asarray(new_state.train_state.opt_state[1].hyperparams["learning_rate"],
+                                  jnp.float32),
+            }
+        )
+        new_state = new_state.replace(
+            key=key,
+            iteration=state.iteration + 1,
+            grad_updates=state.grad_updates + m["trained"].astype(jnp.int32),
+            last_branch=branch,
+        )
+        return new_state, m
+
+    def _train_chunk(self, state: UEDState, n: int) -> tuple[UEDState, dict[str, jax.Array]]:
+        return jax.lax.scan(lambda s, _: self.train_step(s), state, None, length=n)
