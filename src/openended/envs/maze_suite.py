@@ -40,7 +40,7 @@ TRAIN_HORIZON = 250
 # ---------------------------------------------------------------------------------------------
 # Fixed layouts. Published benchmark data (PAIRED / Robust PLR / ACCEL zero-shot mazes), as
 # shipped by JaxUED (jaxued/environments/maze/level.py, Apache-2.0) and minimax
-# (minimax/envs/maze/maze_ood.py, facebookresearch, CC BY-NC 4.0). Interior only; the border is
+# (minimax/envs/maze/maze_ood.py, Apache-2.0). Interior only; the border is
 # wall. "StandardMaze", "StandardMaze2", "StandardMaze3" are the thesis' "Maze", "Maze2", "Maze3".
 # ---------------------------------------------------------------------------------------------
 
@@ -469,7 +469,11 @@ def _build_suite() -> dict[str, SuiteEntry]:
             "MiniGrid-SimpleCrossingS11N5-v0 (9x9 interior, 5 wall lines)",
         ),
     ]
-    for size, horizon in ((13, TRAIN_HORIZON), (19, _minimax_horizon(19)), (51, _minimax_horizon(51))):
+    for size, horizon in (
+        (13, TRAIN_HORIZON),
+        (19, _minimax_horizon(19)),
+        (51, _minimax_horizon(51)),
+    ):
         entries.append(
             SuiteEntry(
                 f"PerfectMaze{size}",
@@ -485,7 +489,10 @@ def _build_suite() -> dict[str, SuiteEntry]:
 
 SUITE: dict[str, SuiteEntry] = _build_suite()
 # Names used by peers and the thesis for the same entries.
-ALIASES: dict[str, str] = {"PerfectMazeMedium": "PerfectMaze19", "PerfectMazeLarge": "PerfectMaze51"}
+ALIASES: dict[str, str] = {
+    "PerfectMazeMedium": "PerfectMaze19",
+    "PerfectMazeLarge": "PerfectMaze51",
+}
 # Zero-shot evaluation set: the eight fixed layouts, the four procedural MiniGrid-style families
 # of thesis table B.1, and PerfectMaze at the training size and at table B.1's medium size.
 # PerfectMaze51 is the separate large-maze experiment (thesis line 938).

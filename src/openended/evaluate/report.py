@@ -205,7 +205,8 @@ def _training_section(metrics: dict[str, np.ndarray] | None, plot_dir: Path) -> 
     for key, col in metrics.items():
         last = _last_finite(col)
         integral = key in ("update", "env_steps") and last is not None
-        rows.append([key, _steps(last) if integral else _num(last, 4)])
+        shown = "n/a" if last is None else f"{last:.5g}"
+        rows.append([key, _steps(last) if integral else shown])
     lines += _table(["metric", "last value"], rows)
     lines.append("")
     plots.plot_training_curves(metrics, plot_dir / "training_curves.png")
@@ -224,17 +225,24 @@ def _eval_section(ev: Any, plot_dir: Path, reps: int, seed: int) -> list[str]:
     if not isinstance(levels, Mapping) or not levels:
         return lines + ["_eval.json lists no levels._", ""]
     horizon = ev.get("horizon")
-    lines.append(
-        f"Checkpoint at update {_int(ev.get('checkpoint_update'))}; "
-        f"{_int(ev.get('episodes_per_level'))} episodes per level; "
-        f"episode horizon {_int(horizon)} steps (an episode not solved within the horizon "
-        "counts as unsolved)."
-    )
-    lines.append("")
-    # Only show a per-level horizon when some level was run with a different one.
+    # Suite levels may carry their own horizon; show the column only when one differs.
     odd = any(
         isinstance(s, Mapping) and s.get("horizon") not in (None, horizon) for s in levels.values()
     )
+    if odd:
+        horizon_text = (
+            f"episode horizon {_int(horizon)} steps by default, per level as in the table"
+        )
+    else:
+        horizon_text = f"episode horizon {_int(horizon)} steps"
+    steps = ev.get("env_steps")
+    lines.append(
+        f"Checkpoint at update {_int(ev.get('checkpoint_update'))}"
+        + (f" ({_steps(steps)} env steps)" if steps is not None else "")
+        + f"; {_int(ev.get('episodes_per_level'))} episodes per level; {horizon_text} "
+        "(an episode not solved within its horizon counts as unsolved)."
+    )
+    lines.append("")
     header = ["level", "solved rate", "return (mean)", "length (mean)", "optimal return"]
     header += ["episodes"] + (["horizon"] if odd else [])
     rows = []
@@ -280,7 +288,7 @@ def _eval_section(ev: Any, plot_dir: Path, reps: int, seed: int) -> list[str]:
 # --------------------------------------------------------------------------- comparison
 
 
-def _load_run_scores(algo: str, run: Path) -> tuple[dict[str, float], Any, Any]:
+def _load_run_scores(algo: str, run: Path) -> tuple[dict[str, float], dict[str, Any], Any]:
     ev = _read_json(run / "eval.json")
     if ev is None:
         raise FileNotFoundError(f"run {run} of {algo!r} has no eval.json")
@@ -295,7 +303,11 @@ def _load_run_scores(algo: str, run: Path) -> tuple[dict[str, float], Any, Any]:
         rates[str(name)] = float(value)
     cfg = _read_json(run / "config.json")
     seed = _find(cfg.get("config", cfg), "seed") if isinstance(cfg, Mapping) else None
-    return rates, ev.get("horizon"), seed
+    horizon = {
+        "default": ev.get("horizon"),
+        "levels": {str(n): s.get("horizon") for n, s in levels.items() if isinstance(s, Mapping)},
+    }
+    return rates, horizon, seed
 
 
 def write_comparison_report(
@@ -352,9 +364,17 @@ def write_comparison_report(
             run_info[algo].append({"path": str(path), "seed": run_seed})
         scores[algo] = np.asarray(rows, dtype=np.float64)
     assert level_names is not None
-    if len({json.dumps(h) for h in horizons.values()}) > 1:
-        raise ValueError(f"runs were evaluated with different horizons: {horizons}")
-    horizon = next(iter(horizons.values()))
+    # Solved rates at different horizons are not comparable (longer = easier).
+    distinct = {json.dumps(h, sort_keys=True): p for p, h in horizons.items()}
+    if len(distinct) > 1:
+        first, *others = distinct.values()
+        raise ValueError(
+            f"runs were evaluated with different horizons: {first} has {horizons[first]}, "
+            f"{others[0]} has {horizons[others[0]]}"
+        )
+    horizon = next(iter(horizons.values()))["default"]
+    level_horizons = next(iter(horizons.values()))["levels"]
+    per_level_horizon = any(h not in (None, horizon) for h in level_horizons.values())
 
     algos = list(scores)
     if pairs is None:
@@ -371,6 +391,7 @@ def write_comparison_report(
         "algorithms": algos,
         "levels": level_names,
         "horizon": horizon,
+        "level_horizons": level_horizons,
         "reps": int(reps),
         "seed": int(seed),
         "confidence": CONFIDENCE,
@@ -386,7 +407,9 @@ def write_comparison_report(
         f"# Comparison: {', '.join(algos)}",
         "",
         f"Zero-shot solved rate on {len(level_names)} levels, episode horizon "
-        f"{_int(horizon)} steps. {CONFIDENCE:.0%} CIs from {reps} bootstrap resamples "
+        f"{_int(horizon)} steps"
+        + (" by default (per-level horizons in comparison.json)" if per_level_horizon else "")
+        + f". {CONFIDENCE:.0%} CIs from {reps} bootstrap resamples "
         f"(seed {seed}).",
         "",
         "## Aggregate solved rate",
@@ -413,7 +436,13 @@ def write_comparison_report(
             [[x, y, _num(e["point"]), _ci(e), e["ci_method"]] for (x, y), e in poi.items()],
         )
         lines += ["", "P(X > Y) > 0.5 with a CI excluding 0.5 means X reliably beats Y.", ""]
-    lines += ["## Per-level solved rate (mean over runs)", ""]
+    lines += [
+        "## Per-level solved rate (mean over runs)",
+        "",
+        f"{CONFIDENCE:.0%} CIs by stratified bootstrap over runs; an algorithm with a single run "
+        "shows its point as the interval.",
+        "",
+    ]
     lines += _table(
         ["level"] + algos,
         [[lv] + [_est(per_level[a][lv]) for a in algos] for lv in level_names],

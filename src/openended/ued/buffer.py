@@ -70,9 +70,7 @@ def _concrete_float(x: Any) -> float | None:
 
 def _check_weight_args(prioritization: str, temperature: Any, staleness_coef: Any) -> None:
     if prioritization not in PRIORITIZATIONS:
-        raise ValueError(
-            f"prioritization must be one of {PRIORITIZATIONS}, got {prioritization!r}"
-        )
+        raise ValueError(f"prioritization must be one of {PRIORITIZATIONS}, got {prioritization!r}")
     t = _concrete_float(temperature)
     if t is not None and not t > 0:
         raise ValueError(f"temperature must be > 0 (it is the exponent 1/T), got {temperature!r}")

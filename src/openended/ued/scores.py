@@ -100,9 +100,7 @@ def max_mc(
     return _episode_time_mean(gap, dones)
 
 
-def episode_returns(
-    rewards: jax.Array, dones: jax.Array
-) -> tuple[jax.Array, jax.Array, jax.Array]:
+def episode_returns(rewards: jax.Array, dones: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Undiscounted returns of the episodes that finished inside the rollout.
 
     Returns ``(sum f32[N], count i32[N], max f32[N])`` over completed episodes; the max is

@@ -1,0 +1,187 @@
+"""The UED trainer end to end: learning, Robust PLR's stop-gradient, resume, refusal, errors."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from openended import runs
+from openended.config import TrainConfig, UEDConfig
+from openended.rl.ppo import PPOConfig
+from openended.ued import experiment
+from openended.ued import train as train_mod
+from openended.ued.train import EDIT, NEW, REPLAY, UEDTrainer
+
+# One small config shared by most tests, so they share compiled code.
+SMALL = TrainConfig(
+    algo="accel",
+    total_steps=32 * 16 * 8,
+    num_envs=32,
+    num_steps=16,
+    maze_size=7,
+    max_episode_steps=30,
+    hidden_size=32,
+    log_every=2,
+    checkpoint_every=1,
+    eval_episodes=2,
+    ued=UEDConfig(buffer_size=64, min_fill=0.25, max_walls=10, num_edit_parents=4),
+)
+
+
+def _leaves_equal(a, b) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def test_ppo_learns_a_tiny_maze():
+    """DR on 5x5 open rooms: the student's solved rate and return must rise well above chance."""
+    cfg = TrainConfig(
+        algo="dr",
+        total_steps=16 * 32 * 60,
+        num_envs=16,
+        num_steps=32,
+        maze_size=5,
+        max_episode_steps=20,
+        network="mlp",
+        hidden_size=64,
+        log_every=20,
+        ued=UEDConfig(max_walls=0),
+        ppo=PPOConfig(lr=3e-3, ent_coef=0.01, gamma=0.95, gae_lambda=0.9, epochs=4,
+                      minibatches=2),
+    )
+    tr = UEDTrainer(cfg)
+    state = tr.init(jax.random.PRNGKey(0))
+    rows = []
+    for _ in range(3):
+        state, m = tr.train_chunk(state, 20)
+        m = jax.device_get(m)
+        rows.append((float(np.mean(m["train/solved_rate"])), float(np.mean(m["train/return"]))))
+    (s0, r0), (s2, r2) = rows[0], rows[-1]
+    assert s2 > 0.9, rows
+    assert r2 > r0 + 0.1, rows
+
+
+def test_robust_plr_does_not_train_on_new_levels():
+    # With min_fill 1.0 the 64-level buffer needs two NEW steps before it may replay.
+    cfg = dataclasses.replace(SMALL, algo="robust-plr", ued=dataclasses.replace(SMALL.ued, min_fill=1.0))
+    tr = UEDTrainer(cfg)
+    state = tr.init(jax.random.PRNGKey(1))
+    before = jax.device_get(state.train_state)
+    state, m = tr.train_chunk(state, 2)
+    m = jax.device_get(m)
+    assert np.all(m["branch"] == NEW) and np.all(m["trained"] == 0)
+    after = jax.device_get(state.train_state)
+    assert _leaves_equal(before.params, after.params)
+    assert _leaves_equal(before.opt_state, after.opt_state)
+    assert int(state.buffer.size) > 0  # ...but the levels were scored and curated
+    # Once the buffer is filled past min_fill, replay steps do train.
+    state, m = tr.train_chunk(state, 2)
+    m = jax.device_get(m)
+    trained = m["trained"] > 0
+    assert np.array_equal(trained, m["branch"] == REPLAY)
+
+
+def test_plr_trains_on_new_levels():
+    cfg = dataclasses.replace(SMALL, algo="plr")
+    tr = UEDTrainer(cfg)
+    state = tr.init(jax.random.PRNGKey(1))
+    before = jax.device_get(state.train_state.params)
+    state, m = tr.train_chunk(state, 2)
+    assert np.all(jax.device_get(m["trained"]) == 1)
+    assert not _leaves_equal(before, jax.device_get(state.train_state.params))
+
+
+def test_accel_edits_right_after_replay_and_edits_the_easiest():
+    tr = UEDTrainer(SMALL)
+    state = tr.init(jax.random.PRNGKey(2))
+    state, m = tr.train_chunk(state, 2)
+    state, m = tr.train_chunk(state, 2)
+    branch = list(jax.device_get(m["branch"]))
+    state, m2 = tr.train_chunk(state, 2)
+    branch += list(jax.device_get(m2["branch"]))
+    for a, b in zip(branch, branch[1:]):
+        if a == REPLAY:
+            assert b == EDIT
+        if b == EDIT:
+            assert a == REPLAY
+    easy = np.array([0.1, 0.9, -0.3, 0.5, 0.7, 0.0] + [-1.0] * 26, np.float32)
+    parents = np.asarray(tr.edit_parents(easy))
+    # The four easiest (highest return minus score) are 1, 4, 3, 0, in that order, repeated.
+    assert list(parents[:4]) == [1, 4, 3, 0] and set(parents) == {0, 1, 3, 4}
+    batch = UEDTrainer(dataclasses.replace(SMALL, ued=dataclasses.replace(
+        SMALL.ued, edit_criterion="batch")))
+    assert list(np.asarray(batch.edit_parents(easy))) == list(range(32))
+
+
+def test_resume_gives_the_same_final_parameters(tmp_path):
+    full = experiment.train(SMALL, tmp_path / "full", progress=False, evaluate=False)
+    part = experiment.train(SMALL, tmp_path / "part", progress=False, evaluate=False,
+                            stop_after_chunks=2)
+    assert runs.latest_checkpoint(part).name.endswith("000000004.msgpack")
+    experiment.train(SMALL, tmp_path / "part", resume=True, progress=False, evaluate=False)
+    _, _, a = experiment.restore_run(full)
+    _, _, b = experiment.restore_run(part)
+    assert int(a.iteration) == int(b.iteration) == SMALL.num_iterations
+    assert _leaves_equal(a.train_state.params, b.train_state.params)
+    assert _leaves_equal(a.buffer, b.buffer)
+    ma = [json.loads(x) for x in (full / "metrics.jsonl").read_text().splitlines()]
+    mb = [json.loads(x) for x in (part / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in ma] == [r["iteration"] for r in mb]
+    assert [r["train/return"] for r in ma] == [r["train/return"] for r in mb]
+
+
+def test_refuses_to_overwrite_and_to_resume_nothing(tmp_path):
+    d = tmp_path / "run"
+    d.mkdir()
+    (d / "notes.txt").write_text("mine")
+    with pytest.raises(runs.RunDirError, match="refusing to overwrite"):
+        experiment.train(SMALL, d, progress=False, evaluate=False)
+    assert (d / "notes.txt").read_text() == "mine"
+    with pytest.raises(runs.RunDirError, match="no config.json"):
+        experiment.train(SMALL, tmp_path / "other", resume=True, progress=False)
+
+
+def test_resume_with_a_changed_config_is_refused(tmp_path):
+    d = experiment.train(SMALL, tmp_path / "r", progress=False, evaluate=False,
+                         stop_after_chunks=1)
+    with pytest.raises(runs.RunDirError, match="ppo.lr: saved 0.0001, given 0.5"):
+        experiment.train(experiment.replace(SMALL, ppo__lr=0.5), d, resume=True, progress=False)
+
+
+def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):
+    real = train_mod.ppo_update
+
+    def poisoned(key, state, *args):
+        # NaN from the third PPO update on (grad_updates is not visible here, so count calls
+        # through the optimizer step counter).
+        state, metrics = real(key, state, *args)
+        bad = state.step > 2 * SMALL.ppo.epochs
+        metrics["loss/value"] = jnp.where(bad, jnp.nan, metrics["loss/value"])
+        return state, metrics
+
+    monkeypatch.setattr(train_mod, "ppo_update", poisoned)
+    cfg = dataclasses.replace(SMALL, algo="dr")
+    with pytest.raises(experiment.NonFiniteLossError, match=r"loss/value is nan at PPO update 2 "):
+        experiment.train(cfg, tmp_path / "nan", progress=False, evaluate=False)
+    # The checkpoint before the NaN is kept; nothing after it was written.
+    assert runs.latest_checkpoint(tmp_path / "nan").name.endswith("000000002.msgpack")
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"algo": "paired"}, "algo='paired' is invalid: allowed dr | plr | robust-plr | accel"),
+        ({"num_envs": 0}, "num_envs=0 is invalid"),
+        ({"ued": UEDConfig(max_walls=500)}, r"ued.max_walls=500 is invalid: allowed 0..167"),
+        ({"ued": UEDConfig(replay_prob=1.5)}, r"ued.replay_prob=1.5 is invalid"),
+        ({"ued": UEDConfig(temperature=0.0)}, r"ued.temperature=0.0 is invalid"),
+        ({"ued": UEDConfig(score="value")}, r"ued.score='value' is invalid: allowed pvl"),
+        ({"ppo": PPOConfig(minibatches=3)}, r"ppo.minibatches=3 must divide num_envs=32"),
+        ({"ppo": PPOConfig(lr=-1.0)}, r"ppo.lr=-1.0 is invalid"),
+    ],
+)
+def test_bad_config_values_get_clear_errors(change, message):
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(TrainConfig(), **change).validate()
