@@ -14,7 +14,7 @@ GENERATORS = ("dr", "empty")
 EDIT_CRITERIA = ("easy", "batch")
 PRIORITIZATIONS = ("rank", "proportional")
 NETWORKS = ("lstm", "mlp")
-LSTM_CELLS = ("fused", "flax", "flax-optimized")
+LSTM_CELLS = ("hoisted", "fused", "flax", "flax-optimized")
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class TrainConfig:
     max_episode_steps: int = 250
     network: Literal["lstm", "mlp"] = "lstm"
     hidden_size: int = 256
-    lstm_cell: Literal["fused", "flax", "flax-optimized"] = "fused"
+    lstm_cell: Literal["hoisted", "fused", "flax", "flax-optimized"] = "hoisted"
     log_every: int = 10
     """Training steps per jitted chunk; one metrics line per chunk."""
     checkpoint_every: int = 10

@@ -42,7 +42,30 @@ class FusedLSTMCell(nn.Module):
         return (c, h), h
 
 
+class HoistedLSTMCell(nn.Module):
+    """Recurrent half of an LSTM whose input projection was computed for all steps at once.
+
+    ``x`` here is already ``W_x x_t + b`` (4H wide), so the scan body is one [N, H] x [H, 4H]
+    matmul; the input matmul becomes a single large GEMM over all T*N rows, which a CPU runs far
+    more efficiently than T small ones.
+    """
+
+    features: int
+
+    @nn.compact
+    def __call__(
+        self, carry: tuple[jax.Array, jax.Array], x: jax.Array
+    ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
+        c, h = carry
+        z = x + nn.Dense(4 * self.features, use_bias=False, name="recurrent")(h)
+        i, f, g, o = jnp.split(z, 4, axis=-1)
+        c = nn.sigmoid(f) * c + nn.sigmoid(i) * jnp.tanh(g)
+        h = nn.sigmoid(o) * jnp.tanh(c)
+        return (c, h), h
+
+
 LSTM_CELLS = {
+    "hoisted": HoistedLSTMCell,
     "fused": FusedLSTMCell,
     "flax": nn.LSTMCell,
     "flax-optimized": nn.OptimizedLSTMCell,
@@ -53,13 +76,20 @@ class ResetLSTM(nn.Module):
     """Scan an LSTM cell over time, zeroing the state wherever a new episode starts."""
 
     features: int
-    cell: str = "fused"
+    cell: str = "hoisted"
     unroll: int = 1
 
     @nn.compact
     def __call__(
         self, carry: tuple[jax.Array, jax.Array], xs: jax.Array, resets: jax.Array
     ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
+        if self.cell == "hoisted":
+            h_dim = self.features
+
+            def bias_init(key, shape, dtype=jnp.float32):
+                return jnp.zeros(shape, dtype).at[h_dim : 2 * h_dim].set(1.0)  # forget gate 1
+
+            xs = nn.Dense(4 * h_dim, bias_init=bias_init, name="input")(xs)
         def step(cell, carry, inputs):
             x, reset = inputs
             carry = jax.tree.map(lambda s: jnp.where(reset[:, None], 0.0, s), carry)
@@ -108,7 +138,7 @@ class ActorCritic(nn.Module):
     recurrent: bool = True
     hidden_size: int = 256
     head_size: int = 32
-    cell: str = "fused"
+    cell: str = "hoisted"
     unroll: int = 1
 
     @nn.compact

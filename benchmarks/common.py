@@ -1,0 +1,217 @@
+"""Shared helpers for the side-by-side benchmarks against the peers (JaxUED, minimax).
+
+The peers need an old JAX (they call ``jax.tree_map``, removed in 0.6), so each runs in its own
+virtual environment next to ours: ``.venv-jaxued`` (jaxued 0.0.1) and ``.venv-ued`` (minimax,
+PyPI ``ued`` 0.2.0). A benchmark drives a peer by running a Python snippet in that venv with
+:func:`run_in_venv`; the snippet prints one line ``BENCH_JSON {...}`` that we parse. No peer code
+is copied here: the snippets import the installed packages.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS_DIR = REPO / "benchmarks" / "results"
+VENVS = {
+    "ours": REPO / ".venv",
+    "jaxued": REPO / ".venv-jaxued",
+    "minimax": REPO / ".venv-ued",
+}
+JSON_TAG = "BENCH_JSON "
+
+
+def venv_python(venv: str | Path) -> Path:
+    """The interpreter of a venv given by name (``ours``, ``jaxued``, ``minimax``) or path."""
+    path = VENVS.get(str(venv), Path(venv))
+    py = Path(path) / "bin" / "python"
+    if not py.exists():
+        raise FileNotFoundError(
+            f"no interpreter at {py}: create the venv first (see docs/benchmarks.md)"
+        )
+    return py
+
+
+def emit_json(obj: Any) -> None:
+    """What a snippet running in a peer venv calls (inlined there) to hand back its result."""
+    print(JSON_TAG + json.dumps(obj), flush=True)
+
+
+def run_in_venv(
+    venv: str | Path,
+    code: str | None = None,
+    *,
+    script: str | Path | None = None,
+    args: list[str] | None = None,
+    timeout: float = 900,
+    env: dict[str, str] | None = None,
+    echo: bool = False,
+) -> dict[str, Any]:
+    """Run ``code`` (or ``script`` with ``args``) in a venv; return the last ``BENCH_JSON`` line.
+
+    The child sees ``BENCH_JSON_TAG`` in its environment. Raises ``RuntimeError`` with the tail of
+    the child's output when it fails or prints no JSON line.
+    """
+    if (code is None) == (script is None):
+        raise ValueError("give exactly one of code= or script=")
+    py = venv_python(venv)
+    cleanup = None
+    if code is not None:
+        fd, tmp = tempfile.mkstemp(suffix=".py", prefix="bench_snippet_")
+        with os.fdopen(fd, "w") as f:
+            f.write(code)
+        script, cleanup = tmp, tmp
+    child_env = {**os.environ, "BENCH_JSON_TAG": JSON_TAG, **(env or {})}
+    # Never let our venv's packages leak into a peer's interpreter (or vice versa).
+    child_env.pop("PYTHONPATH", None)
+    child_env.pop("VIRTUAL_ENV", None)
+    try:
+        proc = subprocess.run(
+            [str(py), str(script), *(args or [])],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=child_env,
+            cwd=str(REPO),
+        )
+    finally:
+        if cleanup:
+            os.unlink(cleanup)
+    out = proc.stdout + proc.stderr
+    if echo:
+        sys.stdout.write(proc.stdout)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith(JSON_TAG)]
+    if proc.returncode != 0 or not lines:
+        tail = "\n".join(out.splitlines()[-40:])
+        raise RuntimeError(f"{py} exited with {proc.returncode} and no result line:\n{tail}")
+    return json.loads(lines[-1][len(JSON_TAG) :])
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def package_versions(venv: str | Path, packages: tuple[str, ...] = ("jax", "jaxlib", "flax")):
+    code = (
+        "import importlib.metadata as m, json, sys\n"
+        f"pk = {list(packages)!r}\n"
+        "out = {'python': sys.version.split()[0]}\n"
+        "for p in pk:\n"
+        "    try:\n"
+        "        out[p] = m.version(p)\n"
+        "    except m.PackageNotFoundError:\n"
+        "        out[p] = None\n"
+        "print('BENCH_JSON ' + json.dumps(out))\n"
+    )
+    return run_in_venv(venv, code, timeout=120)
+
+
+def machine_info(sides: dict[str, tuple[str, ...]] | None = None) -> dict[str, Any]:
+    """CPU model, core counts, load, and the package versions of each side's venv.
+
+    ``sides`` maps a venv name to the extra packages to report (jax, jaxlib, flax always).
+    """
+    sides = sides or {"ours": ()}
+    info: dict[str, Any] = {
+        "cpu_model": cpu_model(),
+        "logical_cores": os.cpu_count(),
+        "usable_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "load_avg_1_5_15": list(os.getloadavg()),
+        "platform": platform.platform(),
+        "hostname": platform.node(),
+        "versions": {},
+    }
+    for name, extra in sides.items():
+        try:
+            info["versions"][name] = package_versions(name, ("jax", "jaxlib", "flax", *extra))
+        except Exception as e:  # a missing peer venv should not hide the machine description
+            info["versions"][name] = {"error": str(e).splitlines()[0]}
+    return info
+
+
+def load_avg() -> list[float]:
+    return list(os.getloadavg())
+
+
+def append_result(name: str, row: dict[str, Any]) -> Path:
+    """Append ``row`` (timestamped) to ``benchmarks/results/<name>.json`` atomically.
+
+    The file holds a JSON list; it is rewritten through a temporary file in the same folder and
+    ``os.replace``d, so a reader never sees a half-written file.
+    """
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    path = RESULTS_DIR / f"{name}.json"
+    rows: list[Any] = []
+    if path.exists():
+        try:
+            rows = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            # Keep a corrupt file aside rather than silently overwriting it.
+            os.replace(path, path.with_suffix(f".corrupt.{int(time.time())}.json"))
+            rows = []
+        if not isinstance(rows, list):
+            rows = [rows]
+    row = {"timestamp": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **row}
+    rows.append(row)
+    fd, tmp = tempfile.mkstemp(dir=RESULTS_DIR, prefix=f".{name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(rows, f, indent=2, sort_keys=False, default=_json_default)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _json_default(o: Any) -> Any:
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:
+        pass
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def fmt_rate(x: float | None) -> str:
+    if x is None:
+        return "-"
+    if x >= 1e6:
+        return f"{x / 1e6:.2f}M"
+    if x >= 1e3:
+        return f"{x / 1e3:.2f}k"
+    return f"{x:.0f}"
+
+
+def print_table(headers: list[str], rows: list[list[Any]]) -> None:
+    cells = [headers, *[[str(c) for c in r] for r in rows]]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    line = "  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True))
+    print(line)
+    print("  ".join("-" * w for w in widths))
+    for r in cells[1:]:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))
