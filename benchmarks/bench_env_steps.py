@@ -85,9 +85,7 @@ def time_env(env, params, levels, batch: int, steps: int, reps: int = 3, seed: i
             return (state, obs, key, rew, eps, solved), None
 
         zero_f, zero_i = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)
-        carry, _ = jax.lax.scan(
-            body, (state, obs, key, zero_f, zero_i, zero_i), None, length=steps
-        )
+        carry, _ = jax.lax.scan(body, (state, obs, key, zero_f, zero_i, zero_i), None, length=steps)
         return carry
 
     run = jax.jit(run)
@@ -246,8 +244,10 @@ def main(argv: list[str] | None = None) -> int:
     print("  ours:   openended Maze + AutoReplay (.venv)")
     print("  theirs: jaxued Maze + jaxued.wrappers.AutoReplayWrapper (.venv-jaxued)")
     info = machine_info({"ours": (), "jaxued": ("jaxued",)})
-    print(f"machine: {info['cpu_model']}, {info['usable_cores']} usable cores, "
-          f"load {info['load_avg_1_5_15'][0]:.2f}")
+    print(
+        f"machine: {info['cpu_model']}, {info['usable_cores']} usable cores, "
+        f"load {info['load_avg_1_5_15'][0]:.2f}"
+    )
     for side, v in info["versions"].items():
         print(f"  {side}: {v}")
 
@@ -270,23 +270,33 @@ def main(argv: list[str] | None = None) -> int:
         o = next((r for r in ours if r["batch"] == b), None)
         t = next((r for r in theirs if r["batch"] == b), None)
         ratio = o["env_steps_per_s"] / t["env_steps_per_s"] if o and t else None
-        rows.append([
-            b,
-            fmt_rate(o and o["env_steps_per_s"]),
-            fmt_rate(t and t["env_steps_per_s"]),
-            f"{ratio:.2f}x" if ratio else "-",
-            f"{o['episodes']}/{o['solved_episodes']}" if o else "-",
-            f"{t['episodes']}/{t['solved_episodes']}" if t else "-",
-        ])
+        rows.append(
+            [
+                b,
+                fmt_rate(o and o["env_steps_per_s"]),
+                fmt_rate(t and t["env_steps_per_s"]),
+                f"{ratio:.2f}x" if ratio else "-",
+                f"{o['episodes']}/{o['solved_episodes']}" if o else "-",
+                f"{t['episodes']}/{t['solved_episodes']}" if t else "-",
+            ]
+        )
         summary.append({"batch": b, "ours": o, "jaxued": t, "ratio_ours_over_jaxued": ratio})
     print()
     print_table(
-        ["batch", "ours steps/s", "JaxUED steps/s", "ours/JaxUED", "ours eps/solved",
-         "JaxUED eps/solved"],
+        [
+            "batch",
+            "ours steps/s",
+            "JaxUED steps/s",
+            "ours/JaxUED",
+            "ours eps/solved",
+            "JaxUED eps/solved",
+        ],
         rows,
     )
-    print(f"load average before/after: {load_before[0]:.2f} / {load_after[0]:.2f} "
-          f"(on {info['usable_cores']} cores; others' jobs inflate both sides' times)")
+    print(
+        f"load average before/after: {load_before[0]:.2f} / {load_after[0]:.2f} "
+        f"(on {info['usable_cores']} cores; others' jobs inflate both sides' times)"
+    )
 
     if not args.no_save:
         path = append_result(

@@ -52,8 +52,7 @@ def _train(args: list[str]) -> int:
     if known.resume and known.out is not None:
         # Resuming starts from the saved config, so only flags given now can differ from it.
         default = TrainCommand(out=known.out, config=load_run_config(known.out), resume=True)
-    cmd = tyro.cli(TrainCommand, args=args, default=default, prog="openended train",
-                   config=(tyro.conf.FlagConversionOff,))
+    cmd = tyro.cli(TrainCommand, args=args, default=default, prog="openended train")
     run_dir = train(cmd.config, cmd.out, resume=cmd.resume, progress=cmd.progress,
                     evaluate=cmd.evaluate)
     print(f"run directory: {run_dir}")

@@ -1,0 +1,75 @@
+"""Zero-shot DR vs Robust PLR vs ACCEL at an equal env-step budget, several seeds (thesis B.1).
+
+Each (algorithm, seed) is an ordinary run directory under ``--root``. A run with ``eval.json``
+is complete and skipped; a run with checkpoints but no ``eval.json`` is resumed from its last
+checkpoint. So the comparison can be built up over several sittings: rerun the same command.
+When every run is complete it writes ``ROOT/comparison/comparison.md`` (IQM, mean, optimality
+gap with stratified bootstrap CIs, probability of improvement) and prints the summary.
+
+    .venv/bin/python benchmarks/bench_zero_shot.py --total-steps 6000000 --seeds 0 1 2
+
+Configs: the peers' maze config (32 envs x 256 steps, LSTM 256, 5 epochs, 1 minibatch, lr 1e-4,
+gamma 0.995, GAE lambda 0.98, buffer 4000, rank prioritisation, temperature 0.3, staleness 0.3,
+min fill 0.5). DR places U{0..60} walls. Robust PLR: DR generator, replay rate 0.5 (table B.7).
+ACCEL: empty-room generator, replay rate 0.8, 5 random edits of the 4 "easy" levels (table B.7,
+ACCEL from empty rooms as in the thesis' main maze result).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from openended.config import TrainConfig, UEDConfig
+from openended.ued.experiment import train
+
+ALGOS = {
+    "dr": TrainConfig(algo="dr"),
+    "robust-plr": TrainConfig(algo="robust-plr", ued=UEDConfig(replay_prob=0.5)),
+    "accel": TrainConfig(algo="accel", ued=UEDConfig(replay_prob=0.8, generator="empty")),
+}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--root", type=Path, default=Path("benchmarks/results/zero_shot"))
+    ap.add_argument("--total-steps", type=int, default=6_000_000)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
+    ap.add_argument("--eval-episodes", type=int, default=50)
+    ap.add_argument("--progress", action="store_true")
+    args = ap.parse_args()
+
+    groups: dict[str, list[Path]] = {a: [] for a in args.algos}
+    for seed in args.seeds:  # seed-major, so a partial sitting covers every algorithm
+        for algo in args.algos:
+            run = args.root / f"{algo}-s{seed}-{args.total_steps}"
+            groups[algo].append(run)
+            if (run / "eval.json").exists():
+                print(f"[skip] {run} is complete", flush=True)
+                continue
+            cfg = dataclasses.replace(
+                ALGOS[algo], seed=seed, total_steps=args.total_steps,
+                eval_episodes=args.eval_episodes, log_every=10, checkpoint_every=5,
+            )
+            resume = (run / "config.json").exists()
+            print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
+            t = time.time()
+            train(cfg, run, resume=resume, progress=args.progress)
+            print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
+
+    from openended.evaluate.report import write_comparison_report
+
+    out = write_comparison_report(groups, args.root / "comparison")
+    summary = json.loads((args.root / "comparison" / "comparison.json").read_text())
+    print(f"comparison: {out}")
+    print(json.dumps(summary.get("aggregate", summary), indent=1)[:4000])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
