@@ -61,8 +61,12 @@ def whole(cfg: TrainConfig, chunks: int = 2) -> dict[str, float]:
         n_upd += int(np.sum(m["branch"] == REPLAY))
     dt = time.perf_counter() - t
     steps = chunks * cfg.log_every
-    return {"whole_s": dt, "steps": steps, "updates": n_upd,
-            "env_steps_per_s": steps * cfg.steps_per_iteration / dt}
+    return {
+        "whole_s": dt,
+        "steps": steps,
+        "updates": n_upd,
+        "env_steps_per_s": steps * cfg.steps_per_iteration / dt,
+    }
 
 
 def main() -> None:
@@ -72,7 +76,9 @@ def main() -> None:
     ap.add_argument("--chunks", type=int, default=2)
     args = ap.parse_args()
     base = TrainConfig(
-        algo=args.algo, total_steps=10**9, log_every=10,
+        algo=args.algo,
+        total_steps=10**9,
+        log_every=10,
         ued=UEDConfig(buffer_size=4000, min_fill=0.0),
     )
     out = {"jax": jax.__version__, "backend": jax.default_backend(), "results": []}
@@ -81,8 +87,13 @@ def main() -> None:
         p = parts(cfg)
         w = whole(cfg, args.chunks)
         bound = w["steps"] * p["rollout_s"] + w["updates"] * p["update_s"]
-        row = {"cell": cell, **p, **w, "sum_of_parts_s": bound,
-               "overhead_ratio": w["whole_s"] / bound}
+        row = {
+            "cell": cell,
+            **p,
+            **w,
+            "sum_of_parts_s": bound,
+            "overhead_ratio": w["whole_s"] / bound,
+        }
         out["results"].append(row)
         print(json.dumps(row))
     print(json.dumps(out))

@@ -24,7 +24,7 @@ minimax its published ``maze/accel`` command (``python -m minimax.config.make_cm
         (buffer filled), like ours.
 
     .venv/bin/python benchmarks/bench_train_throughput.py [--only ours|minimax] [--chunks 3]
-        [--chunk-steps 10] [--minimax-updates 12] [--quick] [--match-minimax]
+        [--chunk-steps 10] [--minimax-updates 8] [--quick] [--match-minimax]
 """
 
 from __future__ import annotations
@@ -380,7 +380,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--minimax-updates",
         type=int,
-        default=12,
+        default=8,
         help="minimax n_total_updates (PPO updates; ~5.5 s each here)",
     )
     p.add_argument(

@@ -53,8 +53,12 @@ def main() -> int:
                 print(f"[skip] {run} is complete", flush=True)
                 continue
             cfg = dataclasses.replace(
-                ALGOS[algo], seed=seed, total_steps=args.total_steps,
-                eval_episodes=args.eval_episodes, log_every=10, checkpoint_every=5,
+                ALGOS[algo],
+                seed=seed,
+                total_steps=args.total_steps,
+                eval_episodes=args.eval_episodes,
+                log_every=10,
+                checkpoint_every=5,
             )
             resume = (run / "config.json").exists()
             print(f"[{'resume' if resume else 'start'}] {run}", flush=True)

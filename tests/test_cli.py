@@ -7,20 +7,53 @@ import pytest
 from openended.cli import main
 
 SMALL = [
-    "--algo", "accel", "--total-steps", "4096", "--num-envs", "32", "--num-steps", "16",
-    "--maze-size", "7", "--max-episode-steps", "30", "--hidden-size", "32", "--log-every", "2",
-    "--checkpoint-every", "1", "--eval-episodes", "2", "--ued.buffer-size", "64",
-    "--ued.min-fill", "0.25", "--ued.max-walls", "10", "--no-progress",
-    "--eval-suite", "SixteenRooms", "SmallCorridor",
+    "--algo",
+    "accel",
+    "--total-steps",
+    "4096",
+    "--num-envs",
+    "32",
+    "--num-steps",
+    "16",
+    "--maze-size",
+    "7",
+    "--max-episode-steps",
+    "30",
+    "--hidden-size",
+    "32",
+    "--log-every",
+    "2",
+    "--checkpoint-every",
+    "1",
+    "--eval-episodes",
+    "2",
+    "--ued.buffer-size",
+    "64",
+    "--ued.min-fill",
+    "0.25",
+    "--ued.max-walls",
+    "10",
+    "--no-progress",
+    "--eval-suite",
+    "SixteenRooms",
+    "SmallCorridor",
 ]
 
 
 def test_train_eval_report_and_refusals(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["train", "--out", str(out), *SMALL]) == 0
-    for name in ["config.json", "metrics.jsonl", "eval.json", "report.md", "buffer_gallery.png",
-                 "episode.gif", "plots/training_curves.png", "plots/complexity.png",
-                 "plots/zero_shot.png"]:
+    for name in [
+        "config.json",
+        "metrics.jsonl",
+        "eval.json",
+        "report.md",
+        "buffer_gallery.png",
+        "episode.gif",
+        "plots/training_curves.png",
+        "plots/complexity.png",
+        "plots/zero_shot.png",
+    ]:
         assert (out / name).exists(), name
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["config"]["algo"] == "accel" and cfg["config"]["ued"]["buffer_size"] == 64
@@ -40,8 +73,21 @@ def test_train_eval_report_and_refusals(tmp_path, capsys):
     assert (out / "metrics.jsonl").read_text() == before
 
     # Resume with a bigger budget continues from the last checkpoint with the saved config.
-    assert main(["train", "--out", str(out), "--resume", "--total-steps", "6144",
-                 "--no-progress", "--no-evaluate"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--out",
+                str(out),
+                "--resume",
+                "--total-steps",
+                "6144",
+                "--no-progress",
+                "--no-evaluate",
+            ]
+        )
+        == 0
+    )
     metrics = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert [m["env_steps"] for m in metrics][-3:] == [4096, 5120, 6144]
     assert main(["train", "--out", str(out), "--resume", "--ppo.lr", "0.1"]) == 2
@@ -49,7 +95,9 @@ def test_train_eval_report_and_refusals(tmp_path, capsys):
 
     assert main(["eval", str(out), "--episodes", "3", "--levels", "SmallCorridor"]) == 0
     ev = json.loads((out / "eval.json").read_text())
-    assert list(ev["levels"]) == ["SmallCorridor"] and ev["levels"]["SmallCorridor"]["episodes"] == 3
+    assert (
+        list(ev["levels"]) == ["SmallCorridor"] and ev["levels"]["SmallCorridor"]["episodes"] == 3
+    )
     assert main(["report", str(out)]) == 0
 
 

@@ -42,7 +42,7 @@ def test_walls_block_and_turning():
     # Turning left four times comes back; the grid border blocks like a wall.
     states = play(lv, [LEFT, LEFT, LEFT, LEFT])
     assert [int(s.agent_dir) for s, *_ in states] == [3, 2, 1, 0]
-    (s, *_), = play(mz.parse_level("^..\n...\n..G"), [FWD])
+    ((s, *_),) = play(mz.parse_level("^..\n...\n..G"), [FWD])
     assert s.agent_pos.tolist() == [0, 0]
 
 

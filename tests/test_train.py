@@ -48,8 +48,7 @@ def test_ppo_learns_a_tiny_maze():
         hidden_size=64,
         log_every=20,
         ued=UEDConfig(max_walls=0),
-        ppo=PPOConfig(lr=3e-3, ent_coef=0.01, gamma=0.95, gae_lambda=0.9, epochs=4,
-                      minibatches=2),
+        ppo=PPOConfig(lr=3e-3, ent_coef=0.01, gamma=0.95, gae_lambda=0.9, epochs=4, minibatches=2),
     )
     tr = UEDTrainer(cfg)
     state = tr.init(jax.random.PRNGKey(0))
@@ -58,14 +57,16 @@ def test_ppo_learns_a_tiny_maze():
         state, m = tr.train_chunk(state, 20)
         m = jax.device_get(m)
         rows.append((float(np.mean(m["train/solved_rate"])), float(np.mean(m["train/return"]))))
-    (s0, r0), (s2, r2) = rows[0], rows[-1]
+    (_, r0), (s2, r2) = rows[0], rows[-1]
     assert s2 > 0.9, rows
     assert r2 > r0 + 0.1, rows
 
 
 def test_robust_plr_does_not_train_on_new_levels():
     # With min_fill 1.0 the 64-level buffer needs two NEW steps before it may replay.
-    cfg = dataclasses.replace(SMALL, algo="robust-plr", ued=dataclasses.replace(SMALL.ued, min_fill=1.0))
+    cfg = dataclasses.replace(
+        SMALL, algo="robust-plr", ued=dataclasses.replace(SMALL.ued, min_fill=1.0)
+    )
     tr = UEDTrainer(cfg)
     state = tr.init(jax.random.PRNGKey(1))
     before = jax.device_get(state.train_state)
@@ -110,15 +111,17 @@ def test_accel_edits_right_after_replay_and_edits_the_easiest():
     parents = np.asarray(tr.edit_parents(easy))
     # The four easiest (highest return minus score) are 1, 4, 3, 0, in that order, repeated.
     assert list(parents[:4]) == [1, 4, 3, 0] and set(parents) == {0, 1, 3, 4}
-    batch = UEDTrainer(dataclasses.replace(SMALL, ued=dataclasses.replace(
-        SMALL.ued, edit_criterion="batch")))
+    batch = UEDTrainer(
+        dataclasses.replace(SMALL, ued=dataclasses.replace(SMALL.ued, edit_criterion="batch"))
+    )
     assert list(np.asarray(batch.edit_parents(easy))) == list(range(32))
 
 
 def test_resume_gives_the_same_final_parameters(tmp_path):
     full = experiment.train(SMALL, tmp_path / "full", progress=False, evaluate=False)
-    part = experiment.train(SMALL, tmp_path / "part", progress=False, evaluate=False,
-                            stop_after_chunks=2)
+    part = experiment.train(
+        SMALL, tmp_path / "part", progress=False, evaluate=False, stop_after_chunks=2
+    )
     assert runs.latest_checkpoint(part).name.endswith("000000004.msgpack")
     experiment.train(SMALL, tmp_path / "part", resume=True, progress=False, evaluate=False)
     _, _, a = experiment.restore_run(full)
@@ -144,8 +147,7 @@ def test_refuses_to_overwrite_and_to_resume_nothing(tmp_path):
 
 
 def test_resume_with_a_changed_config_is_refused(tmp_path):
-    d = experiment.train(SMALL, tmp_path / "r", progress=False, evaluate=False,
-                         stop_after_chunks=1)
+    d = experiment.train(SMALL, tmp_path / "r", progress=False, evaluate=False, stop_after_chunks=1)
     with pytest.raises(runs.RunDirError, match="ppo.lr: saved 0.0001, given 0.5"):
         experiment.train(experiment.replace(SMALL, ppo__lr=0.5), d, resume=True, progress=False)
 

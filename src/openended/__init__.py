@@ -1,2 +1,3 @@
 """openended: open-ended reinforcement learning in JAX."""
+
 __version__ = "0.1.0"

@@ -53,8 +53,9 @@ def _train(args: list[str]) -> int:
         # Resuming starts from the saved config, so only flags given now can differ from it.
         default = TrainCommand(out=known.out, config=load_run_config(known.out), resume=True)
     cmd = tyro.cli(TrainCommand, args=args, default=default, prog="openended train")
-    run_dir = train(cmd.config, cmd.out, resume=cmd.resume, progress=cmd.progress,
-                    evaluate=cmd.evaluate)
+    run_dir = train(
+        cmd.config, cmd.out, resume=cmd.resume, progress=cmd.progress, evaluate=cmd.evaluate
+    )
     print(f"run directory: {run_dir}")
     if (run_dir / "report.md").exists():
         print(f"report: {run_dir / 'report.md'}")
@@ -78,8 +79,10 @@ def _eval(args: list[str]) -> int:
     res = evaluate_run(cmd.run_dir, cmd.episodes, list(cmd.levels) or None)
     width = max(len(n) for n in res["levels"])
     for name, r in res["levels"].items():
-        print(f"{name:<{width}}  solved {r['solved_rate']:.2f}  return {r['return_mean']:.3f}  "
-              f"horizon {r['horizon']}")
+        print(
+            f"{name:<{width}}  solved {r['solved_rate']:.2f}  return {r['return_mean']:.3f}  "
+            f"horizon {r['horizon']}"
+        )
     print(f"eval.json: {cmd.run_dir / 'eval.json'}")
     write_report(cmd.run_dir)
     return 0
@@ -169,7 +172,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     cmd = argv[0]
     if cmd not in COMMANDS:
-        print(f"unknown command {cmd!r}; allowed: {', '.join(COMMANDS)}\n\n{USAGE}", file=sys.stderr)
+        print(
+            f"unknown command {cmd!r}; allowed: {', '.join(COMMANDS)}\n\n{USAGE}", file=sys.stderr
+        )
         return 2
     from openended.runs import RunDirError
 

@@ -14,7 +14,7 @@ GENERATORS = ("dr", "empty")
 EDIT_CRITERIA = ("easy", "batch")
 PRIORITIZATIONS = ("rank", "proportional")
 NETWORKS = ("lstm", "mlp")
-LSTM_CELLS = ("hoisted", "fused", "flax", "flax-optimized")
+LSTM_CELLS = ("hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized")
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class TrainConfig:
     max_episode_steps: int = 250
     network: Literal["lstm", "mlp"] = "lstm"
     hidden_size: int = 256
-    lstm_cell: Literal["hoisted", "fused", "flax", "flax-optimized"] = "hoisted"
+    lstm_cell: Literal["hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized"] = "hoisted"
     log_every: int = 10
     """Training steps per jitted chunk; one metrics line per chunk."""
     checkpoint_every: int = 10
@@ -112,7 +112,11 @@ class TrainConfig:
                 raise bad(name, value, f"an integer >= {low}")
         max_walls = self.maze_size**2 - 2
         if not 0 <= self.ued.max_walls <= max_walls:
-            raise bad("ued.max_walls", self.ued.max_walls, f"0..{max_walls} for maze_size {self.maze_size}")
+            raise bad(
+                "ued.max_walls",
+                self.ued.max_walls,
+                f"0..{max_walls} for maze_size {self.maze_size}",
+            )
         for name, value in [
             ("ued.replay_prob", self.ued.replay_prob),
             ("ued.staleness_coef", self.ued.staleness_coef),
@@ -123,7 +127,11 @@ class TrainConfig:
         if not self.ued.temperature > 0:
             raise bad("ued.temperature", self.ued.temperature, "a number > 0")
         if self.ued.num_edit_parents > self.num_envs:
-            raise bad("ued.num_edit_parents", self.ued.num_edit_parents, f"at most num_envs={self.num_envs}")
+            raise bad(
+                "ued.num_edit_parents",
+                self.ued.num_edit_parents,
+                f"at most num_envs={self.num_envs}",
+            )
         if self.algo != "dr" and self.ued.buffer_size < self.num_envs:
             raise bad("ued.buffer_size", self.ued.buffer_size, f">= num_envs={self.num_envs}")
         self.ppo.validate(self.num_envs)
@@ -148,7 +156,9 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
             fields = {f.name for f in dataclasses.fields(sub[k])}
             extra = set(v) - fields
             if extra:
-                raise ValueError(f"unknown config keys {sorted(extra)} in {k!r}; known: {sorted(fields)}")
+                raise ValueError(
+                    f"unknown config keys {sorted(extra)} in {k!r}; known: {sorted(fields)}"
+                )
             kwargs[k] = sub[k](**v)
         elif k == "eval_suite":
             kwargs[k] = tuple(v)

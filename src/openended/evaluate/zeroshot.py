@@ -8,7 +8,7 @@ use other horizons (250 vs 450 steps).
 
 from __future__ import annotations
 
-from functools import lru_cache, partial
+from functools import cache, partial
 from typing import Any
 
 import jax
@@ -25,7 +25,7 @@ def _check_names(names: list[str]) -> None:
         raise ValueError(f"unknown suite levels {unknown}; allowed: {sorted(SUITE)}")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _episode_fn(net: Any, horizon: int, record: bool):
     """A jitted function playing a batch of levels for one episode each."""
     env = mz.Maze()
@@ -57,8 +57,16 @@ def _episode_fn(net: Any, horizon: int, record: bool):
             return carry, out
 
         z = jnp.zeros(n)
-        init = (obs, state, hidden, jnp.ones(n, bool), jnp.zeros(n, bool), z,
-                jnp.zeros(n, jnp.int32), jnp.zeros(n, bool))
+        init = (
+            obs,
+            state,
+            hidden,
+            jnp.ones(n, bool),
+            jnp.zeros(n, bool),
+            z,
+            jnp.zeros(n, jnp.int32),
+            jnp.zeros(n, bool),
+        )
         carry, states = jax.lax.scan(step, init, jax.random.split(key, horizon))
         _, _, _, _, _, ret, length, solved = carry
         return {"return": ret, "length": length, "solved": solved}, states

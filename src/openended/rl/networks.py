@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from openended.rl.lstm import lstm_scan
+
 
 class FusedLSTMCell(nn.Module):
     """LSTM cell with a single matmul for all four gates over the concatenated [x, h].
@@ -83,13 +85,18 @@ class ResetLSTM(nn.Module):
     def __call__(
         self, carry: tuple[jax.Array, jax.Array], xs: jax.Array, resets: jax.Array
     ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
-        if self.cell == "hoisted":
+        if self.cell in ("hoisted", "hoisted-vjp"):
             h_dim = self.features
 
             def bias_init(key, shape, dtype=jnp.float32):
                 return jnp.zeros(shape, dtype).at[h_dim : 2 * h_dim].set(1.0)  # forget gate 1
 
             xs = nn.Dense(4 * h_dim, bias_init=bias_init, name="input")(xs)
+        if self.cell == "hoisted-vjp":
+            w_h = self.param("recurrent_kernel", nn.initializers.lecun_normal(), (h_dim, 4 * h_dim))
+            hs, carry = lstm_scan(xs, w_h, resets, *carry)
+            return carry, hs
+
         def step(cell, carry, inputs):
             x, reset = inputs
             carry = jax.tree.map(lambda s: jnp.where(reset[:, None], 0.0, s), carry)
@@ -142,9 +149,7 @@ class ActorCritic(nn.Module):
     unroll: int = 1
 
     @nn.compact
-    def __call__(
-        self, hidden: Any, obs: Any, done: jax.Array
-    ) -> tuple[Any, jax.Array, jax.Array]:
+    def __call__(self, hidden: Any, obs: Any, done: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
         emb = (MazeEncoder() if self.encoder == "maze" else FlatEncoder())(obs)
         if self.recurrent:
             hidden, emb = ResetLSTM(self.hidden_size, self.cell, self.unroll)(hidden, emb, done)

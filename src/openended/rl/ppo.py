@@ -51,7 +51,9 @@ class PPOConfig:
         ]
         for name, ok, allowed in checks:
             if not ok:
-                raise ValueError(f"ppo.{name}={getattr(self, name)!r} is invalid: must be {allowed}")
+                raise ValueError(
+                    f"ppo.{name}={getattr(self, name)!r} is invalid: must be {allowed}"
+                )
         if num_envs is not None and num_envs % self.minibatches:
             raise ValueError(
                 f"ppo.minibatches={self.minibatches} must divide num_envs={num_envs}: "
@@ -213,10 +215,11 @@ def ppo_update(
         perm = jax.random.permutation(k, n) if cfg.minibatches > 1 else jnp.arange(n)
 
         def minibatch(state: TrainState, idx: jax.Array):
-            batch = (take(init_hidden, idx, 0), take((traj, advantages, targets), idx, 1))
-            (_, metrics), grads = grad_fn(
-                state.params, state.apply_fn, batch[0], *batch[1], cfg
-            )
+            if cfg.minibatches == 1:  # the whole batch: no gather (it costs ~0.1 s per epoch)
+                batch = (init_hidden, (traj, advantages, targets))
+            else:
+                batch = (take(init_hidden, idx, 0), take((traj, advantages, targets), idx, 1))
+            (_, metrics), grads = grad_fn(state.params, state.apply_fn, batch[0], *batch[1], cfg)
             return state.apply_gradients(grads=grads), metrics
 
         return jax.lax.scan(minibatch, state, perm.reshape(cfg.minibatches, mb))

@@ -35,8 +35,9 @@ def _check_resume_config(saved: TrainConfig, given: TrainConfig) -> None:
     diffs = []
     for k in a:
         if isinstance(a[k], dict):
-            diffs += [f"{k}.{j}: saved {a[k][j]!r}, given {b[k][j]!r}"
-                      for j in a[k] if a[k][j] != b[k][j]]
+            diffs += [
+                f"{k}.{j}: saved {a[k][j]!r}, given {b[k][j]!r}" for j in a[k] if a[k][j] != b[k][j]
+            ]
         elif a[k] != b[k]:
             diffs.append(f"{k}: saved {a[k]!r}, given {b[k]!r}")
     if diffs:
@@ -79,8 +80,8 @@ def _check_finite(
             update = first_update + int(trained[:i].sum())
             raise NonFiniteLossError(
                 f"{k} is {v[i]} at PPO update {update} (training step {first_iteration + i}, "
-                f"env step {(first_iteration + i) * steps_per_iteration}); the run stops here and its last "
-                "checkpoint is kept. Lower ppo.lr or check the config"
+                f"env step {(first_iteration + i) * steps_per_iteration}); the run stops here "
+                "and its last checkpoint is kept. Lower ppo.lr or check the config"
             )
 
 
@@ -122,8 +123,13 @@ def train(
     spi = cfg.steps_per_iteration
     it, total = int(state.iteration), cfg.num_iterations
     bar = tqdm(
-        total=total * spi, initial=it * spi, unit="step", unit_scale=True, dynamic_ncols=True,
-        disable=not progress, desc=f"{cfg.algo} seed {cfg.seed}",
+        total=total * spi,
+        initial=it * spi,
+        unit="step",
+        unit_scale=True,
+        dynamic_ncols=True,
+        disable=not progress,
+        desc=f"{cfg.algo} seed {cfg.seed}",
     )
     chunks = 0
     try:
@@ -138,12 +144,20 @@ def train(
             it += n
             elapsed += dt
             row = _summarize(m, it, cfg)
-            row.update({"time_s": elapsed, "steps_per_s": n * spi / dt,
-                        "grad_updates": int(state.grad_updates)})
+            row.update(
+                {
+                    "time_s": elapsed,
+                    "steps_per_s": n * spi / dt,
+                    "grad_updates": int(state.grad_updates),
+                }
+            )
             log.append(row)
             bar.update(n * spi)
-            bar.set_postfix(sps=f"{row['steps_per_s']:.0f}", ret=f"{row['train/return']:.2f}",
-                            solved=f"{row['train/solved_rate']:.2f}")
+            bar.set_postfix(
+                sps=f"{row['steps_per_s']:.0f}",
+                ret=f"{row['train/return']:.2f}",
+                solved=f"{row['train/solved_rate']:.2f}",
+            )
             chunks += 1
             if chunks % cfg.checkpoint_every == 0 or it >= total:
                 runs.save_checkpoint(run_dir, it, state)
@@ -166,21 +180,29 @@ def restore_run(run_dir: str | Path) -> tuple[TrainConfig, UEDTrainer, UEDState]
     return cfg, trainer, state
 
 
-def evaluate_run(run_dir: str | Path, episodes: int | None = None,
-                 names: list[str] | None = None) -> dict[str, Any]:
+def evaluate_run(
+    run_dir: str | Path, episodes: int | None = None, names: list[str] | None = None
+) -> dict[str, Any]:
     cfg, trainer, state = restore_run(run_dir)
     return _write_eval(Path(run_dir), cfg, trainer, state, episodes, names)
 
 
-def _write_eval(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: UEDState,
-                episodes: int | None = None, names: list[str] | None = None) -> dict[str, Any]:
+def _write_eval(
+    run_dir: Path,
+    cfg: TrainConfig,
+    trainer: UEDTrainer,
+    state: UEDState,
+    episodes: int | None = None,
+    names: list[str] | None = None,
+) -> dict[str, Any]:
     from openended.evaluate.stats import summarize_run_eval
     from openended.evaluate.zeroshot import evaluate_suite
 
     episodes = episodes or cfg.eval_episodes
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000_019)
-    levels = evaluate_suite(trainer.net, state.train_state.params, key,
-                            names or list(cfg.eval_suite) or None, episodes)
+    levels = evaluate_suite(
+        trainer.net, state.train_state.params, key, names or list(cfg.eval_suite) or None, episodes
+    )
     result = {
         "horizon": cfg.max_episode_steps,
         "horizon_note": "each level's own horizon is in levels[name]['horizon']",
@@ -217,8 +239,9 @@ def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: 
     entry = SUITE[name]
     key = jax.random.PRNGKey(cfg.seed)
     level = entry.sample(key)
-    states, info = record_episode(trainer.net, state.train_state.params, level, entry.max_steps,
-                                  key)
+    states, info = record_episode(
+        trainer.net, state.train_state.params, level, entry.max_steps, key
+    )
     save_gif(render_episode(states), run_dir / "episode.gif")
     runs.write_json(run_dir / "episode.json", {"level": name, **info})
 

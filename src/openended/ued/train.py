@@ -170,8 +170,14 @@ class UEDTrainer:
         shapes = jax.eval_shape(lambda: self._update(state, key, batch)[1])
         return state.train_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-    def _score(self, traj: Any, adv: jax.Array, mean_return: jax.Array, max_return: jax.Array,
-               optimal: jax.Array) -> jax.Array:
+    def _score(
+        self,
+        traj: Any,
+        adv: jax.Array,
+        mean_return: jax.Array,
+        max_return: jax.Array,
+        optimal: jax.Array,
+    ) -> jax.Array:
         kind = self.cfg.ued.score
         if kind == "pvl":
             return positive_value_loss(adv, traj.done)
@@ -179,8 +185,9 @@ class UEDTrainer:
             return max_mc(traj.value, max_return)
         return true_regret(optimal, mean_return)
 
-    def _step_on(self, state: UEDState, key: jax.Array, levels: Any, train: bool,
-                 known: dict | None):
+    def _step_on(
+        self, state: UEDState, key: jax.Array, levels: Any, train: bool, known: dict | None
+    ):
         """Roll out on ``levels``, train if asked, and score. ``known`` holds buffer extras of
         replayed levels (so their complexity need not be recomputed)."""
         k_roll, k_upd = jax.random.split(key)
@@ -227,7 +234,11 @@ class UEDTrainer:
         u = self.cfg.ued
         k_sample, k_step = jax.random.split(key)
         buffer, idx, levels = lb.sample(
-            state.buffer, k_sample, self.cfg.num_envs, u.prioritization, u.temperature,
+            state.buffer,
+            k_sample,
+            self.cfg.num_envs,
+            u.prioritization,
+            u.temperature,
             u.staleness_coef,
         )
         known = jax.tree.map(lambda x: x[idx], buffer.extras)
@@ -247,8 +258,9 @@ class UEDTrainer:
 
     def _branch_edit(self, state: UEDState, key: jax.Array):
         k_edit, k_step = jax.random.split(key)
-        parents = jax.tree.map(lambda x: x[self.edit_parents(state.replay_easy)],
-                               state.replay_levels)
+        parents = jax.tree.map(
+            lambda x: x[self.edit_parents(state.replay_easy)], state.replay_levels
+        )
         children = jax.vmap(edit_level, (0, 0, None))(
             jax.random.split(k_edit, self.cfg.num_envs), parents, self.cfg.ued.num_edits
         )
@@ -274,8 +286,9 @@ class UEDTrainer:
             branches.append(self._branch_replay)
         if self.edits:
             branches.append(self._branch_edit)
-        new_state, m = jax.lax.switch(jnp.minimum(branch, len(branches) - 1), branches, state,
-                                      k_step)
+        new_state, m = jax.lax.switch(
+            jnp.minimum(branch, len(branches) - 1), branches, state, k_step
+        )
         buf = new_state.buffer
         m.update(
             {
@@ -286,8 +299,9 @@ class UEDTrainer:
                 "complexity/buffer_shortest_path": _masked_mean(
                     buf.extras["shortest_path"], buf.filled & (buf.extras["shortest_path"] >= 0)
                 ),
-                "lr": jnp.asarray(new_state.train_state.opt_state[1].hyperparams["learning_rate"],
-                                  jnp.float32),
+                "lr": jnp.asarray(
+                    new_state.train_state.opt_state[1].hyperparams["learning_rate"], jnp.float32
+                ),
             }
         )
         new_state = new_state.replace(
