@@ -40,14 +40,17 @@ def test_recurrent_state_resets_at_episode_start(cell):
 
     net = ActorCritic(num_actions=3, hidden_size=16, cell=cell)
     T, N = 4, 2
-    obs = MazeObs(image=jax.random.uniform(jax.random.PRNGKey(1), (T, N, 5, 5, 3)),
-                  agent_dir=jnp.zeros((T, N), jnp.int32))
+    obs = MazeObs(
+        image=jax.random.uniform(jax.random.PRNGKey(1), (T, N, 5, 5, 3)),
+        agent_dir=jnp.zeros((T, N), jnp.int32),
+    )
     start = jnp.zeros((T, N), bool).at[0].set(True).at[2, 0].set(True)
     params = net.init(jax.random.PRNGKey(0), net.initial_hidden(N), obs, start)
     _, logits, value = net.apply(params, net.initial_hidden(N), obs, start)
     assert logits.shape == (T, N, 3) and value.shape == (T, N)
     # Env 0 restarts at t=2, so its outputs from t=2 equal a fresh run on obs[2:].
-    _, logits2, _ = net.apply(params, net.initial_hidden(N), jax.tree.map(lambda x: x[2:], obs),
-                              start[2:].at[0].set(True))
+    _, logits2, _ = net.apply(
+        params, net.initial_hidden(N), jax.tree.map(lambda x: x[2:], obs), start[2:].at[0].set(True)
+    )
     np.testing.assert_allclose(logits[2:, 0], logits2[:, 0], rtol=1e-5, atol=1e-6)
     assert not np.allclose(logits[2:, 1], logits2[:, 1])  # env 1 did not restart

@@ -189,8 +189,8 @@ def ppo_loss(
         "loss/policy": pg_loss,
         "loss/value": value_loss,
         "loss/entropy": entropy,
-        "loss/approx_kl": approx_kl,
-        "loss/clip_frac": clip_frac,
+        "ppo/approx_kl": approx_kl,
+        "ppo/clip_frac": clip_frac,
     }
 
 
@@ -226,5 +226,4 @@ def ppo_update(
 
     state, metrics = jax.lax.scan(epoch, state, jax.random.split(key, cfg.epochs))
     metrics = jax.tree.map(jnp.mean, metrics)
-    metrics["loss/grad_steps"] = jnp.asarray(cfg.epochs * cfg.minibatches, jnp.float32)
     return state, metrics

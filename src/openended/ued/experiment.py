@@ -54,7 +54,7 @@ def _summarize(m: dict[str, np.ndarray], iteration: int, cfg: TrainConfig) -> di
     for k, v in m.items():
         if k in ("trained", "branch"):
             continue
-        if k.startswith("loss/"):
+        if k.startswith(("loss/", "ppo/")):
             if trained.any():
                 row[k] = float(np.mean(v[trained]))
         elif k.startswith(("buffer/", "complexity/buffer")) or k == "lr":
