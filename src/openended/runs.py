@@ -12,7 +12,6 @@ import importlib.metadata
 import json
 import os
 import platform
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -20,32 +19,14 @@ import flax.serialization
 import jax
 import numpy as np
 
+from openended.atomic import atomic_write_bytes, atomic_write_text
+
 CHECKPOINT_DIR = "checkpoints"
 _PACKAGES = ("openended", "jax", "jaxlib", "flax", "optax", "numpy", "tyro", "rliable")
 
 
 class RunDirError(RuntimeError):
     """The run directory cannot be used as asked (exists without --resume, or nothing to resume)."""
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
 
 
 def _json_default(x: Any) -> Any:

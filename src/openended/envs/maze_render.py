@@ -11,13 +11,13 @@ from __future__ import annotations
 import functools
 import math
 import os
-import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import jax
 import numpy as np
 
+from openended.atomic import atomic_write
 from openended.envs.maze import DIR_TO_VEC, MazeLevel, MazeParams, MazeState
 
 WALL_RGB = np.array([128, 128, 128], np.uint8)
@@ -151,22 +151,6 @@ def render_episode(
     return frames
 
 
-def _atomic_write(path: str | os.PathLike, suffix: str, write: Callable[[str], None]) -> None:
-    """Write via ``write(tmp_path)`` to a temp file beside ``path``, then rename it into place."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 8) -> None:
     """Write frames as a looping GIF, atomically.
 
@@ -188,10 +172,10 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float =
             f"frames must be uint8 [H, W, 3] images, got {stack.dtype} {stack.shape[1:]}"
         )
     duration_ms = 1000.0 / fps
-    _atomic_write(
+    atomic_write(
         path,
-        ".gif",
         lambda tmp: iio.imwrite(tmp, stack, extension=".gif", duration=duration_ms, loop=0),
+        ".gif",
     )
 
 
@@ -237,4 +221,4 @@ def save_level_gallery(
         ax.imshow(render_level(level, tile), interpolation="nearest")
         ax.set_title(str(title), fontsize=8)
     fig.tight_layout()
-    _atomic_write(path, ".png", lambda tmp: fig.savefig(tmp, format="png"))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"), ".png")

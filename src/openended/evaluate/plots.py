@@ -9,11 +9,9 @@ place with ``os.replace``, so a reader never sees a half-written image.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,7 @@ from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from openended.atomic import atomic_write
 from openended.evaluate.stats import METRICS, binomial_ci, summarize_run_eval
 
 __all__ = [
@@ -133,19 +132,8 @@ def _new_figure(width: float, height: float) -> Figure:
 
 
 def _save(fig: Figure, out_png: str | os.PathLike[str]) -> Path:
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            # No bbox_inches="tight": the pixel size must stay figsize * DPI.
-            fig.savefig(fh, format="png", dpi=DPI)
-        os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return out
+    # No bbox_inches="tight": the pixel size must stay figsize * DPI.
+    return atomic_write(out_png, lambda tmp: fig.savefig(tmp, format="png", dpi=DPI), ".png")
 
 
 def _colors(n: int) -> list[Any]:

@@ -8,12 +8,10 @@ polling the directory never reads a partial file.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
@@ -21,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from openended.atomic import atomic_write_text
 from openended.evaluate import plots
 from openended.evaluate.stats import (
     CONFIDENCE,
@@ -39,20 +38,6 @@ _GIF = "episode.gif"
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _atomic_write_text(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def _read_json(path: Path) -> Any | None:
@@ -190,7 +175,7 @@ def write_report(run_dir: str | os.PathLike[str], reps: int = 2000, seed: int = 
         if (run / name).is_file():
             lines += [f"## {heading}", "", f"![{alt}]({name})", ""]
 
-    return _atomic_write_text(run / "report.md", "\n".join(lines).rstrip() + "\n")
+    return atomic_write_text(run / "report.md", "\n".join(lines).rstrip() + "\n")
 
 
 def _training_section(metrics: dict[str, np.ndarray] | None, plot_dir: Path) -> list[str]:
@@ -401,7 +386,7 @@ def write_comparison_report(
         "probability_of_improvement": [{"x": x, "y": y, **est} for (x, y), est in poi.items()],
         "per_level": per_level,
     }
-    _atomic_write_text(out / "comparison.json", json.dumps(result, indent=2) + "\n")
+    atomic_write_text(out / "comparison.json", json.dumps(result, indent=2) + "\n")
 
     lines = [
         f"# Comparison: {', '.join(algos)}",
@@ -451,4 +436,4 @@ def write_comparison_report(
     for a in algos:
         for info in run_info[a]:
             lines.append(f"- {a}, seed {info['seed']}: `{info['path']}`")
-    return _atomic_write_text(out / "comparison.md", "\n".join(lines) + "\n")
+    return atomic_write_text(out / "comparison.md", "\n".join(lines) + "\n")
