@@ -187,3 +187,18 @@ def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):
 def test_bad_config_values_get_clear_errors(change, message):
     with pytest.raises(ValueError, match=message):
         dataclasses.replace(TrainConfig(), **change).validate()
+
+
+def test_maxmc_and_regret_scores_stay_finite_with_short_rollouts():
+    """16-step rollouts end few episodes on 30-step mazes; scores must still be finite."""
+    for score in ("maxmc", "regret"):
+        cfg = dataclasses.replace(SMALL, ued=dataclasses.replace(SMALL.ued, score=score))
+        tr = UEDTrainer(cfg)
+        state, m = tr.train_chunk(tr.init(jax.random.PRNGKey(4)), 2)
+        buf = jax.device_get(state.buffer)
+        assert np.all(np.isfinite(buf.scores[buf.filled])), score
+        assert buf.filled.sum() > 0
+        if score == "regret":  # true regret lies in [0, optimal return]
+            opt = buf.extras["optimal_return"][buf.filled]
+            assert np.all(buf.scores[buf.filled] <= opt + 1e-6)
+            assert np.all(buf.scores[buf.filled] >= -1e-6)

@@ -196,6 +196,9 @@ class UEDTrainer:
         ts, losses = (self._update if train else self._no_update)(state, k_upd, batch)
         ret_sum, ret_count, ret_max = episode_returns(traj.reward, traj.done)
         mean_return = jnp.where(ret_count > 0, ret_sum / jnp.maximum(ret_count, 1), 0.0)
+        # A rollout may end no episode (num_steps < horizon): episode_returns then gives -inf,
+        # and maze returns are >= 0, so 0 is the honest "best return seen so far".
+        ret_max = jnp.maximum(ret_max, 0.0)
         if known is None:
             cx = level_complexity(levels, self.cfg.max_episode_steps)
             max_return = ret_max
