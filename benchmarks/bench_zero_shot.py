@@ -42,6 +42,11 @@ def main() -> int:
     ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
     ap.add_argument("--eval-episodes", type=int, default=50)
     ap.add_argument("--progress", action="store_true")
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="train nothing; compare the runs that are complete so far",
+    )
     args = ap.parse_args()
 
     groups: dict[str, list[Path]] = {a: [] for a in args.algos}
@@ -51,6 +56,9 @@ def main() -> int:
             groups[algo].append(run)
             if (run / "eval.json").exists():
                 print(f"[skip] {run} is complete", flush=True)
+                continue
+            if args.report_only:
+                groups[algo].remove(run)
                 continue
             cfg = dataclasses.replace(
                 ALGOS[algo],
@@ -68,6 +76,10 @@ def main() -> int:
 
     from openended.evaluate.report import write_comparison_report
 
+    groups = {a: runs for a, runs in groups.items() if runs}
+    if not groups:
+        print("no complete runs yet")
+        return 0
     out = write_comparison_report(groups, args.root / "comparison")
     summary = json.loads((args.root / "comparison" / "comparison.json").read_text())
     print(f"comparison: {out}")
