@@ -182,6 +182,7 @@ def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):
         ({"ued": UEDConfig(score="value")}, r"ued.score='value' is invalid: allowed pvl"),
         ({"ppo": PPOConfig(minibatches=3)}, r"ppo.minibatches=3 must divide num_envs=32"),
         ({"ppo": PPOConfig(lr=-1.0)}, r"ppo.lr=-1.0 is invalid"),
+        ({"eval_suite": ("SixteenRooms", "Maze9")}, r"eval_suite=\['Maze9'\] is invalid"),
     ],
 )
 def test_bad_config_values_get_clear_errors(change, message):

@@ -134,6 +134,11 @@ class TrainConfig:
             )
         if self.algo != "dr" and self.ued.buffer_size < self.num_envs:
             raise bad("ued.buffer_size", self.ued.buffer_size, f">= num_envs={self.num_envs}")
+        from openended.envs.maze_suite import ALIASES, SUITE
+
+        unknown = [n for n in self.eval_suite if n not in SUITE and n not in ALIASES]
+        if unknown:
+            raise bad("eval_suite", unknown, f"names from {sorted(SUITE)}")
         self.ppo.validate(self.num_envs)
         return self
 

@@ -16,11 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from openended.envs import maze as mz
-from openended.envs.maze_suite import DEFAULT_SUITE, SUITE
+from openended.envs.maze_suite import ALIASES, DEFAULT_SUITE, SUITE, get_suite_entry
 
 
 def _check_names(names: list[str]) -> None:
-    unknown = [n for n in names if n not in SUITE]
+    unknown = [n for n in names if n not in SUITE and n not in ALIASES]
     if unknown:
         raise ValueError(f"unknown suite levels {unknown}; allowed: {sorted(SUITE)}")
 
@@ -88,7 +88,7 @@ def evaluate_suite(
         raise ValueError(f"episodes={episodes} is invalid: need at least 1")
     out: dict[str, dict[str, float]] = {}
     for name in names:
-        entry = SUITE[name]
+        entry = get_suite_entry(name)
         k_lvl, k_play, key = jax.random.split(key, 3)
         levels = jax.vmap(entry.sample)(jax.random.split(k_lvl, episodes))
         res, _ = _episode_fn(net, entry.max_steps, False)(net_params, levels, k_play)
