@@ -357,7 +357,8 @@ DIFFERENCES = [
     "Edit parents: minimax edits every replayed level (mutation_criterion=batch); ours the 4 "
     "easiest (return minus score), 8 children each (--match-minimax: batch).",
     "Score: minimax MaxMC; ours positive value loss (--match-minimax: maxmc). minimax dedupes "
-    "levels against the buffer (force_unique=True); ours does not.",
+    "levels against the buffer (force_unique=True); so does ours (insert rejects exact "
+    "duplicates).",
     "PPO: minimax lr 3e-4 constant, gamma 0.999, entropy 0, staleness 0.5; ours lr 1e-4 "
     "annealed, gamma 0.995, entropy 1e-3, staleness 0.3 (--match-minimax uses minimax's).",
     "Network: minimax conv 16 (3x3) + direction embedding 5 + LSTM 256 + 32-unit policy and "

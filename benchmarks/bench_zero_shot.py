@@ -6,7 +6,7 @@ checkpoint. So the comparison can be built up over several sittings: rerun the s
 When every run is complete it writes ``ROOT/comparison/comparison.md`` (IQM, mean, optimality
 gap with stratified bootstrap CIs, probability of improvement) and prints the summary.
 
-    .venv/bin/python benchmarks/bench_zero_shot.py --total-steps 6000000 --seeds 0 1 2
+    .venv/bin/python benchmarks/bench_zero_shot.py --total-steps 3000000 --seeds 0 1 2
 
 Configs: the peers' maze config (32 envs x 256 steps, LSTM 256, 5 epochs, 1 minibatch, lr 1e-4,
 gamma 0.995, GAE lambda 0.98, buffer 4000, rank prioritisation, temperature 0.3, staleness 0.3,
@@ -37,7 +37,7 @@ ALGOS = {
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--root", type=Path, default=Path("benchmarks/results/zero_shot"))
-    ap.add_argument("--total-steps", type=int, default=6_000_000)
+    ap.add_argument("--total-steps", type=int, default=3_000_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
     ap.add_argument("--eval-episodes", type=int, default=50)
