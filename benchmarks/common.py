@@ -167,19 +167,11 @@ def append_result(name: str, row: dict[str, Any]) -> Path:
             rows = [rows]
     row = {"timestamp": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **row}
     rows.append(row)
-    fd, tmp = tempfile.mkstemp(dir=RESULTS_DIR, prefix=f".{name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(rows, f, indent=2, sort_keys=False, default=_json_default)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # Imported here: this module is also loaded in the peers' venvs, which lack openended.
+    from openended.atomic import atomic_write_text
+
+    text = json.dumps(rows, indent=2, sort_keys=False, default=_json_default) + "\n"
+    atomic_write_text(path, text)
     return path
 
 

@@ -20,13 +20,17 @@ FORWARD_UNROLL = 4
 BACKWARD_UNROLL = 1
 
 
-def _cell(xw_t: jax.Array, w_h: jax.Array, c_prev: jax.Array, h_prev: jax.Array):
-    z = xw_t + h_prev @ w_h
+def lstm_gates(z: jax.Array, c_prev: jax.Array):
+    """The LSTM update from gate pre-activations ``z [..., 4H]``: returns ``(c, h, gates)``."""
     zi, zf, zg, zo = jnp.split(z, 4, axis=-1)
     i, f, g, o = jax.nn.sigmoid(zi), jax.nn.sigmoid(zf), jnp.tanh(zg), jax.nn.sigmoid(zo)
     c = f * c_prev + i * g
     h = o * jnp.tanh(c)
     return c, h, (i, f, g, o)
+
+
+def _cell(xw_t: jax.Array, w_h: jax.Array, c_prev: jax.Array, h_prev: jax.Array):
+    return lstm_gates(xw_t + h_prev @ w_h, c_prev)
 
 
 def _mask(reset: jax.Array, x: jax.Array) -> jax.Array:

@@ -15,7 +15,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from openended.rl.lstm import lstm_scan
+from openended.rl.lstm import lstm_gates, lstm_scan
+
+
+def forget_bias_init(h_dim: int):
+    """Bias for the 4H gate pre-activations with the forget gate at 1 (remember by default)."""
+
+    def init(key, shape, dtype=jnp.float32):
+        return jnp.zeros(shape, dtype).at[h_dim : 2 * h_dim].set(1.0)
+
+    return init
 
 
 class FusedLSTMCell(nn.Module):
@@ -32,15 +41,8 @@ class FusedLSTMCell(nn.Module):
         self, carry: tuple[jax.Array, jax.Array], x: jax.Array
     ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
         c, h = carry
-        h_dim = self.features
-
-        def bias_init(key, shape, dtype=jnp.float32):
-            return jnp.zeros(shape, dtype).at[h_dim : 2 * h_dim].set(1.0)
-
-        z = nn.Dense(4 * h_dim, bias_init=bias_init, name="gates")(jnp.concatenate([x, h], -1))
-        i, f, g, o = jnp.split(z, 4, axis=-1)
-        c = nn.sigmoid(f) * c + nn.sigmoid(i) * jnp.tanh(g)
-        h = nn.sigmoid(o) * jnp.tanh(c)
+        dense = nn.Dense(4 * self.features, bias_init=forget_bias_init(self.features), name="gates")
+        c, h, _ = lstm_gates(dense(jnp.concatenate([x, h], -1)), c)
         return (c, h), h
 
 
@@ -59,10 +61,9 @@ class HoistedLSTMCell(nn.Module):
         self, carry: tuple[jax.Array, jax.Array], x: jax.Array
     ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
         c, h = carry
-        z = x + nn.Dense(4 * self.features, use_bias=False, name="recurrent")(h)
-        i, f, g, o = jnp.split(z, 4, axis=-1)
-        c = nn.sigmoid(f) * c + nn.sigmoid(i) * jnp.tanh(g)
-        h = nn.sigmoid(o) * jnp.tanh(c)
+        c, h, _ = lstm_gates(
+            x + nn.Dense(4 * self.features, use_bias=False, name="recurrent")(h), c
+        )
         return (c, h), h
 
 
@@ -87,11 +88,7 @@ class ResetLSTM(nn.Module):
     ) -> tuple[tuple[jax.Array, jax.Array], jax.Array]:
         if self.cell in ("hoisted", "hoisted-vjp"):
             h_dim = self.features
-
-            def bias_init(key, shape, dtype=jnp.float32):
-                return jnp.zeros(shape, dtype).at[h_dim : 2 * h_dim].set(1.0)  # forget gate 1
-
-            xs = nn.Dense(4 * h_dim, bias_init=bias_init, name="input")(xs)
+            xs = nn.Dense(4 * h_dim, bias_init=forget_bias_init(h_dim), name="input")(xs)
         if self.cell == "hoisted-vjp":
             w_h = self.param("recurrent_kernel", nn.initializers.lecun_normal(), (h_dim, 4 * h_dim))
             hs, carry = lstm_scan(xs, w_h, resets, *carry)
