@@ -289,9 +289,7 @@ class UEDTrainer:
             branches.append(self._branch_replay)
         if self.edits:
             branches.append(self._branch_edit)
-        new_state, m = jax.lax.switch(
-            jnp.minimum(branch, len(branches) - 1), branches, state, k_step
-        )
+        new_state, m = jax.lax.switch(branch, branches, state, k_step)
         buf = new_state.buffer
         m.update(
             {
