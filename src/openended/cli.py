@@ -164,22 +164,60 @@ def _demo(args: list[str]) -> int:
 
 COMMANDS = {"train": _train, "eval": _eval, "report": _report, "compare": _compare, "demo": _demo}
 
+# Commands of the other parts live beside their code: name -> (module, function, one-line help).
+# Each function takes the remaining argv and returns an exit code; modules load only when used.
+PART_COMMANDS: dict[str, tuple[str, str, str]] = {
+    "tune": ("openended.autorl.cli", "tune_main", "population-based tuning: pbt | pb2 | ..."),
+    "dvd": ("openended.diversity.cli", "dvd_main", "diversity via determinants (DvD-ES, DvD-TD3)"),
+    "ridge-rider": ("openended.diversity.cli", "ridge_rider_main", "Ridge Rider experiments"),
+    "data": ("openended.worldmodels.cli", "data_main", "collect and inspect offline datasets"),
+    "mopo": ("openended.worldmodels.cli", "mopo_main", "offline model-based RL with MOPO"),
+    "augwm": ("openended.worldmodels.cli", "augwm_main", "Augmented World Models"),
+    "rp1": ("openended.worldmodels.cli", "rp1_main", "Ready Policy One"),
+}
+
+
+def _available_part_commands() -> dict[str, tuple[str, str, str]]:
+    import importlib.util
+
+    out = {}
+    for name, (module, fn, text) in PART_COMMANDS.items():
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ModuleNotFoundError:
+            found = False
+        if found:
+            out[name] = (module, fn, text)
+    return out
+
+
+def _usage() -> str:
+    extra = "".join(f"  {n:<10}{t}\n" for n, (_, _, t) in _available_part_commands().items())
+    return USAGE + extra
+
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
-        print(USAGE)
+        print(_usage())
         return 0
     cmd = argv[0]
-    if cmd not in COMMANDS:
-        print(
-            f"unknown command {cmd!r}; allowed: {', '.join(COMMANDS)}\n\n{USAGE}", file=sys.stderr
-        )
+    parts = _available_part_commands()
+    if cmd not in COMMANDS and cmd not in parts:
+        allowed = ", ".join([*COMMANDS, *parts])
+        print(f"unknown command {cmd!r}; allowed: {allowed}\n\n{_usage()}", file=sys.stderr)
         return 2
     from openended.runs import RunDirError
 
+    if cmd in COMMANDS:
+        fn = COMMANDS[cmd]
+    else:
+        import importlib
+
+        module, name, _ = parts[cmd]
+        fn = getattr(importlib.import_module(module), name)
     try:
-        return COMMANDS[cmd](argv[1:])
+        return fn(argv[1:])
     except (RunDirError, ValueError) as e:
         print(f"openended {cmd}: error: {e}", file=sys.stderr)
         return 2
