@@ -19,7 +19,6 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from openended.autorl.gp import GPData, KernelParams, condition, predict
 
@@ -49,7 +48,7 @@ def ucb(
     return mean + jnp.sqrt(beta) * jnp.sqrt(var)
 
 
-@partial(jax.jit, static_argnames=("kind", "dim", "n_candidates", "n_refine", "refine_steps"))
+@partial(jax.jit, static_argnames=("kind", "dim", "n_candidates", "n_refine"))
 def select_batch(
     key: jax.Array,
     params: KernelParams,
@@ -61,8 +60,7 @@ def select_batch(
     cats: jax.Array,
     beta: jax.Array,
     n_candidates: int = 256,
-    n_refine: int = 4,
-    refine_steps: int = 20,
+    n_refine: int = 8,
 ) -> tuple[jax.Array, jax.Array]:
     """Choose one point in ``[0, 1]^dim`` for each of the ``B = len(context)`` explorers.
 
@@ -88,7 +86,6 @@ def select_batch(
     )
     aug = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), data, pend)
     n0 = data.y.shape[0]
-    opt = optax.adam(0.05)
 
     def choose(b: int, carry):
         aug, us, vals, key = carry
@@ -103,25 +100,21 @@ def select_batch(
             cq = jnp.broadcast_to(cat, (n, cat.shape[1])).astype(data.c.dtype)
             return ucb(params, kind, mean_post, var_post, x, tq, cq, beta)
 
-        cand = jax.random.uniform(k_cand, (n_candidates, dim))
-        vals0 = acq(cand)
-        top = cand[jnp.argsort(-vals0)[:n_refine]]
-
-        def refine(u: jax.Array) -> jax.Array:
-            def step(carry, _):
-                u, s = carry
-                g = jax.grad(lambda v: -acq(v[None])[0])(u)
-                g = jnp.where(jnp.isfinite(g), g, 0.0)
-                upd, s = opt.update(g, s)
-                return (jnp.clip(optax.apply_updates(u, upd), 0.0, 1.0), s), None
-
-            (u, _), _ = jax.lax.scan(step, (u, opt.init(u)), None, length=refine_steps)
-            return u
-
-        refined = jax.vmap(refine)(top)
-        pool = jnp.concatenate([top, refined])
+        # Maximise by random search, then two rounds of local search around the best points:
+        # only matrix products, no gradients, so it compiles quickly and is robust to the
+        # flat regions and kinks that the box boundary gives UCB.
+        k_u, k_l1, k_l2 = jax.random.split(k_cand, 3)
+        pool = jax.random.uniform(k_u, (n_candidates, dim))
         pool_vals = acq(pool)
-        i = jnp.argmax(jnp.where(jnp.isfinite(pool_vals), pool_vals, -jnp.inf))
+        for k_loc, scale in ((k_l1, 0.1), (k_l2, 0.02)):
+            top = pool[jnp.argsort(-pool_vals)[:n_refine]]
+            per = max(1, n_candidates // n_refine)
+            local = top[:, None, :] + scale * jax.random.normal(k_loc, (n_refine, per, dim))
+            local = jnp.clip(local.reshape(-1, dim), 0.0, 1.0)
+            pool = jnp.concatenate([top, local])
+            pool_vals = acq(pool)
+        pool_vals = jnp.where(jnp.isfinite(pool_vals), pool_vals, -jnp.inf)
+        i = jnp.argmax(pool_vals)
         u_best = pool[i]
         x_best = jnp.concatenate([u_best, ctx])
         aug = aug._replace(x=aug.x.at[n0 + b].set(x_best), mask=aug.mask.at[n0 + b].set(True))

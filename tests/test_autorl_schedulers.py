@@ -1,0 +1,167 @@
+"""Search spaces and the ask/tell schedulers (PBT, PB2 family, random search, ASHA)."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from openended.autorl.schedulers import Scheduler, SchedulerConfig
+from openended.autorl.space import Categorical, Continuous, SearchSpace
+
+SPACE = SearchSpace.from_dict({"lr": (1e-4, 1e-1, "log"), "clip": (0.1, 0.5)})
+MIXED = SearchSpace.from_dict({"lr": (0.0, 1.0), "opt": ["adam", "sgd", "rmsprop"]})
+
+
+def test_bad_spaces_get_clear_errors():
+    with pytest.raises(ValueError, match=r"'lr'.*low=0.5 must be < high=0.1"):
+        Continuous("lr", 0.5, 0.1)
+    with pytest.raises(ValueError, match=r"'lr'.*log-scale bounds must be > 0"):
+        Continuous("lr", 0.0, 1.0, log=True)
+    with pytest.raises(ValueError, match="duplicate"):
+        Categorical("opt", ("adam", "adam"))
+    with pytest.raises(ValueError, match=r"unknown \['lrr'\]"):
+        SPACE.check_names(["lrr", "lr", "clip"])
+    with pytest.raises(KeyError, match="unknown hyperparameter 'x'"):
+        SPACE["x"]
+    with pytest.raises(ValueError, match=r"'clip'=0.9 outside \[0.1, 0.5\]"):
+        SPACE.validate({"lr": np.array([1e-3]), "clip": np.array([0.9])})
+    with pytest.raises(ValueError, match="quantile"):
+        SchedulerConfig(quantile=0.7).validate()
+    with pytest.raises(ValueError, match="unknown method"):
+        SchedulerConfig(method="pbt2").validate()
+
+
+def test_log_scale_round_trip_and_sampling():
+    hp = SPACE.sample(np.random.default_rng(0), 2000)
+    SPACE.validate(hp)
+    u = SPACE.to_unit(hp)
+    np.testing.assert_allclose(SPACE.from_unit(u)["lr"], hp["lr"], rtol=1e-5)
+    # log-uniform: the median of lr is the geometric mean of the bounds
+    assert np.median(hp["lr"]) == pytest.approx(np.sqrt(1e-4 * 1e-1), rel=0.15)
+    assert abs(np.median(hp["clip"]) - 0.3) < 0.02
+
+
+def _pbt(pop=8, **kw):
+    return Scheduler(SPACE, SchedulerConfig(method="pbt", population=pop, **kw))
+
+
+def test_pbt_bottom_quarter_copies_top_quarter_and_perturbs():
+    sch = _pbt(resample_prob=0.0)
+    st, hp0 = sch.init(jax.random.key(0))
+    st, dec = sch.step(st, jax.random.key(1), np.arange(8.0))
+    assert set(np.flatnonzero(dec.explored)) == {0, 1}
+    assert set(dec.parents[:2]) <= {6, 7} and np.all(dec.parents[2:] == np.arange(2, 8))
+    for b in (0, 1):
+        j = dec.parents[b]
+        for name in ("lr", "clip"):
+            ratio = dec.hparams[name][b] / hp0[name][j]
+            p = SPACE[name]
+            clipped = dec.hparams[name][b] in (np.float32(p.low), np.float32(p.high))
+            assert clipped or min(abs(ratio - 0.8), abs(ratio - 1.2)) < 1e-5
+    for name in ("lr", "clip"):  # survivors keep their values
+        np.testing.assert_array_equal(dec.hparams[name][2:], hp0[name][2:])
+    np.testing.assert_array_equal(st.start_scores, np.arange(8.0)[dec.parents])
+
+
+def test_quantile_zero_ties_and_nan_scores():
+    sch = _pbt(quantile=0.0)
+    st, _ = sch.init(jax.random.key(0))
+    _, dec = sch.step(st, jax.random.key(1), np.arange(8.0))
+    assert not dec.explored.any()
+    sch = _pbt()
+    st, _ = sch.init(jax.random.key(0))
+    _, dec = sch.step(st, jax.random.key(1), np.ones(8))  # all tied: nobody is copied
+    assert not dec.explored.any()
+    scores = np.array([3, np.nan, 5, 1, np.nan, 2, 4, 6.0])
+    for seed in range(20):
+        _, dec = sch.step(st, jax.random.key(seed), scores)
+        assert set(np.flatnonzero(dec.explored)) == {1, 4}  # NaN ranks last
+        assert set(dec.parents[[1, 4]]) <= {2, 7}  # and is never a parent
+    _, dec = sch.step(st, jax.random.key(3), np.full(8, np.nan))
+    assert not dec.explored.any()
+
+
+def test_population_of_two_and_bad_score_count():
+    sch = _pbt(pop=2, quantile=0.25)  # ceil(0.5) = 1 agent per quantile
+    st, _ = sch.init(jax.random.key(0))
+    _, dec = sch.step(st, jax.random.key(1), np.array([0.0, 1.0]))
+    assert dec.parents.tolist() == [1, 1]
+    with pytest.raises(ValueError, match="3 scores for a population of 2"):
+        sch.tell(st, np.zeros(3))
+
+
+def _simulate(method, space, gain, rounds=12, pop=4, seed=0):
+    """Scores grow by gain(u, cats) each interval; clones inherit their parent's score."""
+    sch = Scheduler(
+        space, SchedulerConfig(method=method, population=pop, num_rounds=rounds, max_data=16)
+    )
+    st, hp = sch.init(jax.random.key(seed))
+    rng = np.random.default_rng(seed)
+    score = np.zeros(pop)
+    chosen = []
+    for r in range(rounds):
+        score = score + gain(space.to_unit(hp), space.categories(hp)) + 0.01 * rng.normal(size=pop)
+        st, dec = sch.step(st, jax.random.key(100 + r), score)
+        score = score[dec.parents]
+        hp = dec.hparams
+        space.validate(hp)
+        chosen += [
+            (r, space.to_unit(hp)[b], space.categories(hp)[b]) for b in np.flatnonzero(dec.explored)
+        ]
+    return st, chosen
+
+
+def test_pb2_moves_explorers_to_the_optimum():
+    space = SearchSpace([Continuous("x", 0.0, 1.0)])
+    _, chosen = _simulate("pb2", space, lambda u, c: 1.0 - 4.0 * (u[:, 0] - 0.7) ** 2)
+    late = np.array([u[0] for r, u, _ in chosen if r >= 2])
+    assert len(late) >= 6
+    # UCB still probes the edges now and then (their std is high), but most choices exploit:
+    # uniform choices would land within 0.1 of the optimum 20% of the time.
+    assert np.mean(np.abs(late - 0.7) < 0.1) >= 0.6
+
+
+@pytest.mark.parametrize("method", ["pb2-mix", "pb2-mult", "pb2-indep"])
+def test_bandit_methods_choose_categories_and_learn(method):
+    def gain(u, c):
+        return np.where(c[:, 0] == 1, 1.0, 0.0) + 0.5 * (1 - 4 * (u[:, 0] - 0.3) ** 2)
+
+    st, chosen = _simulate(method, MIXED, gain)
+    assert len(chosen) >= 4
+    cats = np.array([c[0] for _, _, c in chosen])
+    assert set(cats) <= {0, 1, 2}
+    # TV.EXP3.M got feedback: the weights moved off uniform, towards arm 1
+    w = np.asarray(st.exp3.weights)
+    assert int(st.exp3.t) >= 3 and w.argmax() == 1
+
+
+def test_random_search_never_changes_and_asha_restarts_the_worst():
+    sch = Scheduler(SPACE, SchedulerConfig(method="random", population=4))
+    st, hp = sch.init(jax.random.key(0))
+    _, dec = sch.step(st, jax.random.key(1), np.arange(4.0))
+    assert not dec.explored.any() and np.all(dec.hparams["lr"] == hp["lr"])
+
+    sch = Scheduler(SPACE, SchedulerConfig(method="asha", population=6, asha_eta=3))
+    st, hp = sch.init(jax.random.key(0))
+    scores = np.array([5.0, 4.0, 6.0, 3.0, 2.0, 1.0])
+    st, dec = sch.step(st, jax.random.key(1), scores)  # everyone reaches rung 0 (age 1)
+    # Asynchronous: each agent is compared with the records at its rung so far (agent order),
+    # and continues only in their top third: 5 (first), 6 (best so far) continue.
+    assert dec.reset.tolist() == [False, True, False, True, True, True]
+    assert np.all(dec.hparams["lr"][~dec.reset] == hp["lr"][~dec.reset])
+    assert np.all(dec.hparams["lr"][dec.reset] != hp["lr"][dec.reset])
+    st, dec = sch.step(st, jax.random.key(2), np.full(6, 10.0))
+    # Survivors are at age 2 (no rung); the restarted slots reach rung 0 again and, with the
+    # best score yet, each continues.
+    assert not dec.reset.any()
+    assert len(st.rungs[0]) == 10 and 1 not in st.rungs
+
+
+def test_schedulers_are_reproducible_with_their_key():
+    space = SearchSpace([Continuous("x", 0.0, 1.0)])
+    runs = [
+        _simulate("pb2", space, lambda u, c: -np.abs(u[:, 0] - 0.5), rounds=4) for _ in range(2)
+    ]
+    a, b = ([np.r_[u, c] for _, u, c in ch] for _, ch in runs)
+    np.testing.assert_array_equal(np.array(a), np.array(b))
