@@ -174,7 +174,10 @@ def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "change, message",
     [
-        ({"algo": "paired"}, "algo='paired' is invalid: allowed dr | plr | robust-plr | accel"),
+        (
+            {"algo": "poet"},
+            "algo='poet' is invalid: allowed dr | plr | robust-plr | accel | paired | minimax",
+        ),
         ({"num_envs": 0}, "num_envs=0 is invalid"),
         ({"ued": UEDConfig(max_walls=500)}, r"ued.max_walls=500 is invalid: allowed 0..167"),
         ({"ued": UEDConfig(replay_prob=1.5)}, r"ued.replay_prob=1.5 is invalid"),

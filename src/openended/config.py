@@ -8,7 +8,9 @@ from typing import Any, Literal
 
 from openended.rl.ppo import PPOConfig
 
-ALGOS = ("dr", "plr", "robust-plr", "accel")
+ALGOS = ("dr", "plr", "robust-plr", "accel", "paired", "minimax")
+TEACHER_ALGOS = ("paired", "minimax")
+ENVS = ("maze",)
 SCORES = ("pvl", "maxmc", "regret")
 GENERATORS = ("dr", "empty")
 EDIT_CRITERIA = ("easy", "batch")
@@ -42,10 +44,28 @@ class UEDConfig:
 
 
 @dataclass(frozen=True)
+class PAIREDConfig:
+    """The level-building teacher of PAIRED and the minimax adversary (thesis B.3.2, dcd).
+
+    The teacher places ``ued.max_walls`` walls plus the goal and the agent, one cell a step;
+    it is an LSTM PPO agent trained with ``ppo`` except for the fields below.
+    """
+
+    placement: Literal["first", "last"] = "first"
+    """first: goal, agent, then walls (PAIRED, dcd); last: walls, then goal and agent (B.3.2)."""
+    antagonist: Literal["max", "mean"] = "max"
+    """PAIRED's antagonist return: best (dcd) or mean of its completed episodes."""
+    teacher_hidden: int = 256
+    teacher_ent_coef: float = 0.0
+    noise_dim: int = 16
+    """Size of the random vector the teacher sees, so one policy proposes varied levels."""
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """One training run: an algorithm, an environment and a budget."""
 
-    algo: Literal["dr", "plr", "robust-plr", "accel"] = "accel"
+    algo: Literal["dr", "plr", "robust-plr", "accel", "paired", "minimax"] = "accel"
     env: Literal["maze"] = "maze"
     total_steps: int = 10_000_000
     """Environment steps, counting every rollout (training, exploratory and editing)."""
@@ -67,10 +87,14 @@ class TrainConfig:
     """Suite levels to evaluate on (empty: the default suite)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     ued: UEDConfig = field(default_factory=UEDConfig)
+    paired: PAIREDConfig = field(default_factory=PAIREDConfig)
 
     @property
     def steps_per_iteration(self) -> int:
-        return self.num_envs * self.num_steps
+        """Student env steps per training step: PAIRED's antagonist plays as much as the
+        protagonist, so it counts twice; the teacher's design steps are not env steps."""
+        students = 2 if self.algo == "paired" else 1
+        return students * self.num_envs * self.num_steps
 
     @property
     def num_iterations(self) -> int:
@@ -82,7 +106,9 @@ class TrainConfig:
 
         choices = [
             ("algo", self.algo, ALGOS),
-            ("env", self.env, ("maze",)),
+            ("env", self.env, ENVS),
+            ("paired.placement", self.paired.placement, ("first", "last")),
+            ("paired.antagonist", self.paired.antagonist, ("max", "mean")),
             ("network", self.network, NETWORKS),
             ("lstm_cell", self.lstm_cell, LSTM_CELLS),
             ("ued.score", self.ued.score, SCORES),
@@ -106,6 +132,8 @@ class TrainConfig:
             ("ued.buffer_size", self.ued.buffer_size, 1),
             ("ued.num_edits", self.ued.num_edits, 1),
             ("ued.num_edit_parents", self.ued.num_edit_parents, 1),
+            ("paired.teacher_hidden", self.paired.teacher_hidden, 1),
+            ("paired.noise_dim", self.paired.noise_dim, 0),
         ]
         for name, value, low in ints:
             if not isinstance(value, int) or value < low:
@@ -124,6 +152,8 @@ class TrainConfig:
         ]:
             if not 0.0 <= value <= 1.0:
                 raise bad(name, value, "a number in [0, 1]")
+        if not self.paired.teacher_ent_coef >= 0:
+            raise bad("paired.teacher_ent_coef", self.paired.teacher_ent_coef, "a number >= 0")
         if not self.ued.temperature > 0:
             raise bad("ued.temperature", self.ued.temperature, "a number > 0")
         if self.ued.num_edit_parents > self.num_envs:
@@ -132,7 +162,7 @@ class TrainConfig:
                 self.ued.num_edit_parents,
                 f"at most num_envs={self.num_envs}",
             )
-        if self.algo != "dr" and self.ued.buffer_size < self.num_envs:
+        if self.algo not in ("dr", *TEACHER_ALGOS) and self.ued.buffer_size < self.num_envs:
             raise bad("ued.buffer_size", self.ued.buffer_size, f">= num_envs={self.num_envs}")
         from openended.envs.maze_suite import ALIASES, SUITE
 
@@ -150,7 +180,7 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     """Rebuild a config from ``config.json``; unknown keys are an error that names them."""
     d = dict(d)
-    sub = {"ppo": PPOConfig, "ued": UEDConfig}
+    sub = {"ppo": PPOConfig, "ued": UEDConfig, "paired": PAIREDConfig}
     kwargs: dict[str, Any] = {}
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = set(d) - known

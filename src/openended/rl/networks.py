@@ -121,6 +121,20 @@ class MazeEncoder(nn.Module):
         return jnp.concatenate([img, direction], axis=-1)
 
 
+class GridEncoder(nn.Module):
+    """Conv over a whole-level image plus an auxiliary vector (``obs.aux``): the inputs of a
+    teacher that builds levels cell by cell (time step, noise) or of a fully observed grid."""
+
+    @nn.compact
+    def __call__(self, obs: Any) -> jax.Array:
+        img = nn.Conv(16, kernel_size=(3, 3), padding="VALID")(obs.image)
+        img = nn.relu(img.reshape(*img.shape[:-3], -1))
+        return jnp.concatenate([img, obs.aux], axis=-1)
+
+
+ENCODERS = {"maze": MazeEncoder, "grid": GridEncoder}
+
+
 class FlatEncoder(nn.Module):
     """For vector observations: flatten whatever trailing dims there are."""
 
@@ -138,7 +152,7 @@ class ActorCritic(nn.Module):
     """Encoder -> (optional LSTM | MLP torso) -> policy logits and value."""
 
     num_actions: int
-    encoder: str = "maze"  # "maze" | "flat"
+    encoder: str = "maze"  # "maze" | "grid" | "flat"
     recurrent: bool = True
     hidden_size: int = 256
     head_size: int = 32
@@ -147,7 +161,7 @@ class ActorCritic(nn.Module):
 
     @nn.compact
     def __call__(self, hidden: Any, obs: Any, done: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
-        emb = (MazeEncoder() if self.encoder == "maze" else FlatEncoder())(obs)
+        emb = ENCODERS.get(self.encoder, FlatEncoder)()(obs)
         if self.recurrent:
             hidden, emb = ResetLSTM(self.hidden_size, self.cell, self.unroll)(hidden, emb, done)
         else:

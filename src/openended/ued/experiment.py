@@ -13,8 +13,17 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from openended import runs
-from openended.config import TrainConfig, config_from_dict, config_to_dict
+from openended.config import TEACHER_ALGOS, TrainConfig, config_from_dict, config_to_dict
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
+
+
+def make_trainer(cfg: TrainConfig) -> Any:
+    """The trainer for ``cfg.algo``: the buffer curricula or a level-building teacher."""
+    if cfg.algo in TEACHER_ALGOS:
+        from openended.ued.paired import PAIREDTrainer
+
+        return PAIREDTrainer(cfg)
+    return UEDTrainer(cfg)
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -107,7 +116,7 @@ def train(
     else:
         runs.write_config(run_dir, config_to_dict(cfg), cfg.seed)
 
-    trainer = UEDTrainer(cfg)
+    trainer = make_trainer(cfg)
     state = trainer.init(jax.random.PRNGKey(cfg.seed))
     log = runs.MetricsLog(run_dir)
     elapsed = 0.0
@@ -172,7 +181,7 @@ def train(
 
 def restore_run(run_dir: str | Path) -> tuple[TrainConfig, UEDTrainer, UEDState]:
     cfg = load_run_config(run_dir)
-    trainer = UEDTrainer(cfg)
+    trainer = make_trainer(cfg)
     ckpt = runs.latest_checkpoint(Path(run_dir))
     if ckpt is None:
         raise runs.RunDirError(f"{run_dir} has no checkpoint to evaluate yet")
@@ -224,9 +233,16 @@ def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: 
     from openended.envs.maze_suite import SUITE
     from openended.evaluate.zeroshot import record_episode
 
-    buf = jax.device_get(state.buffer)
-    filled = np.nonzero(buf.filled)[0]
-    if filled.size:
+    if hasattr(state, "last_levels"):  # a teacher: its latest designs, by its return
+        last, scores = jax.device_get((state.last_levels, state.last_scores))
+        top = np.argsort(-scores)[:16]
+        levels = [mz.index_level(last, int(i)) for i in top]
+        titles = [
+            f"teacher return {scores[i]:.3f}\nwalls {int(last.wall_map[i].sum())}" for i in top
+        ]
+        save_level_gallery(levels, titles, run_dir / "buffer_gallery.png", ncols=8)
+    elif (filled := np.nonzero(jax.device_get(state.buffer.filled))[0]).size:
+        buf = jax.device_get(state.buffer)
         top = filled[np.argsort(-buf.scores[filled])][:16]
         levels = [mz.index_level(buf.levels, int(i)) for i in top]
         titles = [

@@ -23,6 +23,7 @@ __all__ = [
     "gae",
     "max_mc",
     "mean_episode_return",
+    "paired_regret",
     "positive_value_loss",
     "score_levels",
     "true_regret",
@@ -134,6 +135,35 @@ def mean_episode_return(rewards: jax.Array, dones: jax.Array) -> jax.Array:
 def true_regret(optimal_return: jax.Array, mean_return: jax.Array) -> jax.Array:
     """f32[N]: optimal return minus the achieved (mean completed-episode) return."""
     return jnp.asarray(optimal_return, jnp.float32) - jnp.asarray(mean_return, jnp.float32)
+
+
+def completed_return_stats(rewards: jax.Array, dones: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """f32[N] mean and max return of the completed episodes, both 0 where none completed."""
+    total, count, best = episode_returns(rewards, dones)
+    some = count > 0
+    mean = jnp.where(some, total / jnp.maximum(count, 1).astype(jnp.float32), 0.0)
+    return mean, jnp.where(some, best, 0.0)
+
+
+def paired_regret(
+    antagonist_rewards: jax.Array,
+    antagonist_dones: jax.Array,
+    protagonist_rewards: jax.Array,
+    protagonist_dones: jax.Array,
+    antagonist: str = "max",
+) -> jax.Array:
+    """PAIRED's regret estimate per level, f32[N]: antagonist return minus protagonist return.
+
+    The protagonist's return is the mean over its completed episodes; the antagonist's is the
+    best of its completed episodes (``antagonist="max"``, as in Dennis et al.'s implementation:
+    the antagonist shows what is achievable) or their mean (``"mean"``). A student that finished
+    no episode counts as return 0 (the least a maze or lava episode can pay).
+    """
+    if antagonist not in ("max", "mean"):
+        raise ValueError(f"antagonist={antagonist!r} is invalid: allowed max | mean")
+    ant_mean, ant_max = completed_return_stats(antagonist_rewards, antagonist_dones)
+    pro_mean, _ = completed_return_stats(protagonist_rewards, protagonist_dones)
+    return (ant_max if antagonist == "max" else ant_mean) - pro_mean
 
 
 def _need(method: str, name: str, value: jax.Array | None) -> jax.Array:
