@@ -1,0 +1,1 @@
+"""Diversity (thesis ch. 5): DvD (behavioural diversity via determinants) and Ridge Rider."""

@@ -1,0 +1,409 @@
+"""Ridge Rider (thesis sec. 5.4, Algorithm 7), exact version with the full Hessian.
+
+From a saddle (ideally the maximally invariant saddle, MIS), Ridge Rider branches into replicas
+that each follow one eigenvector of the Hessian with negative eigenvalue (a "ridge"), in both
+directions. A replica steps ``theta <- theta - alpha * e``, recomputes the spectrum, and keeps
+following the eigenvector that overlaps most with its previous one (UpdateRidge). The step size
+is the largest (halving from twice the previous one) whose new ridge still overlaps the old by at
+least ``delta_break`` and which lowers the loss; when no step size above ``alpha_min`` does, the
+ride ends (EndRide) and the end point branches again (GetRidges). The search order over the
+archive of unexplored ridges is BFS, DFS or best-first (lowest loss first). Each ride carries a
+fingerprint: the (eigenvalue rank, sign) chosen at every branching point on its way.
+
+A ride is one jitted `lax.while_loop`; only the archive bookkeeping runs on the host, so the
+cost is one Hessian plus one `eigh` per tried step. `ridges="random"` replaces the eigenvectors
+with random unit vectors that are never updated: the thesis' ablation that shows following the
+Hessian matters.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+ARCHIVES = ("bfs", "dfs", "best")
+RIDGE_KINDS = ("hessian", "random")
+# Why a ride ended.
+END_RIDGE_LOST, END_NO_IMPROVEMENT, END_MAX_STEPS, END_BUDGET, END_POSITIVE = 1, 2, 3, 4, 5
+END_REASONS = {
+    END_RIDGE_LOST: "ridge lost (overlap < delta_break)",
+    END_NO_IMPROVEMENT: "no improvement",
+    END_MAX_STEPS: "max ride steps",
+    END_BUDGET: "iteration budget spent",
+    END_POSITIVE: "curvature no longer negative",
+}
+
+
+@dataclass(frozen=True)
+class RidgeRiderConfig:
+    n_ridges: int = 6
+    """GetRidges: follow the N most negative eigenvalues (each in both directions)."""
+    alpha_max: float = 1.0
+    """Largest step size tried."""
+    alpha_min: float = 1e-3
+    """Halving stops below this; the ride then ends."""
+    delta_break: float = 0.95
+    """EndRide when the best overlap |<e_old, e_new>| falls below this."""
+    improve_tol: float = 0.0
+    """A step must lower the loss by more than this to count as an improvement."""
+    neg_tol: float = 1e-6
+    """Eigenvalues below -neg_tol count as negative curvature."""
+    max_ride_steps: int = 500
+    budget: int = 100_000
+    """Total iterations (one per tried step, i.e. per Hessian + eigh, and per GetRidges)."""
+    archive: str = "bfs"
+    max_depth: int = 64
+    """Do not branch below this many branching points."""
+    end_on_positive_curvature: bool = False
+    descent_only: bool = True
+    """Away from a saddle (non-zero gradient) only the sign of a ridge that descends to first
+    order is explored; at a saddle both signs are (thesis: "from a saddle, one can explore in
+    opposite directions along any negative EVec")."""
+    descent_tol: float = 1e-6
+    ridges: str = "hessian"
+    """"hessian" (Ridge Rider) or "random" (random unit vectors, kept fixed along a ride)."""
+    polish_steps: int = 0
+    """Gradient-descent steps from each ride's end point to the solution it leads to (the
+    thesis: once no negative curvature is left, "gradient descent could be performed to find a
+    local optimum"). Each step counts one iteration of the budget."""
+    polish_lr: float = 1.0
+    record_paths: bool = False
+    """Keep every accepted point of every ride (for pictures of low-dimensional problems)."""
+    seed: int = 0
+    """For ridges="random"."""
+
+    def __post_init__(self) -> None:
+        if self.archive not in ARCHIVES:
+            raise ValueError(f"archive must be one of {ARCHIVES}, got {self.archive!r}")
+        if self.ridges not in RIDGE_KINDS:
+            raise ValueError(f"ridges must be one of {RIDGE_KINDS}, got {self.ridges!r}")
+        if self.n_ridges < 1:
+            raise ValueError(f"n_ridges must be >= 1, got {self.n_ridges}")
+        if not 0.0 < self.delta_break <= 1.0:
+            raise ValueError(f"delta_break must be in (0, 1], got {self.delta_break}")
+        if not 0.0 < self.alpha_min <= self.alpha_max:
+            raise ValueError(
+                f"need 0 < alpha_min <= alpha_max, got {self.alpha_min}, {self.alpha_max}"
+            )
+        if self.budget < 1 or self.max_ride_steps < 1:
+            raise ValueError("budget and max_ride_steps must be >= 1")
+
+
+@dataclass
+class Ride:
+    """One followed ridge: where it started and ended, and how it got there."""
+
+    ride_id: int
+    parent: int | None
+    """The ride whose end point this one branched from (None: branched from the MIS)."""
+    fingerprint: tuple[tuple[int, int], ...]
+    """(eigenvalue rank, sign) at each branching point, rank 0 = most negative."""
+    start_loss: float
+    end_loss: float
+    eigenvalue: float
+    """The ridge's eigenvalue where the ride ended."""
+    steps: int
+    iterations: int
+    reason: str
+    theta_end: np.ndarray
+    theta_solution: np.ndarray
+    """theta_end after `polish_steps` of gradient descent (theta_end itself when 0)."""
+    is_minimum: bool = False
+    """No negative curvature left at the end point (a local minimum or flat region)."""
+    path: np.ndarray | None = None
+
+
+@dataclass
+class RidgeRiderResult:
+    rides: list[Ride] = field(default_factory=list)
+    iterations: int = 0
+    archive_left: int = 0
+
+    @property
+    def end_points(self) -> list[np.ndarray]:
+        return [r.theta_end for r in self.rides]
+
+    @property
+    def solutions(self) -> list[np.ndarray]:
+        return [r.theta_solution for r in self.rides]
+
+    @property
+    def minima(self) -> list[Ride]:
+        return [r for r in self.rides if r.is_minimum]
+
+
+# -- GetRidges ------------------------------------------------------------------------------
+
+
+def get_ridges(
+    hess: jax.Array, n: int, neg_tol: float = 1e-6
+) -> list[tuple[int, int, np.ndarray, float]]:
+    """The N most negative eigenpairs of a Hessian, each in both directions.
+
+    Returns (rank, sign, sign * e, eigenvalue) for rank 0 (most negative) upwards; only strictly
+    negative eigenvalues (below -neg_tol) are ridges.
+    """
+    w, v = jnp.linalg.eigh(hess)  # ascending
+    w, v = np.asarray(w), np.asarray(v)
+    out = []
+    for rank in range(min(n, len(w))):
+        if w[rank] >= -neg_tol:
+            break
+        for sign in (1, -1):
+            out.append((rank, sign, sign * v[:, rank], float(w[rank])))
+    return out
+
+
+def _random_ridges(rng: np.random.Generator, dim: int, n: int):
+    out = []
+    for rank in range(n):
+        u = rng.normal(size=dim)
+        u /= np.linalg.norm(u)
+        for sign in (1, -1):
+            out.append((rank, sign, sign * u, float("nan")))
+    return out
+
+
+# -- one ride (jitted) ---------------------------------------------------------------------
+
+
+def _make_ride(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig, dim: int):
+    hess_fn = jax.hessian(loss_fn)
+    follow_hessian = cfg.ridges == "hessian"
+    path_len = cfg.max_ride_steps if cfg.record_paths else 1
+
+    def update_ridge(theta, e):
+        """UpdateRidge: the eigenvector of H(theta) with maximal overlap, sign-aligned to e."""
+        if not follow_hessian:
+            return e, jnp.float32(jnp.nan), jnp.float32(1.0)
+        w, v = jnp.linalg.eigh(hess_fn(theta))
+        ov = v.T @ e
+        j = jnp.argmax(jnp.abs(ov))
+        return v[:, j] * jnp.sign(ov[j]), w[j], jnp.abs(ov[j])
+
+    def try_step(theta, e, loss0, alpha, iters, budget):
+        """Halve alpha until the step keeps the ridge and lowers the loss, or alpha < min."""
+
+        def body(c):
+            alpha, _, _, _, _, _, iters, _ = c
+            th = theta - alpha * e
+            e_new, lam, ov = update_ridge(th, e)
+            loss = loss_fn(th)
+            ok = (ov >= cfg.delta_break) & (loss < loss0 - cfg.improve_tol)
+            # Keep the ridge diagnosis of the last try for the end reason.
+            return (alpha * jnp.where(ok, 1.0, 0.5), th, e_new, lam, ov, loss, iters + 1, ok)
+
+        def cond(c):
+            alpha, *_, iters, ok = c
+            return (~ok) & (alpha >= cfg.alpha_min) & (iters < budget)
+
+        init = (alpha, theta, e, jnp.float32(0.0), jnp.float32(0.0), loss0, iters, False)
+        alpha, th, e_new, lam, ov, loss, iters, ok = jax.lax.while_loop(cond, body, init)
+        return alpha, th, e_new, lam, ov, loss, iters, ok
+
+    def ride(theta, e, lam, budget):
+        loss0 = loss_fn(theta)
+        path = jnp.zeros((path_len, dim), theta.dtype)
+
+        def cond(c):
+            return c[-1] == 0
+
+        def body(c):
+            theta, e, lam, loss, alpha, iters, steps, path, _ = c
+            a_try = jnp.minimum(2.0 * alpha, cfg.alpha_max)
+            a_new, th, e_new, lam_new, ov, loss_new, iters, ok = try_step(
+                theta, e, loss, a_try, iters, budget
+            )
+            steps_new = steps + ok.astype(jnp.int32)
+            if cfg.record_paths:
+                path = jnp.where(ok, path.at[jnp.minimum(steps, path_len - 1)].set(th), path)
+            theta = jnp.where(ok, th, theta)
+            e = jnp.where(ok, e_new, e)
+            lam = jnp.where(ok, lam_new, lam)
+            loss = jnp.where(ok, loss_new, loss)
+            reason = jnp.int32(0)
+            lost = ov < cfg.delta_break
+            reason = jnp.where(~ok & lost, END_RIDGE_LOST, reason)
+            reason = jnp.where(~ok & ~lost, END_NO_IMPROVEMENT, reason)
+            if cfg.end_on_positive_curvature and follow_hessian:
+                reason = jnp.where(ok & (lam >= 0), END_POSITIVE, reason)
+            reason = jnp.where(
+                (reason == 0) & (steps_new >= cfg.max_ride_steps), END_MAX_STEPS, reason
+            )
+            reason = jnp.where((reason == 0) & (iters >= budget), END_BUDGET, reason)
+            return (theta, e, lam, loss, a_new, iters, steps_new, path, reason)
+
+        init = (theta, e, lam, loss0, jnp.float32(cfg.alpha_max / 2), 0, 0, path, jnp.int32(0))
+        theta, e, lam, loss, _, iters, steps, path, reason = jax.lax.while_loop(cond, body, init)
+        return theta, e, lam, loss0, loss, iters, steps, path, reason
+
+    return jax.jit(ride)
+
+
+# -- the search (Algorithm 7) ---------------------------------------------------------------
+
+
+class _Archive:
+    """ChooseFromArchive: FIFO (BFS), LIFO (DFS) or lowest loss first (best-first)."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self._q: Any = [] if kind == "best" else collections.deque()
+        self._n = 0
+
+    def push(self, loss: float, item: Any) -> None:
+        if self.kind == "best":
+            heapq.heappush(self._q, (loss, self._n, item))
+        else:
+            self._q.append(item)
+        self._n += 1
+
+    def pop(self) -> Any:
+        if self.kind == "best":
+            return heapq.heappop(self._q)[2]
+        return self._q.popleft() if self.kind == "bfs" else self._q.pop()
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+
+def ridge_rider(
+    loss_fn: Callable[[jax.Array], jax.Array],
+    theta_start: jax.Array,
+    cfg: RidgeRiderConfig = RidgeRiderConfig(),
+    on_ride: Callable[[Ride], None] | None = None,
+) -> RidgeRiderResult:
+    """Run Algorithm 7 from `theta_start` (the MIS) until the archive is empty or the budget
+    is spent. `loss_fn` maps a flat parameter vector to a scalar loss."""
+    theta_start = jnp.asarray(theta_start, jnp.float32)
+    dim = theta_start.shape[0]
+    ride_fn = _make_ride(loss_fn, cfg, dim)
+    hess_fn = jax.jit(jax.hessian(loss_fn))
+    rng = np.random.default_rng(cfg.seed)
+
+    grad_fn = jax.jit(jax.grad(loss_fn))
+
+    def ridges_at(theta):
+        if cfg.ridges == "random":
+            out = _random_ridges(rng, dim, cfg.n_ridges)
+        else:
+            out = get_ridges(hess_fn(theta), cfg.n_ridges, cfg.neg_tol)
+        if cfg.descent_only:
+            # The step is theta - alpha * e, which descends to first order iff <g, e> >= 0.
+            g = np.asarray(grad_fn(theta))
+            out = [r for r in out if float(g @ r[2]) >= -cfg.descent_tol]
+        return out
+
+    polish = jax.jit(lambda t: gradient_descent(loss_fn, t, cfg.polish_lr, cfg.polish_steps))
+    result = RidgeRiderResult()
+    archive = _Archive(cfg.archive)
+    start_loss = float(loss_fn(theta_start))
+    for rank, sign, e, lam in ridges_at(theta_start):
+        archive.push(start_loss, (theta_start, e, lam, ((rank, sign),), None))
+    result.iterations = 1
+
+    while len(archive) and result.iterations < cfg.budget:
+        theta, e, lam, fp, parent = archive.pop()
+        left = cfg.budget - result.iterations
+        out = ride_fn(theta, jnp.asarray(e, jnp.float32), jnp.float32(lam), left)
+        theta_end, _, lam_end, loss0, loss_end, iters, steps, path, reason = out
+        result.iterations += int(iters)
+        theta_sol = theta_end
+        if cfg.polish_steps:
+            theta_sol = polish(theta_end)
+            result.iterations += cfg.polish_steps
+        children = []
+        if result.iterations < cfg.budget:
+            children = ridges_at(theta_end)
+            result.iterations += 1
+        ride = Ride(
+            ride_id=len(result.rides),
+            parent=parent,
+            fingerprint=fp,
+            start_loss=float(loss0),
+            end_loss=float(loss_end),
+            eigenvalue=float(lam_end),
+            steps=int(steps),
+            iterations=int(iters),
+            reason=END_REASONS.get(int(reason), "?"),
+            theta_end=np.asarray(theta_end),
+            theta_solution=np.asarray(theta_sol),
+            is_minimum=cfg.ridges == "hessian" and not children and result.iterations < cfg.budget,
+            path=np.asarray(path[: int(steps)]) if cfg.record_paths else None,
+        )
+        result.rides.append(ride)
+        if on_ride is not None:
+            on_ride(ride)
+        if len(fp) < cfg.max_depth:
+            for rank, sign, e_c, lam_c in children:
+                archive.push(
+                    ride.end_loss, (theta_end, e_c, lam_c, (*fp, (rank, sign)), ride.ride_id)
+                )
+    result.archive_left = len(archive)
+    return result
+
+
+# -- the maximally invariant saddle --------------------------------------------------------
+
+
+def find_mis(
+    loss_fn: Callable[[jax.Array], jax.Array],
+    entropy_fn: Callable[[jax.Array], jax.Array] | None,
+    theta0: jax.Array,
+    lam: float = 1.0,
+    steps: int = 2000,
+    lr: float = 1e-2,
+) -> jax.Array:
+    """theta_MIS = argmin |grad L(theta)| - lam * H(pi_theta) (thesis sec. 5.4.1), by Adam.
+
+    With `entropy_fn=None` (or lam=0) this is plain gradient-norm minimisation, which converges
+    to a nearby critical point (saddle, maximum or minimum) of L.
+    """
+    grad_fn = jax.grad(loss_fn)
+
+    def objective(theta):
+        g = grad_fn(theta)
+        obj = jnp.sqrt(jnp.sum(g**2) + 1e-12)
+        if entropy_fn is not None and lam:
+            obj = obj - lam * entropy_fn(theta)
+        return obj
+
+    opt = optax.adam(lr)
+
+    @jax.jit
+    def run(theta):
+        def step(c, _):
+            theta, s = c
+            g = jax.grad(objective)(theta)
+            upd, s = opt.update(g, s, theta)
+            return (optax.apply_updates(theta, upd), s), None
+
+        (theta, _), _ = jax.lax.scan(step, (theta, opt.init(theta)), None, length=steps)
+        return theta
+
+    return run(jnp.asarray(theta0, jnp.float32))
+
+
+def gradient_descent(
+    loss_fn: Callable[[jax.Array], jax.Array], theta0: jax.Array, lr: float, steps: int
+) -> jax.Array:
+    """`steps` plain gradient-descent steps (a baseline; vmap it over restarts)."""
+    g = jax.grad(loss_fn)
+
+    def step(theta, _):
+        return theta - lr * g(theta), None
+
+    return jax.lax.scan(step, theta0, None, length=steps)[0]
+
+
+def replace(cfg: RidgeRiderConfig, **kw: Any) -> RidgeRiderConfig:
+    return dataclasses.replace(cfg, **kw)
