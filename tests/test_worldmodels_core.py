@@ -1,0 +1,180 @@
+"""Ensemble dynamics, MOPO penalty, augmentations (eqs. 6.10-6.12), online context estimate."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from openended.worldmodels.augment import augment, sample_z, with_context
+from openended.worldmodels.context import context_init, context_update, estimate_context
+from openended.worldmodels.ensemble import (
+    EnsembleConfig,
+    Prediction,
+    disagreement,
+    model_rmse,
+    mopo_penalty,
+    predict,
+    train_ensemble,
+)
+
+NOISE = 0.05
+
+
+def _known_system(n, rng, lo=-1.0, hi=1.0, noise=0.0):
+    obs = rng.uniform(lo, hi, (n, 2)).astype(np.float32)
+    act = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+    delta = np.stack([0.3 * np.sin(2 * obs[:, 0]) + 0.2 * act[:, 0], -0.1 * obs[:, 1]], -1)
+    reward = obs[:, 0] ** 2 - act[:, 0] + noise * rng.normal(size=n)
+    delta = delta + noise * rng.normal(size=delta.shape)
+    return obs, act, reward.astype(np.float32), (obs + delta).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rng = np.random.default_rng(0)
+    data = _known_system(2000, rng, noise=NOISE)
+    cfg = EnsembleConfig(num_members=5, num_elites=3, hidden=(64, 64), max_epochs=60, patience=8)
+    model, info = train_ensemble(jax.random.key(0), *data, cfg)
+    return model, info, cfg
+
+
+def test_ensemble_fits_a_known_function(fitted):
+    model, info, cfg = fitted
+    test = _known_system(500, np.random.default_rng(1))
+    # targets have std ~0.6 (reward) and ~0.2 (delta); a good fit is far below that
+    assert model_rmse(model, *test) < 0.03  # noise-free truth; the fit averages the noise out
+    assert len(info["elites"]) == cfg.num_elites == len(set(info["elites"]))
+    # elites are the members with the lowest held-out error
+    assert set(info["elites"]) == set(np.argsort(info["holdout_mse"])[: cfg.num_elites].tolist())
+    assert info["num_holdout"] == 400 and info["num_train"] == 1600
+
+
+def test_uncertainty_grows_away_from_the_data(fitted):
+    model, _, _ = fitted
+    rng = np.random.default_rng(2)
+    near, a_near, _, _ = _known_system(200, rng)
+    p_near = predict(model, jnp.asarray(near), jnp.asarray(a_near))
+    u_near = float(disagreement(p_near, model.elites).mean())
+    last = u_near
+    for lo in (1.5, 2.0, 3.0):  # epistemic disagreement rises steadily with the distance
+        far, a_far, _, _ = _known_system(200, rng, lo=lo, hi=lo + 1.0)
+        u = float(
+            disagreement(predict(model, jnp.asarray(far), jnp.asarray(a_far)), model.elites).mean()
+        )
+        assert u > last, (lo, u, last)
+        last = u
+    assert last > 5 * u_near
+    # MOPO's penalty is aleatoric: inside the data it matches the noise, whose norm over the three
+    # outputs is sqrt(3) * NOISE (it is a max over members, so a little above). Away from the data
+    # it does *not* reliably grow (softly clamped log-variances extrapolate downwards); the
+    # benchmarks doc discusses this.
+    pen = float(mopo_penalty(p_near, model.elites).mean())
+    assert np.sqrt(3) * NOISE * 0.8 < pen < np.sqrt(3) * NOISE * 2.5, pen
+
+
+def test_mopo_penalty_and_disagreement_match_hand_computation():
+    rng = np.random.default_rng(3)
+    mean = rng.normal(size=(4, 6, 3)).astype(np.float32)
+    std = rng.uniform(0.1, 2.0, size=(4, 6, 3)).astype(np.float32)
+    pred = Prediction(mean=jnp.asarray(mean), std=jnp.asarray(std))
+    members = jnp.asarray([0, 2, 3])
+    hand = np.array(
+        [
+            max(np.sqrt(sum(std[i, b, d] ** 2 for d in range(3))) for i in (0, 2, 3))
+            for b in range(6)
+        ]
+    )
+    np.testing.assert_allclose(np.asarray(mopo_penalty(pred, members)), hand, rtol=1e-5)
+    mu = mean[[0, 2, 3]]
+    hand_dis = np.sqrt(((mu - mu.mean(0)) ** 2).mean(0).sum(-1))
+    np.testing.assert_allclose(np.asarray(disagreement(pred, members)), hand_dis, rtol=1e-5)
+
+
+def test_penalised_reward_in_imagination_is_reward_minus_lambda_u(fitted):
+    from openended.rl.sac import SACConfig
+    from openended.worldmodels.offline import OfflineConfig, imagine, offline_init
+
+    model, _, _ = fitted
+    obs, act, rew, nxt = _known_system(300, np.random.default_rng(4))
+    data = {
+        "obs": jnp.asarray(obs),
+        "action": jnp.asarray(act),
+        "reward": jnp.asarray(rew),
+        "next_obs": jnp.asarray(nxt),
+        "done": jnp.zeros(300, bool),
+    }
+    kw = dict(horizon=3, rollout_batch=16, sac=SACConfig(hidden=(8,)))
+    state = offline_init(jax.random.key(0), 2, 1, OfflineConfig(**kw))
+    key = jax.random.key(5)
+    plain, _ = imagine(key, state.sac, model, data, OfflineConfig(penalty=0.0, **kw))
+    pen, _ = imagine(key, state.sac, model, data, OfflineConfig(penalty=2.5, **kw))
+    np.testing.assert_allclose(pen["obs"], plain["obs"])
+    p = predict(model, plain["obs"], plain["action"])
+    std = np.asarray(p.std)[np.asarray(model.elites)]  # [elites, B, 1 + obs_dim]
+    u = np.sqrt((std**2).sum(-1)).max(0)
+    np.testing.assert_allclose(plain["reward"] - pen["reward"], 2.5 * u, rtol=1e-4, atol=1e-5)
+
+
+def test_each_augmentation_is_its_equation():
+    rng = np.random.default_rng(6)
+    f32 = lambda *shape: rng.normal(size=shape).astype(np.float32)
+    s, s2, a, r = f32(5, 4), f32(5, 4), f32(5, 2), f32(5)
+    z = np.asarray(sample_z(jax.random.key(0), 5, 4, 0.5, 1.5))
+    assert z.shape == (5, 4) and z.min() >= 0.5 and z.max() <= 1.5
+    assert len(np.unique(z[:, 0])) == 5  # one context per transition
+    batch = {k: jnp.asarray(v) for k, v in dict(obs=s, action=a, reward=r, next_obs=s2).items()}
+    expected = {
+        "rad": (z * s, z * s2),  # eq. 6.10
+        "rans": (s, z * s2),  # eq. 6.11
+        "das": (s, s + z * (s2 - s)),  # eq. 6.12
+        "none": (s, s2),
+    }
+    for name, (e_s, e_s2) in expected.items():
+        out = augment(name, batch, jnp.asarray(z))
+        np.testing.assert_allclose(out["obs"], e_s, rtol=1e-6)
+        np.testing.assert_allclose(out["next_obs"], e_s2, rtol=1e-6)
+        np.testing.assert_array_equal(out["action"], a)
+        np.testing.assert_array_equal(out["reward"], r)
+    ctx = with_context(batch, jnp.asarray(z))
+    np.testing.assert_allclose(ctx["obs"], np.concatenate([s, z], -1))
+    np.testing.assert_allclose(ctx["next_obs"], np.concatenate([s2, z], -1))
+
+
+def test_online_estimate_recovers_a_known_z_on_a_linear_system():
+    rng = np.random.default_rng(7)
+    m = rng.normal(scale=0.1, size=(3, 3))
+    b = rng.normal(size=(3, 1))
+    z_true = np.array([0.8, 1.3, 1.1])
+    model_delta = lambda s, a: s @ m.T + a @ b.T  # the world model: the unscaled dynamics
+
+    ctx = context_init(3 + 1, 3)
+    s = rng.normal(size=3)
+    estimates = []
+    for _ in range(60):
+        a = rng.uniform(-1, 1, size=1)
+        x = jnp.asarray(np.concatenate([s, a]))
+        d_hat = jnp.asarray(model_delta(s[None], a[None])[0])
+        estimates.append(np.asarray(estimate_context(ctx, x, d_hat, 0.1, 10.0, min_steps=10)))
+        s_next = s + z_true * model_delta(s[None], a[None])[0]  # the true (DAS-scaled) system
+        ctx = context_update(ctx, x, jnp.asarray(s_next - s))
+        s = s_next
+    np.testing.assert_array_equal(estimates[5], np.ones(3))  # before k steps: z = 1
+    np.testing.assert_allclose(estimates[-1], z_true, rtol=1e-2)
+    # clipping to the test range
+    clipped = estimate_context(ctx, x, d_hat, 0.93, 1.07, min_steps=10)
+    np.testing.assert_allclose(clipped, np.clip(z_true, 0.93, 1.07), rtol=1e-2)
+
+
+def test_bad_configs_are_refused():
+    with pytest.raises(ValueError, match="num_elites=9"):
+        EnsembleConfig(num_members=5, num_elites=9).validate()
+    with pytest.raises(ValueError, match="activation='gelu2'"):
+        EnsembleConfig(activation="gelu2").validate()
+    obs, act, rew, nxt = _known_system(10, np.random.default_rng(0))
+    obs[3, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        train_ensemble(jax.random.key(0), obs, act, rew, nxt, EnsembleConfig(max_epochs=1))
+    from openended.worldmodels.augment import check_augmentation
+
+    with pytest.raises(ValueError, match="'flip' is unknown"):
+        check_augmentation("flip", 0.5, 1.5)
