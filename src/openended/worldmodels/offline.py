@@ -84,6 +84,7 @@ class OfflineState:
     sac: SACState
     model_buffer: ReplayBuffer
     key: jax.Array
+    """Raw uint32 key data (``jax.random.key_data``), so checkpoints serialise it."""
     epoch: jax.Array
 
 
@@ -104,7 +105,10 @@ def offline_init(key: jax.Array, obs_dim: int, act_dim: int, cfg: OfflineConfig)
     }
     cap = cfg.rollout_batch * cfg.horizon * cfg.model_retain_epochs
     return OfflineState(
-        sac=sac, model_buffer=replay_init(example, cap), key=k_state, epoch=jnp.int32(0)
+        sac=sac,
+        model_buffer=replay_init(example, cap),
+        key=jax.random.key_data(k_state),
+        epoch=jnp.int32(0),
     )
 
 
@@ -176,7 +180,7 @@ def offline_epoch(
     termination_fn: Callable | None = None,
 ) -> tuple[OfflineState, dict[str, jax.Array]]:
     """Imagine, store, then ``updates_per_epoch`` SAC updates. Jit with ``cfg`` static."""
-    key, k_imag, k_upd = jax.random.split(state.key, 3)
+    key, k_imag, k_upd = jax.random.split(jax.random.wrap_key_data(state.key), 3)
     trans, imag_stats = imagine(k_imag, state.sac, model, dataset, cfg, termination_fn)
     buffer = replay_add(state.model_buffer, trans)
 
@@ -189,7 +193,10 @@ def offline_epoch(
         **jax.tree.map(jnp.mean, metrics),
         **{f"imagine/{k}": v for k, v in imag_stats.items()},
     }
-    return OfflineState(sac=sac, model_buffer=buffer, key=key, epoch=state.epoch + 1), metrics
+    new = OfflineState(
+        sac=sac, model_buffer=buffer, key=jax.random.key_data(key), epoch=state.epoch + 1
+    )
+    return new, metrics
 
 
 def make_epoch_fn(cfg: OfflineConfig, termination_fn: Callable | None = None) -> Callable:

@@ -1,0 +1,302 @@
+"""Offline runs (MOPO, AugWM) end to end: run directory, model, training, resume, evaluation.
+
+A run directory holds ``config.json``, ``model.msgpack`` (the ensemble, trained once and kept),
+``model.json`` (its training log), ``metrics.jsonl`` (one line per logged epoch),
+``checkpoints/`` (the offline state), ``eval.json`` (returns over the mass x damping grid and,
+for the mid-episode change, per-step rewards and contexts) and ``plots/``.
+
+An ensemble can be shared between runs (``model_from``): MOPO and AugWM trained on the same
+dataset and seed then differ only in the augmentation, which is what the benchmark compares.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from openended.atomic import atomic_write_bytes
+from openended.envs.pendulum import Pendulum, make_params, pendulum_termination
+from openended.rl.sac import SACConfig
+from openended.runs import (
+    MetricsLog,
+    RunDirError,
+    latest_checkpoint,
+    load_checkpoint,
+    prepare_run_dir,
+    read_json,
+    save_checkpoint,
+    write_config,
+    write_json,
+)
+from openended.worldmodels.data import load_dataset
+from openended.worldmodels.ensemble import (
+    EnsembleConfig,
+    EnsembleModel,
+    Normalizer,
+    init_ensemble,
+    train_ensemble,
+)
+from openended.worldmodels.evaluate import (
+    ContextConfig,
+    evaluate_change,
+    evaluate_grid,
+)
+from openended.worldmodels.offline import (
+    OfflineConfig,
+    dataset_arrays,
+    make_epoch_fn,
+    offline_init,
+)
+
+JAX_ENVS = ("pendulum",)
+PENDULUM_GRID = (0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    mass_scales: tuple[float, ...] = PENDULUM_GRID
+    damping_scales: tuple[float, ...] = PENDULUM_GRID
+    episodes: int = 5
+    """Evaluation episodes per grid cell (thesis table D.5: 5)."""
+    horizon: int = 200
+    change_mass: float = 0.75
+    change_damping: float = 0.5
+    """Figure 6.8's mid-episode change: mass x0.75 and damping x0.5."""
+    change_episodes: int = 20
+    change_horizon: int = 400
+    context: ContextConfig = field(default_factory=lambda: ContextConfig(min_steps=50))
+
+
+@dataclass(frozen=True)
+class OfflineRunConfig:
+    """One offline run: a dataset, an ensemble, MOPO or AugWM, and its evaluation."""
+
+    dataset: Path = Path("datasets/pendulum/medium.npz")
+    seed: int = 0
+    ensemble: EnsembleConfig = field(
+        default_factory=lambda: EnsembleConfig(hidden=(200, 200, 200), max_epochs=30)
+    )
+    offline: OfflineConfig = field(
+        default_factory=lambda: OfflineConfig(sac=SACConfig(hidden=(128, 128)))
+    )
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    log_every: int = 10
+    checkpoint_every: int = 20
+    model_from: Path | None = None
+    """Reuse ``model.msgpack`` of this run directory instead of training a new ensemble."""
+
+
+def _env(name: str):
+    if name != "pendulum":
+        raise ValueError(
+            f"offline runs evaluate in JAX environments {JAX_ENVS}; dataset env {name!r} has no "
+            "JAX simulator here (MuJoCo datasets are evaluated by benchmarks/bench_augwm.py)"
+        )
+    return Pendulum(), pendulum_termination
+
+
+def _env_params(meta: dict[str, Any]):
+    dyn = dict(meta.get("dynamics", {}))
+    return make_params(**dyn)
+
+
+def ensemble_template(obs_dim: int, act_dim: int, cfg: EnsembleConfig) -> EnsembleModel:
+    _, params = init_ensemble(jax.random.key(0), obs_dim, act_dim, cfg)
+    z = lambda d: Normalizer(jnp.zeros(d), jnp.ones(d))
+    return EnsembleModel(
+        params=params,
+        in_norm=z(obs_dim + act_dim),
+        out_norm=z(1 + obs_dim),
+        elites=jnp.zeros(cfg.num_elites, jnp.int32),
+        holdout_mse=jnp.zeros(cfg.num_members),
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        hidden=tuple(cfg.hidden),
+        activation=cfg.activation,
+    )
+
+
+def save_model(path: Path, model: EnsembleModel) -> None:
+    atomic_write_bytes(path, flax.serialization.to_bytes(jax.device_get(model)))
+
+
+def load_model(path: Path, obs_dim: int, act_dim: int, cfg: EnsembleConfig) -> EnsembleModel:
+    return load_checkpoint(path, ensemble_template(obs_dim, act_dim, cfg))
+
+
+def get_model(
+    run_dir: Path, cfg: OfflineRunConfig, data: dict, meta: dict, log=print
+) -> EnsembleModel:
+    od, ad = meta["obs_dim"], meta["act_dim"]
+    src = (Path(cfg.model_from) if cfg.model_from else run_dir) / "model.msgpack"
+    if src.exists():
+        return load_model(src, od, ad, cfg.ensemble)
+    if cfg.model_from:
+        raise RunDirError(f"--model-from {cfg.model_from} holds no model.msgpack")
+    t0 = time.perf_counter()
+    model, info = train_ensemble(
+        jax.random.fold_in(jax.random.key(cfg.seed), 1),
+        data["obs"],
+        data["action"],
+        data["reward"],
+        data["next_obs"],
+        cfg.ensemble,
+    )
+    info["seconds"] = time.perf_counter() - t0
+    log(f"ensemble: {info['epochs']} epochs, holdout MSE {np.round(info['holdout_mse'], 5)}")
+    save_model(src, model)
+    write_json(run_dir / "model.json", info)
+    return model
+
+
+def _config_dict(cfg: OfflineRunConfig) -> dict[str, Any]:
+    return json_ready(asdict(cfg))
+
+
+def json_ready(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: json_ready(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_ready(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def train_offline(
+    cfg: OfflineRunConfig, out: Path, resume: bool = False, log=print
+) -> tuple[Path, dict[str, Any]]:
+    """Train (or resume) an offline run and evaluate it; returns the run dir and eval results."""
+    cfg.offline.validate()
+    cfg.ensemble.validate()
+    run_dir = prepare_run_dir(out, resume)
+    if resume:
+        # Only the number of epochs may change on resume (to extend a run).
+        saved = read_json(run_dir / "config.json")["config"]
+        given = _config_dict(cfg)
+        saved["offline"]["epochs"] = given["offline"]["epochs"]
+        if saved != given:
+            diff = [k for k in saved if saved[k] != given.get(k)]
+            raise RunDirError(
+                f"--resume with a config that differs from the saved one in {diff}; "
+                "only --offline.epochs may change"
+            )
+    else:
+        write_config(run_dir, _config_dict(cfg), cfg.seed)
+    data, meta = load_dataset(cfg.dataset)
+    env, term = _env(meta["env"])
+    model = get_model(run_dir, cfg, data, meta, log)
+    od, ad = meta["obs_dim"], meta["act_dim"]
+    template = offline_init(jax.random.fold_in(jax.random.key(cfg.seed), 2), od, ad, cfg.offline)
+    state, start = template, 0
+    metrics_log = MetricsLog(run_dir)
+    ckpt = latest_checkpoint(run_dir)
+    if ckpt is not None:
+        state = load_checkpoint(ckpt, template)
+        start = int(state.epoch)
+        metrics_log.truncate_after(start)
+        log(f"resuming from epoch {start}")
+    dataset = dataset_arrays(data)
+    epoch_fn = make_epoch_fn(cfg.offline, term)
+    t0 = time.perf_counter()
+    for ep in range(start, cfg.offline.epochs):
+        state, m = epoch_fn(state, model, dataset)
+        done_ep = ep + 1
+        if done_ep % cfg.log_every == 0 or done_ep == cfg.offline.epochs:
+            row = {k: float(v) for k, v in jax.device_get(m).items()}
+            bad = [k for k, v in row.items() if not math.isfinite(v)]
+            if bad:
+                raise FloatingPointError(f"epoch {done_ep}: non-finite {bad}; stopping the run")
+            row = {"iteration": done_ep, "seconds": time.perf_counter() - t0, **row}
+            metrics_log.append(row)
+            log(
+                f"epoch {done_ep}/{cfg.offline.epochs}  q {row['sac/q']:.1f}  "
+                f"penalty {row['imagine/penalty']:.3f}  alpha {row['sac/alpha']:.3f}"
+            )
+        if done_ep % cfg.checkpoint_every == 0 or done_ep == cfg.offline.epochs:
+            save_checkpoint(run_dir, done_ep, state)
+    results = evaluate_offline(state, model, env, _env_params(meta), cfg)
+    write_json(run_dir / "eval.json", results)
+    try:
+        from openended.worldmodels.plots import plot_change, plot_context, plot_grid
+
+        plots = run_dir / "plots"
+        plot_grid(plots / "grid.png", {_label(cfg): results["grid"]})
+        plot_change(plots / "change.png", {_label(cfg): results["change"]})
+        if cfg.offline.uses_context:
+            ch = results["change"]
+            plot_context(
+                plots / "context.png", np.asarray(ch["mean_context"]), None, ch["change_at"]
+            )
+    except ImportError:  # matplotlib is a dependency; this only guards odd installs
+        pass
+    return run_dir, results
+
+
+def _label(cfg: OfflineRunConfig) -> str:
+    a = cfg.offline.augmentation
+    return "MOPO" if a == "none" else f"AugWM ({a.upper()})"
+
+
+def evaluate_offline(state, model, env, base, cfg: OfflineRunConfig) -> dict[str, Any]:
+    ev = cfg.eval
+    ctx = ev.context if cfg.offline.uses_context else None
+    actor = state.sac.actor
+    key = jax.random.fold_in(jax.random.key(cfg.seed), 3)
+    grid = evaluate_grid(
+        key,
+        env,
+        base,
+        ev.mass_scales,
+        ev.damping_scales,
+        ev.episodes,
+        ev.horizon,
+        actor.params,
+        actor.apply_fn,
+        model if ctx else None,
+        ctx,
+    )
+    after = base.replace(mass=base.mass * ev.change_mass, damping=base.damping * ev.change_damping)
+    ep = evaluate_change(
+        jax.random.fold_in(key, 1),
+        env,
+        base,
+        after,
+        ev.change_horizon // 2,
+        ev.change_horizon,
+        ev.change_episodes,
+        actor.params,
+        actor.apply_fn,
+        model if ctx else None,
+        ctx,
+    )
+    rewards = np.asarray(ep.rewards)
+    return {
+        "mean_return": float(grid.mean()),
+        "grid": {
+            "mass_scales": list(ev.mass_scales),
+            "damping_scales": list(ev.damping_scales),
+            "returns": grid.tolist(),
+        },
+        "change": {
+            "change_at": ev.change_horizon // 2,
+            "mass": ev.change_mass,
+            "damping": ev.change_damping,
+            "mean_reward": rewards.mean(0).tolist(),
+            "sem_reward": (rewards.std(0) / math.sqrt(len(rewards))).tolist(),
+            "mean_context": np.asarray(ep.contexts).mean(0).tolist(),
+        },
+    }
+
+
+def replace(cfg: Any, **kw: Any) -> Any:
+    return dataclasses.replace(cfg, **kw)
