@@ -202,11 +202,16 @@ def ppo_update(
     advantages: jax.Array,
     targets: jax.Array,
     cfg: PPOConfig,
+    loss_fn: Any = None,
 ) -> tuple[TrainState, dict[str, jax.Array]]:
-    """``epochs`` passes over the batch, each split into ``minibatches`` groups of environments."""
+    """``epochs`` passes over the batch, each split into ``minibatches`` groups of environments.
+
+    ``loss_fn`` (default :func:`ppo_loss`, same signature) lets other action distributions,
+    such as :func:`openended.rl.gaussian.gaussian_ppo_loss`, share this update.
+    """
     n = traj.start.shape[1]
     mb = n // cfg.minibatches
-    grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
+    grad_fn = jax.value_and_grad(ppo_loss if loss_fn is None else loss_fn, has_aux=True)
 
     def take(x: Any, idx: jax.Array, axis: int) -> Any:
         return jax.tree.map(lambda a: jnp.take(a, idx, axis=axis), x)

@@ -19,6 +19,7 @@ Uncertainty (both in the original units of the targets):
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -275,7 +276,22 @@ def init_ensemble(
     return module, params
 
 
-def _make_epoch(module: GaussianMLP, cfg: EnsembleConfig, tx: optax.GradientTransformation):
+CHUNK = 16
+"""Minibatches per compiled call; with padded data this keeps one compile per size bucket."""
+
+
+def _bucket(n: int) -> int:
+    """Next power of two >= n (at least 64): data arrays are padded to it."""
+    return max(64, 1 << (int(n) - 1).bit_length())
+
+
+def _pad(x: jax.Array, n: int) -> jax.Array:
+    return jnp.concatenate([x, jnp.zeros((n - x.shape[0],) + x.shape[1:], x.dtype)])
+
+
+@functools.lru_cache(maxsize=16)
+def _make_epoch(module: GaussianMLP, cfg: EnsembleConfig):
+    tx = _optimizer(cfg)
     loss_grad = jax.value_and_grad(_nll)
 
     def member_step(params, opt_state, x, y):
@@ -297,11 +313,12 @@ def _make_epoch(module: GaussianMLP, cfg: EnsembleConfig, tx: optax.GradientTran
         return EnsembleTrainState(params, opt_state), losses.mean()
 
     @jax.jit
-    def holdout(params, x, y):
+    def holdout(params, x, y, mask):
         mean, _ = jax.vmap(module.apply, (0, None))(params, x)
-        return jnp.square(mean - y).mean((1, 2))
+        err = jnp.square(mean - y).mean(-1)  # [members, n]
+        return (err * mask).sum(-1) / mask.sum()
 
-    return epoch, holdout
+    return tx, epoch, holdout
 
 
 def train_ensemble(
@@ -340,14 +357,19 @@ def train_ensemble(
         if (init.obs_dim, init.act_dim, tuple(init.hidden)) != (obs_dim, act_dim, cfg.hidden):
             raise ValueError("warm-start model has other dimensions than this ensemble config")
         params = init.params
-    tx = _optimizer(cfg)
+    tx, epoch_fn, holdout_fn = _make_epoch(module, cfg)
     state = EnsembleTrainState(params, jax.vmap(tx.init)(params))
-    epoch_fn, holdout_fn = _make_epoch(module, cfg, tx)
 
     n_tr = len(train)
     bs = min(cfg.batch_size, n_tr)
     n_batches = max(1, n_tr // bs)
-    best = np.asarray(holdout_fn(state.params, x_ho, y_ho))
+    chunk = min(CHUNK, n_batches)
+    n_batches = -(-n_batches // chunk) * chunk  # whole chunks; indices wrap (a bootstrap anyway)
+    # Padding to size buckets means a growing dataset (RP1) recompiles only per bucket.
+    x_tr, y_tr = _pad(x_tr, _bucket(n_tr)), _pad(y_tr, _bucket(n_tr))
+    mask_ho = _pad(jnp.ones(n_hold), _bucket(n_hold))
+    x_ho, y_ho = _pad(x_ho, _bucket(n_hold)), _pad(y_ho, _bucket(n_hold))
+    best = np.asarray(holdout_fn(state.params, x_ho, y_ho, mask_ho))
     best_params = state.params
     since, history = 0, []
     for ep in range(cfg.max_epochs):
@@ -357,9 +379,15 @@ def train_ensemble(
         else:
             boot = jnp.tile(jnp.arange(n_tr), (cfg.num_members, 1))
         order = jax.vmap(jax.random.permutation)(jax.random.split(k_perm, cfg.num_members), boot)
-        idx = order[:, : n_batches * bs].reshape(cfg.num_members, n_batches, bs).swapaxes(0, 1)
-        state, train_loss = epoch_fn(state, x_tr, y_tr, idx)
-        mse = np.asarray(holdout_fn(state.params, x_ho, y_ho))
+        reps = -(-n_batches * bs // n_tr)
+        order = jnp.tile(order, (1, reps))[:, : n_batches * bs]
+        idx = order.reshape(cfg.num_members, n_batches, bs).swapaxes(0, 1)
+        losses = []
+        for c in range(0, n_batches, chunk):
+            state, loss = epoch_fn(state, x_tr, y_tr, idx[c : c + chunk])
+            losses.append(loss)
+        train_loss = jnp.mean(jnp.stack(losses))
+        mse = np.asarray(holdout_fn(state.params, x_ho, y_ho, mask_ho))
         if not np.isfinite(mse).all():
             raise FloatingPointError(f"ensemble training diverged at epoch {ep}: holdout {mse}")
         improved = (best - mse) / np.maximum(best, 1e-12) > cfg.improvement
