@@ -17,7 +17,7 @@ from openended.config import TrainConfig, UEDConfig
 USAGE = """usage: openended COMMAND [options]
 
 commands:
-  train     train a maze agent with dr | plr | robust-plr | accel (openended train --help)
+  train     train on mazes or lava grids: dr | plr | robust-plr | accel | paired | minimax
   eval      zero-shot evaluation of a run directory on the held-out suite
   report    (re)write a run's report.md and plots
   compare   aggregate several runs (algorithms x seeds) with IQM and bootstrap CIs

@@ -10,7 +10,7 @@ from openended.rl.ppo import PPOConfig
 
 ALGOS = ("dr", "plr", "robust-plr", "accel", "paired", "minimax")
 TEACHER_ALGOS = ("paired", "minimax")
-ENVS = ("maze",)
+ENVS = ("maze", "lava")
 SCORES = ("pvl", "maxmc", "regret")
 GENERATORS = ("dr", "empty")
 EDIT_CRITERIA = ("easy", "batch")
@@ -36,6 +36,7 @@ class UEDConfig:
     generator: Literal["dr", "empty"] = "dr"
     """Level generator for new levels: dr (uniform number of walls in [0, max_walls]) or empty."""
     max_walls: int = 60
+    """DR's most obstacles: walls (maze) or lava tiles (lava); PAIRED's teacher's wall budget."""
     num_edits: int = 5
     edit_criterion: Literal["easy", "batch"] = "easy"
     """easy: edit the replayed levels with the highest return minus score; batch: edit them all."""
@@ -66,13 +67,15 @@ class TrainConfig:
     """One training run: an algorithm, an environment and a budget."""
 
     algo: Literal["dr", "plr", "robust-plr", "accel", "paired", "minimax"] = "accel"
-    env: Literal["maze"] = "maze"
+    env: Literal["maze", "lava"] = "maze"
+    """maze: the partially observable maze; lava: MiniHack-style lava grids (8 moves)."""
     total_steps: int = 10_000_000
     """Environment steps, counting every rollout (training, exploratory and editing)."""
     seed: int = 0
     num_envs: int = 32
     num_steps: int = 256
     maze_size: int = 13
+    """Side of the level's interior (mazes and lava grids alike)."""
     max_episode_steps: int = 250
     network: Literal["lstm", "mlp"] = "lstm"
     hidden_size: int = 256
@@ -164,7 +167,14 @@ class TrainConfig:
             )
         if self.algo not in ("dr", *TEACHER_ALGOS) and self.ued.buffer_size < self.num_envs:
             raise bad("ued.buffer_size", self.ued.buffer_size, f">= num_envs={self.num_envs}")
-        from openended.envs.maze_suite import ALIASES, SUITE
+        if self.env != "maze" and self.algo in TEACHER_ALGOS:
+            raise bad("algo", self.algo, f"dr | plr | robust-plr | accel on env {self.env!r}")
+        if self.env == "lava":
+            from openended.envs.lava import LAVA_SUITE as SUITE
+
+            ALIASES: dict[str, str] = {}
+        else:
+            from openended.envs.maze_suite import ALIASES, SUITE
 
         unknown = [n for n in self.eval_suite if n not in SUITE and n not in ALIASES]
         if unknown:

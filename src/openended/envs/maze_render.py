@@ -194,8 +194,12 @@ def save_level_gallery(
     path: str | os.PathLike,
     ncols: int = 8,
     tile: int = 8,
+    render: Any = None,
 ) -> None:
     """Write a PNG grid of rendered levels with one title each, atomically.
+
+    ``render(level, tile)`` draws one level (default: the maze's :func:`render_level`; another
+    domain passes its own, and then ``levels`` must be a list).
 
     ``levels`` is a list (sizes may differ) or a batched level. Uses matplotlib's Agg canvas
     directly, so it neither needs a display nor changes the pyplot backend of the caller.
@@ -203,7 +207,8 @@ def save_level_gallery(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    level_list = _as_level_list(levels)
+    level_list = _as_level_list(levels) if render is None else list(levels)
+    render = render_level if render is None else render
     if not level_list:
         raise ValueError("save_level_gallery needs at least one level")
     if len(titles) != len(level_list):
@@ -218,7 +223,7 @@ def save_level_gallery(
     for ax in axes:
         ax.axis("off")
     for ax, level, title in zip(axes, level_list, titles, strict=False):
-        ax.imshow(render_level(level, tile), interpolation="nearest")
+        ax.imshow(render(level, tile), interpolation="nearest")
         ax.set_title(str(title), fontsize=8)
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"), ".png")

@@ -26,13 +26,17 @@ def _check_names(names: list[str]) -> None:
 
 
 @cache
-def _episode_fn(net: Any, horizon: int, record: bool):
+def _episode_fn(net: Any, horizon: int, record: bool, env_name: str = "maze"):
     """A jitted function playing a batch of levels for one episode each."""
-    env = mz.Maze()
-    params = mz.MazeParams(max_steps=horizon)
+    if env_name == "lava":
+        from openended.envs import lava
+
+        env, params = lava.Lava(), lava.LavaParams(max_steps=horizon)
+    else:
+        env, params = mz.Maze(), mz.MazeParams(max_steps=horizon)
 
     def play(net_params: Any, levels: mz.MazeLevel, key: jax.Array):
-        n = levels.agent_dir.shape[0]
+        n = levels.agent_pos.shape[0]
         obs, state = jax.vmap(env.reset_to_level, (0, 0, None))(
             jax.random.split(key, n), levels, params
         )
@@ -107,15 +111,60 @@ def evaluate_suite(
     return out
 
 
+def evaluate_lava_suite(
+    net: Any,
+    net_params: Any,
+    key: jax.Array,
+    names: list[str] | tuple[str, ...] | None = None,
+    episodes: int = 10,
+) -> dict[str, dict[str, float]]:
+    """:func:`evaluate_suite` for lava grids, on :data:`openended.envs.lava.LAVA_SUITE`."""
+    from openended.envs import lava
+
+    names = list(names) if names else list(lava.LAVA_SUITE)
+    for name in names:
+        lava.get_lava_suite_entry(name)
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes} is invalid: need at least 1")
+    out: dict[str, dict[str, float]] = {}
+    for name in names:
+        entry = lava.LAVA_SUITE[name]
+        k_lvl, k_play, key = jax.random.split(key, 3)
+        levels = jax.vmap(entry.sample)(jax.random.split(k_lvl, episodes))
+        res, _ = _episode_fn(net, entry.max_steps, False, "lava")(net_params, levels, k_play)
+        res = jax.device_get(res)
+        opt = jax.vmap(partial(lava.optimal_return, max_steps=entry.max_steps))(levels)
+        out[name] = {
+            "solved_rate": float(np.mean(res["solved"])),
+            "return_mean": float(np.mean(res["return"])),
+            "length_mean": float(np.mean(res["length"])),
+            "optimal_return": float(np.mean(jax.device_get(opt))),
+            "episodes": episodes,
+            "horizon": entry.max_steps,
+        }
+    return out
+
+
 def record_episode(
-    net: Any, net_params: Any, level: mz.MazeLevel, horizon: int, key: jax.Array
-) -> tuple[mz.MazeState, dict[str, Any]]:
+    net: Any,
+    net_params: Any,
+    level: Any,
+    horizon: int,
+    key: jax.Array,
+    env_name: str = "maze",
+) -> tuple[Any, dict[str, Any]]:
     """One episode on one level; returns the states up to and including the last one."""
     levels = jax.tree.map(lambda x: jnp.asarray(x)[None], level)
-    res, states = _episode_fn(net, horizon, True)(net_params, levels, key)
+    res, states = _episode_fn(net, horizon, True, env_name)(net_params, levels, key)
     length = int(res["length"][0])
     # states[t] is the state after step t; prepend the start so the GIF shows it.
-    _, start = mz.Maze().reset_to_level(key, mz.index_level(levels, 0), mz.MazeParams(horizon))
+    if env_name == "lava":
+        from openended.envs import lava
+
+        env, params = lava.Lava(), lava.LavaParams(max_steps=horizon)
+    else:
+        env, params = mz.Maze(), mz.MazeParams(horizon)
+    _, start = env.reset_to_level(key, jax.tree.map(lambda x: x[0], levels), params)
     states = jax.tree.map(lambda s: s[:length, 0], states)
     states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), start, states)
     return states, {k: np.asarray(v[0]).item() for k, v in res.items()}

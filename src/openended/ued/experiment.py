@@ -205,11 +205,10 @@ def _write_eval(
     names: list[str] | None = None,
 ) -> dict[str, Any]:
     from openended.evaluate.stats import summarize_run_eval
-    from openended.evaluate.zeroshot import evaluate_suite
 
     episodes = episodes or cfg.eval_episodes
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000_019)
-    levels = evaluate_suite(
+    levels = trainer.domain.evaluate(
         trainer.net, state.train_state.params, key, names or list(cfg.eval_suite) or None, episodes
     )
     result = {
@@ -233,6 +232,9 @@ def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: 
     from openended.envs.maze_suite import SUITE
     from openended.evaluate.zeroshot import record_episode
 
+    if cfg.env == "lava":
+        _write_lava_pictures(run_dir, cfg, trainer, state)
+        return
     if hasattr(state, "last_levels"):  # a teacher: its latest designs, by its return
         last, scores = jax.device_get((state.last_levels, state.last_scores))
         top = np.argsort(-scores)[:16]
@@ -259,6 +261,36 @@ def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: 
         trainer.net, state.train_state.params, level, entry.max_steps, key
     )
     save_gif(render_episode(states), run_dir / "episode.gif")
+    runs.write_json(run_dir / "episode.json", {"level": name, **info})
+
+
+def _write_lava_pictures(run_dir: Path, cfg: TrainConfig, trainer: Any, state: Any) -> None:
+    from openended.envs import lava
+    from openended.envs.maze_render import save_gif, save_level_gallery
+    from openended.evaluate.zeroshot import record_episode
+
+    buf = jax.device_get(state.buffer)
+    filled = np.nonzero(buf.filled)[0]
+    if filled.size:
+        top = filled[np.argsort(-buf.scores[filled])][:16]
+        levels = [jax.tree.map(lambda x, i=int(i): x[i], buf.levels) for i in top]
+        titles = [
+            f"score {buf.scores[i]:.3f}\nlava {int(buf.extras['lava'][i])} "
+            f"path {int(buf.extras['shortest_path'][i])}"
+            for i in top
+        ]
+        save_level_gallery(levels, titles, run_dir / "buffer_gallery.png", render=lava.render_level)
+    name = "LavaCrossingS9N2"
+    entry = lava.LAVA_SUITE[name]
+    key = jax.random.PRNGKey(cfg.seed)
+    level = entry.sample(key)
+    states, info = record_episode(
+        trainer.net, state.train_state.params, level, entry.max_steps, key, "lava"
+    )
+    frames = [
+        lava.render_level(level, agent_pos=np.asarray(p)) for p in jax.device_get(states.agent_pos)
+    ]
+    save_gif(frames, run_dir / "episode.gif")
     runs.write_json(run_dir / "episode.json", {"level": name, **info})
 
 

@@ -39,6 +39,7 @@ from openended.rl.ppo import (
     rollout,
     set_learning_rate,
 )
+from openended.ued.domains import MazeDomain
 from openended.ued.scores import (
     completed_return_stats,
     episode_returns,
@@ -79,8 +80,9 @@ class PAIREDTrainer:
         if cfg.algo not in ("paired", "minimax"):
             raise ValueError(f"PAIREDTrainer runs algo paired | minimax, got {cfg.algo!r}")
         self.paired = cfg.algo == "paired"
-        self.env = AutoReplay(mz.Maze())
-        self.env_params = mz.MazeParams(max_steps=cfg.max_episode_steps)
+        self.domain = MazeDomain(cfg)
+        self.env = AutoReplay(self.domain.env)
+        self.env_params = self.domain.env_params
         self.net = ActorCritic(
             num_actions=mz.NUM_ACTIONS,
             encoder="maze",

@@ -30,7 +30,6 @@ from flax.training.train_state import TrainState
 
 from openended.config import TrainConfig
 from openended.envs import maze as mz
-from openended.envs.maze_gen import edit_level, sample_dr, sample_empty
 from openended.envs.wrappers import AutoReplay
 from openended.rl.networks import ActorCritic
 from openended.rl.ppo import (
@@ -61,7 +60,8 @@ class UEDState:
 
 
 def level_complexity(levels: Any, max_steps: int) -> dict[str, jax.Array]:
-    """Per-level walls, grid shortest path (-1 if unsolvable) and exact optimal return."""
+    """Per-level walls, grid shortest path (-1 if unsolvable) and exact optimal return (mazes;
+    other domains have their own in :mod:`openended.ued.domains`)."""
     return {
         "walls": mz.num_walls(levels).astype(jnp.float32),
         "shortest_path": jax.vmap(mz.shortest_path_length)(levels).astype(jnp.float32),
@@ -77,12 +77,15 @@ class UEDTrainer:
     """Holds the static parts (config, env, network); all state is in :class:`UEDState`."""
 
     def __init__(self, cfg: TrainConfig):
+        from openended.ued.domains import make_domain
+
         self.cfg = cfg.validate()
-        self.env = AutoReplay(mz.Maze())
-        self.env_params = mz.MazeParams(max_steps=cfg.max_episode_steps)
+        self.domain = make_domain(cfg)
+        self.env = AutoReplay(self.domain.env)
+        self.env_params = self.domain.env_params
         self.net = ActorCritic(
-            num_actions=mz.NUM_ACTIONS,
-            encoder="maze",
+            num_actions=self.domain.num_actions,
+            encoder=self.domain.encoder,
             recurrent=cfg.network == "lstm",
             hidden_size=cfg.hidden_size,
             cell=cfg.lstm_cell,
@@ -97,23 +100,11 @@ class UEDTrainer:
 
     # -- levels -----------------------------------------------------------------------------
 
-    def generate(self, key: jax.Array, n: int | None = None) -> mz.MazeLevel:
-        n = self.cfg.num_envs if n is None else n
-        s, u = self.cfg.maze_size, self.cfg.ued
-        if u.generator == "empty":
-            gen = partial(sample_empty, height=s, width=s)
-        else:
-            gen = partial(sample_dr, height=s, width=s, max_walls=u.max_walls)
-        return jax.vmap(gen)(jax.random.split(key, n))
+    def generate(self, key: jax.Array, n: int | None = None) -> Any:
+        return self.domain.generate(key, self.cfg.num_envs if n is None else n)
 
-    def _empty_levels(self, n: int) -> mz.MazeLevel:
-        s = self.cfg.maze_size
-        return mz.MazeLevel(
-            wall_map=jnp.zeros((n, s, s), bool),
-            goal_pos=jnp.zeros((n, 2), jnp.int32),
-            agent_pos=jnp.ones((n, 2), jnp.int32),
-            agent_dir=jnp.zeros((n,), jnp.int32),
-        )
+    def _empty_levels(self, n: int) -> Any:
+        return self.domain.empty_levels(n)
 
     # -- state ------------------------------------------------------------------------------
 
@@ -129,11 +120,9 @@ class UEDTrainer:
         ts = TrainState.create(apply_fn=self.net.apply, params=params, tx=self.tx)
         capacity = cfg.ued.buffer_size if self.uses_buffer else 1
         f32 = ((), jnp.float32)
-        buffer = lb.buffer_init(
-            mz.index_level(example, 0),
-            capacity,
-            {"max_return": f32, "optimal_return": f32, "walls": f32, "shortest_path": f32},
-        )
+        extras = {"max_return": f32, "optimal_return": f32, "shortest_path": f32}
+        extras.update({k: f32 for k in self.domain.counts})
+        buffer = lb.buffer_init(jax.tree.map(lambda x: x[0], example), capacity, extras)
         n = cfg.num_envs
         return UEDState(
             train_state=ts,
@@ -148,7 +137,7 @@ class UEDTrainer:
 
     # -- one step ---------------------------------------------------------------------------
 
-    def _rollout(self, params: Any, levels: mz.MazeLevel, key: jax.Array):
+    def _rollout(self, params: Any, levels: Any, key: jax.Array):
         k_reset, k_roll = jax.random.split(key)
         hidden0 = self.net.initial_hidden(self.cfg.num_envs)
         carry = reset_carry(k_reset, self.env, self.env_params, levels, hidden0)
@@ -200,10 +189,10 @@ class UEDTrainer:
         # and maze returns are >= 0, so 0 is the honest "best return seen so far".
         ret_max = jnp.maximum(ret_max, 0.0)
         if known is None:
-            cx = level_complexity(levels, self.cfg.max_episode_steps)
+            cx = self.domain.complexity(levels)
             max_return = ret_max
         else:
-            cx = {k: known[k] for k in ("walls", "shortest_path", "optimal_return")}
+            cx = {k: known[k] for k in ("shortest_path", "optimal_return", *self.domain.counts)}
             max_return = jnp.maximum(known["max_return"], ret_max)
         scores = self._score(traj, adv, mean_return, max_return, cx["optimal_return"])
         extras = {**cx, "max_return": max_return}
@@ -214,7 +203,7 @@ class UEDTrainer:
             "train/episodes": jnp.sum(done).astype(jnp.float32),
             "train/score": jnp.mean(scores),
             "train/true_regret": jnp.mean(true_regret(cx["optimal_return"], mean_return)),
-            "complexity/train_walls": jnp.mean(cx["walls"]),
+            **{f"complexity/train_{k}": jnp.mean(cx[k]) for k in self.domain.counts},
             "complexity/train_shortest_path": _masked_mean(
                 cx["shortest_path"], cx["shortest_path"] >= 0
             ),
@@ -264,9 +253,7 @@ class UEDTrainer:
         parents = jax.tree.map(
             lambda x: x[self.edit_parents(state.replay_easy)], state.replay_levels
         )
-        children = jax.vmap(edit_level, (0, 0, None))(
-            jax.random.split(k_edit, self.cfg.num_envs), parents, self.cfg.ued.num_edits
-        )
+        children = self.domain.edit(k_edit, parents, self.cfg.ued.num_edits)
         ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None)
         buffer, _ = lb.insert(state.buffer, children, scores, extras)
         return state.replace(train_state=ts, buffer=buffer), m
@@ -296,7 +283,10 @@ class UEDTrainer:
                 "branch": branch.astype(jnp.float32),
                 "buffer/size": buf.size.astype(jnp.float32),
                 "buffer/score_mean": _masked_mean(buf.scores, buf.filled),
-                "complexity/buffer_walls": _masked_mean(buf.extras["walls"], buf.filled),
+                **{
+                    f"complexity/buffer_{k}": _masked_mean(buf.extras[k], buf.filled)
+                    for k in self.domain.counts
+                },
                 "complexity/buffer_shortest_path": _masked_mean(
                     buf.extras["shortest_path"], buf.filled & (buf.extras["shortest_path"] >= 0)
                 ),
