@@ -14,6 +14,7 @@ ENVS = ("maze", "lava")
 SCORES = ("pvl", "maxmc", "regret")
 GENERATORS = ("dr", "empty")
 EDIT_CRITERIA = ("easy", "batch")
+EDITORS = ("random", "learned", "none")
 PRIORITIZATIONS = ("rank", "proportional")
 NETWORKS = ("lstm", "mlp")
 LSTM_CELLS = ("hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized")
@@ -42,6 +43,11 @@ class UEDConfig:
     """easy: edit the replayed levels with the highest return minus score; batch: edit them all."""
     num_edit_parents: int = 4
     """Under "easy", how many of the replayed levels are edited (each gets several children)."""
+    editor: Literal["random", "learned", "none"] = "random"
+    """ACCEL's editor (table B.4): random edits; a learned editor (a PPO policy paid the child's
+    score); or none, i.e. fresh generator levels in place of the edited ones."""
+    editor_hidden: int = 64
+    editor_ent_coef: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -117,6 +123,7 @@ class TrainConfig:
             ("ued.score", self.ued.score, SCORES),
             ("ued.generator", self.ued.generator, GENERATORS),
             ("ued.edit_criterion", self.ued.edit_criterion, EDIT_CRITERIA),
+            ("ued.editor", self.ued.editor, EDITORS),
             ("ued.prioritization", self.ued.prioritization, PRIORITIZATIONS),
         ]
         for name, value, allowed in choices:
@@ -136,6 +143,7 @@ class TrainConfig:
             ("ued.num_edits", self.ued.num_edits, 1),
             ("ued.num_edit_parents", self.ued.num_edit_parents, 1),
             ("paired.teacher_hidden", self.paired.teacher_hidden, 1),
+            ("ued.editor_hidden", self.ued.editor_hidden, 1),
             ("paired.noise_dim", self.paired.noise_dim, 0),
         ]
         for name, value, low in ints:
@@ -155,6 +163,8 @@ class TrainConfig:
         ]:
             if not 0.0 <= value <= 1.0:
                 raise bad(name, value, "a number in [0, 1]")
+        if not self.ued.editor_ent_coef >= 0:
+            raise bad("ued.editor_ent_coef", self.ued.editor_ent_coef, "a number >= 0")
         if not self.paired.teacher_ent_coef >= 0:
             raise bad("paired.teacher_ent_coef", self.paired.teacher_ent_coef, "a number >= 0")
         if not self.ued.temperature > 0:

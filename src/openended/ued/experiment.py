@@ -63,7 +63,11 @@ def _summarize(m: dict[str, np.ndarray], iteration: int, cfg: TrainConfig) -> di
     for k, v in m.items():
         if k in ("trained", "branch"):
             continue
-        if k.startswith(("loss/", "ppo/")):
+        if k.startswith("editor/"):  # the learned editor trains on EDIT steps only
+            edit = m["branch"] == BRANCH_NAMES.index("edit")
+            if edit.any():
+                row[k] = float(np.mean(v[edit]))
+        elif k.startswith(("loss/", "ppo/")):
             if trained.any():
                 row[k] = float(np.mean(v[trained]))
         elif k.startswith(("buffer/", "complexity/buffer")) or k == "lr":
@@ -81,9 +85,9 @@ def _check_finite(
 ) -> None:
     trained = m["trained"] > 0
     for k, v in m.items():
-        if not k.startswith("loss/"):
+        if not k.startswith(("loss/", "editor/loss")):
             continue
-        bad = np.nonzero(trained & ~np.isfinite(v))[0]
+        bad = np.nonzero(~np.isfinite(v) & (trained | k.startswith("editor/")))[0]
         if bad.size:
             i = int(bad[0])
             update = first_update + int(trained[:i].sum())

@@ -59,6 +59,16 @@ class UEDState:
     replay_easy: jax.Array  # return minus score of those levels: the "easy" criterion
 
 
+@struct.dataclass
+class LearnedEditorState(UEDState):
+    """ACCEL with a learned editor: the editor's PPO state rides along."""
+
+    editor: TrainState = None  # type: ignore[assignment]
+
+
+EDITOR_METRICS = ("editor/return", "editor/loss_total", "editor/loss_policy", "editor/loss_value")
+
+
 def level_complexity(levels: Any, max_steps: int) -> dict[str, jax.Array]:
     """Per-level walls, grid shortest path (-1 if unsolvable) and exact optimal return (mazes;
     other domains have their own in :mod:`openended.ued.domains`)."""
@@ -96,6 +106,22 @@ class UEDTrainer:
         self.train_on_new = algo in ("dr", "plr")
         self.edits = algo == "accel"
         self.min_fill_size = max(1, int(np.ceil(cfg.ued.min_fill * cfg.ued.buffer_size)))
+        self.learned_editor = self.edits and cfg.ued.editor == "learned"
+        if self.learned_editor:
+            import dataclasses
+
+            from openended.ued.editor import ToggleEditor
+
+            s = cfg.maze_size
+            self.editor_env = ToggleEditor(cfg.env, s, s, cfg.ued.num_edits)
+            self.editor_net = ActorCritic(
+                num_actions=s * s,
+                encoder="grid",
+                recurrent=True,
+                hidden_size=cfg.ued.editor_hidden,
+                cell=cfg.lstm_cell,
+            )
+            self.editor_ppo = dataclasses.replace(cfg.ppo, ent_coef=cfg.ued.editor_ent_coef)
         self.train_chunk = jax.jit(self._train_chunk, static_argnums=1, donate_argnums=0)
 
     # -- levels -----------------------------------------------------------------------------
@@ -124,7 +150,7 @@ class UEDTrainer:
         extras.update({k: f32 for k in self.domain.counts})
         buffer = lb.buffer_init(jax.tree.map(lambda x: x[0], example), capacity, extras)
         n = cfg.num_envs
-        return UEDState(
+        fields = dict(
             train_state=ts,
             buffer=buffer,
             key=k_state,
@@ -134,6 +160,19 @@ class UEDTrainer:
             replay_levels=self._empty_levels(n),
             replay_easy=jnp.zeros((n,), jnp.float32),
         )
+        if not self.learned_editor:
+            return UEDState(**fields)
+        e_obs, _ = jax.vmap(self.editor_env.reset_to_level, (0, 0, None))(
+            jax.random.split(k_net, 1), example, None
+        )
+        e_obs = jax.tree.map(lambda a: a[None], e_obs)
+        e_params = self.editor_net.init(
+            k_net, self.editor_net.initial_hidden(1), e_obs, jnp.ones((1, 1), bool)
+        )
+        editor = TrainState.create(
+            apply_fn=self.editor_net.apply, params=e_params, tx=make_optimizer(self.editor_ppo)
+        )
+        return LearnedEditorState(**fields, editor=editor)
 
     # -- one step ---------------------------------------------------------------------------
 
@@ -248,15 +287,72 @@ class UEDTrainer:
         easiest = jnp.argsort(-easy)[: u.num_edit_parents]
         return easiest[jnp.arange(n) % u.num_edit_parents]
 
+    def learned_edit(self, params: Any, parents: Any, key: jax.Array) -> tuple[Any, Any]:
+        """The learned editor's episode on each parent: (children, its trajectory)."""
+        n = self.cfg.num_envs
+        k_reset, k_roll = jax.random.split(key)
+        carry = reset_carry(
+            k_reset, self.editor_env, None, parents, self.editor_net.initial_hidden(n)
+        )
+        carry, traj, _ = rollout(
+            k_roll,
+            params,
+            self.editor_net.apply,
+            self.editor_env,
+            None,
+            carry,
+            self.cfg.ued.num_edits,
+        )
+        return carry.env_state.level, traj
+
+    def _update_editor(self, state: LearnedEditorState, key: jax.Array, traj: Any, scores):
+        """PPO on the editor's episodes, paid the children's scores on their last step."""
+        traj = traj.replace(reward=traj.reward.at[-1].set(scores))
+        adv, targets = compute_advantages(traj, jnp.zeros_like(scores), self.editor_ppo)
+        ts = state.editor
+        if self.editor_ppo.anneal_lr:
+            frac = 1.0 - state.iteration.astype(jnp.float32) / self.cfg.num_iterations
+            ts = set_learning_rate(ts, self.editor_ppo.lr * frac)
+        h0 = self.editor_net.initial_hidden(self.cfg.num_envs)
+        ts, losses = ppo_update(key, ts, h0, traj, adv, targets, self.editor_ppo)
+        metrics = {
+            "editor/return": jnp.mean(scores),
+            "editor/loss_total": losses["loss/total"],
+            "editor/loss_policy": losses["loss/policy"],
+            "editor/loss_value": losses["loss/value"],
+        }
+        return ts, metrics
+
     def _branch_edit(self, state: UEDState, key: jax.Array):
-        k_edit, k_step = jax.random.split(key)
+        k_edit, k_step, k_upd = jax.random.split(key, 3)
         parents = jax.tree.map(
             lambda x: x[self.edit_parents(state.replay_easy)], state.replay_levels
         )
-        children = self.domain.edit(k_edit, parents, self.cfg.ued.num_edits)
+        editor = self.cfg.ued.editor
+        if editor == "none":  # the ablation: as many fresh generator levels instead
+            children = self.generate(k_edit)
+        elif editor == "learned":
+            children, e_traj = self.learned_edit(state.editor.params, parents, k_edit)
+        else:
+            children = self.domain.edit(k_edit, parents, self.cfg.ued.num_edits)
         ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None)
         buffer, _ = lb.insert(state.buffer, children, scores, extras)
-        return state.replace(train_state=ts, buffer=buffer), m
+        state = state.replace(train_state=ts, buffer=buffer)
+        if editor == "learned":
+            e_ts, e_metrics = self._update_editor(state, k_upd, e_traj, scores)
+            state = state.replace(editor=e_ts)
+            m.update(e_metrics)
+        return state, m
+
+    @staticmethod
+    def _with_editor_metrics(fn: Any) -> Any:
+        def wrapped(state: UEDState, key: jax.Array):
+            new_state, m = fn(state, key)
+            for k in EDITOR_METRICS:
+                m.setdefault(k, jnp.zeros((), jnp.float32))
+            return new_state, m
+
+        return wrapped
 
     def choose_branch(self, state: UEDState, key: jax.Array) -> jax.Array:
         if not self.uses_buffer:
@@ -276,6 +372,8 @@ class UEDTrainer:
             branches.append(self._branch_replay)
         if self.edits:
             branches.append(self._branch_edit)
+        if self.learned_editor:  # every branch reports the editor's metrics (0 off EDIT)
+            branches = [self._with_editor_metrics(b) for b in branches]
         new_state, m = jax.lax.switch(branch, branches, state, k_step)
         buf = new_state.buffer
         m.update(
