@@ -34,9 +34,18 @@ ALGOS = {
 }
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--root", type=Path, default=Path("benchmarks/results/zero_shot"))
+def main(
+    algos: dict[str, TrainConfig] = ALGOS,
+    root: str = "benchmarks/results/zero_shot",
+    doc: str | None = None,
+) -> int:
+    """Also the driver of other comparisons (``benchmarks/bench_ued_breadth.py``): they pass
+    their own ``algos`` (name -> config) and results folder."""
+    ALGOS = algos  # noqa: N806 (shadows the default set for the rest of this function)
+    ap = argparse.ArgumentParser(
+        description=doc or __doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    ap.add_argument("--root", type=Path, default=Path(root))
     ap.add_argument("--total-steps", type=int, default=3_000_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(ALGOS))
