@@ -10,10 +10,11 @@ from openended.rl.ppo import PPOConfig
 
 ALGOS = ("dr", "plr", "robust-plr", "accel", "paired", "minimax")
 TEACHER_ALGOS = ("paired", "minimax")
-ENVS = ("maze",)
+ENVS = ("maze", "lava")
 SCORES = ("pvl", "maxmc", "regret")
 GENERATORS = ("dr", "empty")
 EDIT_CRITERIA = ("easy", "batch")
+EDITORS = ("random", "learned", "none")
 PRIORITIZATIONS = ("rank", "proportional")
 NETWORKS = ("lstm", "mlp")
 LSTM_CELLS = ("hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized")
@@ -36,11 +37,17 @@ class UEDConfig:
     generator: Literal["dr", "empty"] = "dr"
     """Level generator for new levels: dr (uniform number of walls in [0, max_walls]) or empty."""
     max_walls: int = 60
+    """DR's most obstacles: walls (maze) or lava tiles (lava); PAIRED's teacher's wall budget."""
     num_edits: int = 5
     edit_criterion: Literal["easy", "batch"] = "easy"
     """easy: edit the replayed levels with the highest return minus score; batch: edit them all."""
     num_edit_parents: int = 4
     """Under "easy", how many of the replayed levels are edited (each gets several children)."""
+    editor: Literal["random", "learned", "none"] = "random"
+    """ACCEL's editor (table B.4): random edits; a learned editor (a PPO policy paid the child's
+    score); or none, i.e. fresh generator levels in place of the edited ones."""
+    editor_hidden: int = 64
+    editor_ent_coef: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -66,13 +73,15 @@ class TrainConfig:
     """One training run: an algorithm, an environment and a budget."""
 
     algo: Literal["dr", "plr", "robust-plr", "accel", "paired", "minimax"] = "accel"
-    env: Literal["maze"] = "maze"
+    env: Literal["maze", "lava"] = "maze"
+    """maze: the partially observable maze; lava: MiniHack-style lava grids (8 moves)."""
     total_steps: int = 10_000_000
     """Environment steps, counting every rollout (training, exploratory and editing)."""
     seed: int = 0
     num_envs: int = 32
     num_steps: int = 256
     maze_size: int = 13
+    """Side of the level's interior (mazes and lava grids alike)."""
     max_episode_steps: int = 250
     network: Literal["lstm", "mlp"] = "lstm"
     hidden_size: int = 256
@@ -114,6 +123,7 @@ class TrainConfig:
             ("ued.score", self.ued.score, SCORES),
             ("ued.generator", self.ued.generator, GENERATORS),
             ("ued.edit_criterion", self.ued.edit_criterion, EDIT_CRITERIA),
+            ("ued.editor", self.ued.editor, EDITORS),
             ("ued.prioritization", self.ued.prioritization, PRIORITIZATIONS),
         ]
         for name, value, allowed in choices:
@@ -133,6 +143,7 @@ class TrainConfig:
             ("ued.num_edits", self.ued.num_edits, 1),
             ("ued.num_edit_parents", self.ued.num_edit_parents, 1),
             ("paired.teacher_hidden", self.paired.teacher_hidden, 1),
+            ("ued.editor_hidden", self.ued.editor_hidden, 1),
             ("paired.noise_dim", self.paired.noise_dim, 0),
         ]
         for name, value, low in ints:
@@ -152,6 +163,8 @@ class TrainConfig:
         ]:
             if not 0.0 <= value <= 1.0:
                 raise bad(name, value, "a number in [0, 1]")
+        if not self.ued.editor_ent_coef >= 0:
+            raise bad("ued.editor_ent_coef", self.ued.editor_ent_coef, "a number >= 0")
         if not self.paired.teacher_ent_coef >= 0:
             raise bad("paired.teacher_ent_coef", self.paired.teacher_ent_coef, "a number >= 0")
         if not self.ued.temperature > 0:
@@ -164,7 +177,14 @@ class TrainConfig:
             )
         if self.algo not in ("dr", *TEACHER_ALGOS) and self.ued.buffer_size < self.num_envs:
             raise bad("ued.buffer_size", self.ued.buffer_size, f">= num_envs={self.num_envs}")
-        from openended.envs.maze_suite import ALIASES, SUITE
+        if self.env != "maze" and self.algo in TEACHER_ALGOS:
+            raise bad("algo", self.algo, f"dr | plr | robust-plr | accel on env {self.env!r}")
+        if self.env == "lava":
+            from openended.envs.lava import LAVA_SUITE as SUITE
+
+            ALIASES: dict[str, str] = {}
+        else:
+            from openended.envs.maze_suite import ALIASES, SUITE
 
         unknown = [n for n in self.eval_suite if n not in SUITE and n not in ALIASES]
         if unknown:

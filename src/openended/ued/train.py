@@ -30,7 +30,6 @@ from flax.training.train_state import TrainState
 
 from openended.config import TrainConfig
 from openended.envs import maze as mz
-from openended.envs.maze_gen import edit_level, sample_dr, sample_empty
 from openended.envs.wrappers import AutoReplay
 from openended.rl.networks import ActorCritic
 from openended.rl.ppo import (
@@ -60,8 +59,19 @@ class UEDState:
     replay_easy: jax.Array  # return minus score of those levels: the "easy" criterion
 
 
+@struct.dataclass
+class LearnedEditorState(UEDState):
+    """ACCEL with a learned editor: the editor's PPO state rides along."""
+
+    editor: TrainState = None  # type: ignore[assignment]
+
+
+EDITOR_METRICS = ("editor/return", "editor/loss_total", "editor/loss_policy", "editor/loss_value")
+
+
 def level_complexity(levels: Any, max_steps: int) -> dict[str, jax.Array]:
-    """Per-level walls, grid shortest path (-1 if unsolvable) and exact optimal return."""
+    """Per-level walls, grid shortest path (-1 if unsolvable) and exact optimal return (mazes;
+    other domains have their own in :mod:`openended.ued.domains`)."""
     return {
         "walls": mz.num_walls(levels).astype(jnp.float32),
         "shortest_path": jax.vmap(mz.shortest_path_length)(levels).astype(jnp.float32),
@@ -77,12 +87,15 @@ class UEDTrainer:
     """Holds the static parts (config, env, network); all state is in :class:`UEDState`."""
 
     def __init__(self, cfg: TrainConfig):
+        from openended.ued.domains import make_domain
+
         self.cfg = cfg.validate()
-        self.env = AutoReplay(mz.Maze())
-        self.env_params = mz.MazeParams(max_steps=cfg.max_episode_steps)
+        self.domain = make_domain(cfg)
+        self.env = AutoReplay(self.domain.env)
+        self.env_params = self.domain.env_params
         self.net = ActorCritic(
-            num_actions=mz.NUM_ACTIONS,
-            encoder="maze",
+            num_actions=self.domain.num_actions,
+            encoder=self.domain.encoder,
             recurrent=cfg.network == "lstm",
             hidden_size=cfg.hidden_size,
             cell=cfg.lstm_cell,
@@ -93,27 +106,31 @@ class UEDTrainer:
         self.train_on_new = algo in ("dr", "plr")
         self.edits = algo == "accel"
         self.min_fill_size = max(1, int(np.ceil(cfg.ued.min_fill * cfg.ued.buffer_size)))
+        self.learned_editor = self.edits and cfg.ued.editor == "learned"
+        if self.learned_editor:
+            import dataclasses
+
+            from openended.ued.editor import ToggleEditor
+
+            s = cfg.maze_size
+            self.editor_env = ToggleEditor(cfg.env, s, s, cfg.ued.num_edits)
+            self.editor_net = ActorCritic(
+                num_actions=s * s,
+                encoder="grid",
+                recurrent=True,
+                hidden_size=cfg.ued.editor_hidden,
+                cell=cfg.lstm_cell,
+            )
+            self.editor_ppo = dataclasses.replace(cfg.ppo, ent_coef=cfg.ued.editor_ent_coef)
         self.train_chunk = jax.jit(self._train_chunk, static_argnums=1, donate_argnums=0)
 
     # -- levels -----------------------------------------------------------------------------
 
-    def generate(self, key: jax.Array, n: int | None = None) -> mz.MazeLevel:
-        n = self.cfg.num_envs if n is None else n
-        s, u = self.cfg.maze_size, self.cfg.ued
-        if u.generator == "empty":
-            gen = partial(sample_empty, height=s, width=s)
-        else:
-            gen = partial(sample_dr, height=s, width=s, max_walls=u.max_walls)
-        return jax.vmap(gen)(jax.random.split(key, n))
+    def generate(self, key: jax.Array, n: int | None = None) -> Any:
+        return self.domain.generate(key, self.cfg.num_envs if n is None else n)
 
-    def _empty_levels(self, n: int) -> mz.MazeLevel:
-        s = self.cfg.maze_size
-        return mz.MazeLevel(
-            wall_map=jnp.zeros((n, s, s), bool),
-            goal_pos=jnp.zeros((n, 2), jnp.int32),
-            agent_pos=jnp.ones((n, 2), jnp.int32),
-            agent_dir=jnp.zeros((n,), jnp.int32),
-        )
+    def _empty_levels(self, n: int) -> Any:
+        return self.domain.empty_levels(n)
 
     # -- state ------------------------------------------------------------------------------
 
@@ -129,13 +146,11 @@ class UEDTrainer:
         ts = TrainState.create(apply_fn=self.net.apply, params=params, tx=self.tx)
         capacity = cfg.ued.buffer_size if self.uses_buffer else 1
         f32 = ((), jnp.float32)
-        buffer = lb.buffer_init(
-            mz.index_level(example, 0),
-            capacity,
-            {"max_return": f32, "optimal_return": f32, "walls": f32, "shortest_path": f32},
-        )
+        extras = {"max_return": f32, "optimal_return": f32, "shortest_path": f32}
+        extras.update({k: f32 for k in self.domain.counts})
+        buffer = lb.buffer_init(jax.tree.map(lambda x: x[0], example), capacity, extras)
         n = cfg.num_envs
-        return UEDState(
+        fields = dict(
             train_state=ts,
             buffer=buffer,
             key=k_state,
@@ -145,10 +160,23 @@ class UEDTrainer:
             replay_levels=self._empty_levels(n),
             replay_easy=jnp.zeros((n,), jnp.float32),
         )
+        if not self.learned_editor:
+            return UEDState(**fields)
+        e_obs, _ = jax.vmap(self.editor_env.reset_to_level, (0, 0, None))(
+            jax.random.split(k_net, 1), example, None
+        )
+        e_obs = jax.tree.map(lambda a: a[None], e_obs)
+        e_params = self.editor_net.init(
+            k_net, self.editor_net.initial_hidden(1), e_obs, jnp.ones((1, 1), bool)
+        )
+        editor = TrainState.create(
+            apply_fn=self.editor_net.apply, params=e_params, tx=make_optimizer(self.editor_ppo)
+        )
+        return LearnedEditorState(**fields, editor=editor)
 
     # -- one step ---------------------------------------------------------------------------
 
-    def _rollout(self, params: Any, levels: mz.MazeLevel, key: jax.Array):
+    def _rollout(self, params: Any, levels: Any, key: jax.Array):
         k_reset, k_roll = jax.random.split(key)
         hidden0 = self.net.initial_hidden(self.cfg.num_envs)
         carry = reset_carry(k_reset, self.env, self.env_params, levels, hidden0)
@@ -200,10 +228,10 @@ class UEDTrainer:
         # and maze returns are >= 0, so 0 is the honest "best return seen so far".
         ret_max = jnp.maximum(ret_max, 0.0)
         if known is None:
-            cx = level_complexity(levels, self.cfg.max_episode_steps)
+            cx = self.domain.complexity(levels)
             max_return = ret_max
         else:
-            cx = {k: known[k] for k in ("walls", "shortest_path", "optimal_return")}
+            cx = {k: known[k] for k in ("shortest_path", "optimal_return", *self.domain.counts)}
             max_return = jnp.maximum(known["max_return"], ret_max)
         scores = self._score(traj, adv, mean_return, max_return, cx["optimal_return"])
         extras = {**cx, "max_return": max_return}
@@ -214,7 +242,7 @@ class UEDTrainer:
             "train/episodes": jnp.sum(done).astype(jnp.float32),
             "train/score": jnp.mean(scores),
             "train/true_regret": jnp.mean(true_regret(cx["optimal_return"], mean_return)),
-            "complexity/train_walls": jnp.mean(cx["walls"]),
+            **{f"complexity/train_{k}": jnp.mean(cx[k]) for k in self.domain.counts},
             "complexity/train_shortest_path": _masked_mean(
                 cx["shortest_path"], cx["shortest_path"] >= 0
             ),
@@ -259,17 +287,72 @@ class UEDTrainer:
         easiest = jnp.argsort(-easy)[: u.num_edit_parents]
         return easiest[jnp.arange(n) % u.num_edit_parents]
 
+    def learned_edit(self, params: Any, parents: Any, key: jax.Array) -> tuple[Any, Any]:
+        """The learned editor's episode on each parent: (children, its trajectory)."""
+        n = self.cfg.num_envs
+        k_reset, k_roll = jax.random.split(key)
+        carry = reset_carry(
+            k_reset, self.editor_env, None, parents, self.editor_net.initial_hidden(n)
+        )
+        carry, traj, _ = rollout(
+            k_roll,
+            params,
+            self.editor_net.apply,
+            self.editor_env,
+            None,
+            carry,
+            self.cfg.ued.num_edits,
+        )
+        return carry.env_state.level, traj
+
+    def _update_editor(self, state: LearnedEditorState, key: jax.Array, traj: Any, scores):
+        """PPO on the editor's episodes, paid the children's scores on their last step."""
+        traj = traj.replace(reward=traj.reward.at[-1].set(scores))
+        adv, targets = compute_advantages(traj, jnp.zeros_like(scores), self.editor_ppo)
+        ts = state.editor
+        if self.editor_ppo.anneal_lr:
+            frac = 1.0 - state.iteration.astype(jnp.float32) / self.cfg.num_iterations
+            ts = set_learning_rate(ts, self.editor_ppo.lr * frac)
+        h0 = self.editor_net.initial_hidden(self.cfg.num_envs)
+        ts, losses = ppo_update(key, ts, h0, traj, adv, targets, self.editor_ppo)
+        metrics = {
+            "editor/return": jnp.mean(scores),
+            "editor/loss_total": losses["loss/total"],
+            "editor/loss_policy": losses["loss/policy"],
+            "editor/loss_value": losses["loss/value"],
+        }
+        return ts, metrics
+
     def _branch_edit(self, state: UEDState, key: jax.Array):
-        k_edit, k_step = jax.random.split(key)
+        k_edit, k_step, k_upd = jax.random.split(key, 3)
         parents = jax.tree.map(
             lambda x: x[self.edit_parents(state.replay_easy)], state.replay_levels
         )
-        children = jax.vmap(edit_level, (0, 0, None))(
-            jax.random.split(k_edit, self.cfg.num_envs), parents, self.cfg.ued.num_edits
-        )
+        editor = self.cfg.ued.editor
+        if editor == "none":  # the ablation: as many fresh generator levels instead
+            children = self.generate(k_edit)
+        elif editor == "learned":
+            children, e_traj = self.learned_edit(state.editor.params, parents, k_edit)
+        else:
+            children = self.domain.edit(k_edit, parents, self.cfg.ued.num_edits)
         ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None)
         buffer, _ = lb.insert(state.buffer, children, scores, extras)
-        return state.replace(train_state=ts, buffer=buffer), m
+        state = state.replace(train_state=ts, buffer=buffer)
+        if editor == "learned":
+            e_ts, e_metrics = self._update_editor(state, k_upd, e_traj, scores)
+            state = state.replace(editor=e_ts)
+            m.update(e_metrics)
+        return state, m
+
+    @staticmethod
+    def _with_editor_metrics(fn: Any) -> Any:
+        def wrapped(state: UEDState, key: jax.Array):
+            new_state, m = fn(state, key)
+            for k in EDITOR_METRICS:
+                m.setdefault(k, jnp.zeros((), jnp.float32))
+            return new_state, m
+
+        return wrapped
 
     def choose_branch(self, state: UEDState, key: jax.Array) -> jax.Array:
         if not self.uses_buffer:
@@ -289,6 +372,8 @@ class UEDTrainer:
             branches.append(self._branch_replay)
         if self.edits:
             branches.append(self._branch_edit)
+        if self.learned_editor:  # every branch reports the editor's metrics (0 off EDIT)
+            branches = [self._with_editor_metrics(b) for b in branches]
         new_state, m = jax.lax.switch(branch, branches, state, k_step)
         buf = new_state.buffer
         m.update(
@@ -296,7 +381,10 @@ class UEDTrainer:
                 "branch": branch.astype(jnp.float32),
                 "buffer/size": buf.size.astype(jnp.float32),
                 "buffer/score_mean": _masked_mean(buf.scores, buf.filled),
-                "complexity/buffer_walls": _masked_mean(buf.extras["walls"], buf.filled),
+                **{
+                    f"complexity/buffer_{k}": _masked_mean(buf.extras[k], buf.filled)
+                    for k in self.domain.counts
+                },
                 "complexity/buffer_shortest_path": _masked_mean(
                     buf.extras["shortest_path"], buf.filled & (buf.extras["shortest_path"] >= 0)
                 ),
