@@ -1,0 +1,92 @@
+"""The in-JAX population runner: exploit copies, reproducibility, in-jit categorical switches."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from openended.autorl.population import PopulationRunner, load_population, save_population
+from openended.autorl.schedulers import Decision, Scheduler, SchedulerConfig
+from openended.autorl.space import SearchSpace
+from openended.autorl.trainers import GymnaxPPO, GymnaxPPOConfig
+
+SPACE = SearchSpace.from_dict(
+    {"lr": (3e-4, 3e-3, "log"), "clip_eps": (0.1, 0.3), "optimizer": ["adam", "rmsprop", "sgd"]}
+)
+
+
+@pytest.fixture(scope="module")
+def runner():
+    trainer = GymnaxPPO(GymnaxPPOConfig(num_envs=4, num_steps=32))
+    sch = Scheduler(SPACE, SchedulerConfig(method="pbt", population=4, num_rounds=6))
+    return PopulationRunner(trainer, sch, t_ready=4)
+
+
+def _leaves_equal(a, b) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def test_exploit_copies_weights_and_optimizer_state_but_not_the_key(runner):
+    states, sched = runner.init(jax.random.key(0))
+    states, _ = runner._train(states, {k: jnp.asarray(v) for k, v in sched.hparams.items()})
+    before = jax.tree.map(np.asarray, states.train_state)
+    keys_before = np.asarray(jax.random.key_data(states.key))
+    dec = Decision(
+        np.array([3, 1, 2, 3]), sched.hparams, np.array([1, 0, 0, 0], bool), np.zeros(4, bool)
+    )
+    after = runner._apply(states, dec, jax.random.key(1))
+    agent = lambda tree, b: jax.tree.map(lambda a: np.asarray(a)[b], tree)  # noqa: E731
+    assert _leaves_equal(agent(after.train_state.params, 0), agent(before.params, 3))
+    assert _leaves_equal(agent(after.train_state.opt_state, 0), agent(before.opt_state, 3))
+    assert not _leaves_equal(agent(after.train_state.params, 0), agent(before.params, 0))
+    assert _leaves_equal(agent(after.train_state.params, 1), agent(before.params, 1))
+    # Adam's moments really are in what was copied (they are non-zero after training).
+    mu = [x for x in jax.tree.leaves(agent(after.train_state.opt_state, 0)) if np.ndim(x) > 1]
+    assert any(np.abs(m).sum() > 0 for m in mu)
+    np.testing.assert_array_equal(np.asarray(jax.random.key_data(after.key)), keys_before)
+
+
+def test_population_run_is_reproducible_and_learns(runner):
+    runs = [runner.run(jax.random.key(seed), 6) for seed in (0, 0, 1)]
+    a, b, c = ([r.scores for r in res.history] for res in runs)
+    np.testing.assert_array_equal(a, b)
+    assert [r.hparams for r in runs[0].history] == [r.hparams for r in runs[1].history]
+    assert a != c
+    # CartPole returns rise from the random policy's ~20.
+    first, last = np.mean(a[0]), np.max(a[-1])
+    assert last > first + 15, (first, last)
+    assert any(any(r.explored) for r in runs[0].history)
+
+
+def test_categorical_optimizer_switches_inside_jit_without_recompiling(runner):
+    states, sched = runner.init(jax.random.key(2))
+    base = {k: jnp.asarray(v) for k, v in sched.hparams.items()}
+    n_compiled = runner._train._cache_size()
+    outs = []
+    for opt in (0, 2):
+        hp = dict(
+            base, optimizer=jnp.full((4,), opt, jnp.int32), lr=jnp.full((4,), 1e-3, jnp.float32)
+        )
+        s, _ = runner._train(jax.tree.map(jnp.copy, states), hp)
+        outs.append(s)
+    assert runner._train._cache_size() == n_compiled
+    idx = [int(np.asarray(s.train_state.opt_state[1].index)[0]) for s in outs]
+    assert idx == [0, 2]
+    p0, p2 = (np.asarray(jax.tree.leaves(s.train_state.params)[0]) for s in outs)
+    assert not np.allclose(p0, p2)
+
+
+def test_checkpoint_round_trip_and_bad_names(runner, tmp_path):
+    states, sched = runner.init(jax.random.key(3))
+    save_population(tmp_path / "pop.pkl", states, sched, 2)
+    restored, sched2, nxt = load_population(tmp_path / "pop.pkl", states)
+    assert nxt == 2 and _leaves_equal(
+        jax.tree.map(np.asarray, restored.train_state.params),
+        jax.tree.map(np.asarray, states.train_state.params),
+    )
+    np.testing.assert_array_equal(sched2.hparams["lr"], sched.hparams["lr"])
+    bad = SearchSpace.from_dict({"learning_rate": (1e-4, 1e-3)})
+    with pytest.raises(ValueError, match=r"\['learning_rate'\] are not hyperparameters"):
+        PopulationRunner(runner.trainer, Scheduler(bad, SchedulerConfig(population=2)), 2)
