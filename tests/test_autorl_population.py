@@ -90,3 +90,28 @@ def test_checkpoint_round_trip_and_bad_names(runner, tmp_path):
     bad = SearchSpace.from_dict({"learning_rate": (1e-4, 1e-3)})
     with pytest.raises(ValueError, match=r"\['learning_rate'\] are not hyperparameters"):
         PopulationRunner(runner.trainer, Scheduler(bad, SchedulerConfig(population=2)), 2)
+
+
+@pytest.mark.slow
+def test_accel_population_trains_and_exploits():
+    """PB2-tuned ACCEL (slow: the maze step compiles for ~40 s on 2 cores)."""
+    import dataclasses
+
+    from openended.autorl.trainers import ACCELPopulationTrainer
+    from openended.config import TrainConfig, UEDConfig
+
+    cfg = TrainConfig(
+        algo="accel",
+        num_envs=4,
+        num_steps=16,
+        network="mlp",
+        hidden_size=32,
+        ued=dataclasses.replace(UEDConfig(), buffer_size=16),
+    )
+    space = SearchSpace.from_dict({"lr": (1e-5, 1e-3, "log"), "ent_coef": (0.0, 0.05)})
+    sch = Scheduler(space, SchedulerConfig(method="pb2", population=2, num_rounds=3))
+    run = PopulationRunner(ACCELPopulationTrainer(cfg), sch, t_ready=4)
+    res = run.run(jax.random.key(0), 3)
+    assert all(np.all(np.isfinite(r.scores)) for r in res.history)
+    assert int(np.asarray(res.states.iteration)[0]) == 12
+    assert np.all(np.asarray(res.states.buffer.size) > 0)
