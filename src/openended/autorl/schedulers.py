@@ -323,8 +323,16 @@ class Scheduler:
         return state.replace(exp3_pending=pending), joint
 
     def _gp_continuous(
-        self, state: SchedulerState, key: jax.Array, parents: np.ndarray, cats: np.ndarray
+        self,
+        state: SchedulerState,
+        key: jax.Array,
+        parents: np.ndarray,
+        cats: np.ndarray,
+        pending: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> tuple[SchedulerState, np.ndarray]:
+        """UCB choices in the unit cube for explorers cloning ``parents`` with categories
+        ``cats``. ``pending = (unit [P, d], parent scores [P], cats [P, m])`` are points chosen
+        earlier in this round outside this call (the Ray adapter's asynchronous explores)."""
         sp, cfg = self.space, self.cfg
         n = len(parents)
         k_fit, k_sel, k_rand = jax.random.split(key, 3)
@@ -380,6 +388,19 @@ class Scheduler:
                 steps=cfg.gp_steps,
             )
             warm[wkey] = params
+            pend = None
+            if pending is not None and len(pending[0]):
+                pu, ps, pc = pending
+                pick = np.ones(len(pu), bool) if arm is None else sp.joint_index(pc) == arm
+                if pick.any():
+                    pctx = scale(ps[pick])[:, None] if cfg.context else np.zeros((pick.sum(), 0))
+                    pend = gp.make_data(
+                        np.concatenate([pu[pick], np.nan_to_num(pctx)], 1),
+                        np.full(pick.sum(), float(state.round + 1)),
+                        np.zeros(pick.sum()),
+                        pc[pick] if kind == "tv_mixed" else None,
+                        capacity=int(pick.sum()),
+                    )
             sel, _ = select_batch(
                 jax.random.fold_in(k_sel, g),
                 params,
@@ -391,6 +412,7 @@ class Scheduler:
                 jnp.asarray(c_q[qs], jnp.int32),
                 beta,
                 n_candidates=cfg.ucb_candidates,
+                pending=pend,
             )
             out[qs] = np.asarray(sel)
         return state.replace(gp_warm=warm), out

@@ -61,6 +61,7 @@ def select_batch(
     beta: jax.Array,
     n_candidates: int = 256,
     n_refine: int = 8,
+    pending: GPData | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Choose one point in ``[0, 1]^dim`` for each of the ``B = len(context)`` explorers.
 
@@ -69,6 +70,8 @@ def select_batch(
         context: ``[B, k]`` fixed input features per explorer (appended to the hyperparameters).
         t_query: the round index being planned.
         cats: ``[B, m]`` categories each explorer will use (``m`` may be 0).
+        pending: points chosen earlier in this round by other calls (asynchronous schedulers);
+            they reduce the standard deviation like the batch's own choices.
 
     Returns:
         ``(u [B, dim], ucb_value [B])``.
@@ -84,8 +87,9 @@ def select_batch(
         y=jnp.zeros((n_sel,), data.y.dtype),
         mask=jnp.zeros((n_sel,), bool),
     )
-    aug = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), data, pend)
-    n0 = data.y.shape[0]
+    parts = [data] if pending is None else [data, pending]
+    aug = jax.tree.map(lambda *a: jnp.concatenate(a), *parts, pend)
+    n0 = data.y.shape[0] + (0 if pending is None else pending.y.shape[0])
 
     def choose(b: int, carry):
         aug, us, vals, key = carry

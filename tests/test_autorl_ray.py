@@ -1,0 +1,105 @@
+"""Our schedulers inside Ray Tune: a checkpointing trainable, exploit restores, log bounds and
+categories. Skipped when Ray is not installed (it is the optional extra ``openended[ray]``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray", reason="Ray Tune is optional: pip install 'openended[ray]'")
+from ray import tune  # noqa: E402
+
+from openended.autorl.ray_tune import make_ray_scheduler  # noqa: E402
+from openended.autorl.space import SearchSpace  # noqa: E402
+
+SPACE = SearchSpace.from_dict({"lr": (1e-4, 1e-1, "log"), "opt": ["a", "b"]})
+STEPS = 12
+
+
+def trainable(config):
+    """Ray's pbt_function idea: accuracy grows fastest when lr tracks a moving optimum."""
+    state = {"step": 0, "acc": 0.0, "owner": tune.get_context().get_trial_id(), "restores": 0}
+    ckpt = tune.get_checkpoint()
+    if ckpt is not None:
+        with ckpt.as_directory() as d, open(os.path.join(d, "state.json")) as f:
+            loaded = json.load(f)
+        state.update(loaded, restores=loaded["restores"] + 1)
+    while state["step"] < STEPS:
+        state["step"] += 1
+        target = 0.01 * (1 + state["step"] / STEPS)
+        bonus = 0.3 if config["opt"] == "b" else 0.0
+        state["acc"] += max(0.0, 1.0 - abs(np.log10(config["lr"] / target))) + bonus
+        with tempfile.TemporaryDirectory() as d:
+            with open(os.path.join(d, "state.json"), "w") as f:
+                json.dump(state, f)
+            tune.report(
+                {
+                    "score": state["acc"],
+                    "owner": state["owner"],
+                    "restores": state["restores"],
+                    "lr": config["lr"],
+                    "opt": config["opt"],
+                },
+                checkpoint=tune.Checkpoint.from_directory(d),
+            )
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    # Workers unpickle the trainable from this module and need our sources: put both on their
+    # path (the project may be installed elsewhere, e.g. an editable install of another tree).
+    here = os.path.dirname(os.path.abspath(__file__))
+    src = os.path.join(os.path.dirname(here), "src")
+    path = os.pathsep.join([here, src, os.environ.get("PYTHONPATH", "")])
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
+    )
+    yield
+    ray.shutdown()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["pb2-mix"])
+def test_ray_tune_runs_our_scheduler_with_exploit_restores(method, local_ray, tmp_path):
+    sched = make_ray_scheduler(
+        method,
+        SPACE,
+        metric="score",
+        mode="max",
+        perturbation_interval=3,
+        population=4,
+        num_rounds=4,
+        seed=0,
+    )
+    tuner = tune.Tuner(
+        trainable,
+        param_space={"lr": tune.loguniform(1e-4, 1e-1), "opt": tune.choice(["a", "b"])},
+        tune_config=tune.TuneConfig(scheduler=sched, num_samples=4),
+        run_config=tune.RunConfig(storage_path=str(tmp_path), name="t", verbose=0),
+    )
+    results = tuner.fit()
+    dfs = [r.metrics_dataframe for r in results]
+    assert all(df["training_iteration"].max() == STEPS for df in dfs)
+    # Exploits happened and restored another trial's checkpoint (owner changes, restores > 0).
+    assert any((df["restores"] > 0).any() for df in dfs)
+    assert any(df["owner"].nunique() > 1 for df in dfs)
+    lrs = np.concatenate([df["lr"].to_numpy() for df in dfs])
+    assert np.all((lrs >= 1e-4) & (lrs <= 1e-1))
+    assert set(np.concatenate([df["opt"].to_numpy() for df in dfs])) <= {"a", "b"}
+    assert len(sched._rows) > 4 and sched._calls > 0
+
+
+def test_ray_scheduler_validates_input():
+    with pytest.raises(ValueError, match="unknown Ray method"):
+        make_ray_scheduler("asha", SPACE, metric="score")
+    with pytest.raises(ValueError, match="mode"):
+        make_ray_scheduler("pb2", SPACE, metric="score", mode="up")
+    with pytest.raises(ValueError, match="log-scale bounds must be > 0"):
+        make_ray_scheduler("pb2", {"lr": (0.0, 1.0, "log")}, metric="score")
