@@ -291,7 +291,7 @@ def fit(
 # -- data helpers ----------------------------------------------------------------------------
 
 
-def capacity_for(n: int, minimum: int = 16) -> int:
+def capacity_for(n: int, minimum: int = 64) -> int:
     """Padding size: the next power of two, so a growing data set compiles O(log n) times."""
     return max(minimum, 1 << max(0, math.ceil(math.log2(max(n, 1)))))
 
