@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import heapq
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -176,7 +177,32 @@ def _random_ridges(rng: np.random.Generator, dim: int, n: int):
 # -- one ride (jitted) ---------------------------------------------------------------------
 
 
-def _make_ride(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig, dim: int):
+@functools.lru_cache(maxsize=32)
+def _compiled(loss_fn: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int):
+    """Jitted ride / Hessian / gradient / polish for one loss, shared by every call with the
+    same loss function and config (extra loss arguments are traced, so e.g. every tree of one
+    depth reuses one compilation)."""
+    ride = jax.jit(_make_ride(loss_fn, cfg, dim))
+    hess = jax.jit(jax.hessian(loss_fn))
+    grad = jax.jit(jax.grad(loss_fn))
+    loss = jax.jit(loss_fn)
+    polish = jax.jit(
+        lambda t, args: gradient_descent(
+            lambda x: loss_fn(x, *args), t, cfg.polish_lr, cfg.polish_steps
+        )
+    )
+    return ride, hess, grad, loss, polish
+
+
+def _make_ride(loss_fn_args: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int):
+    def ride_with_args(theta, e, lam, budget, args):
+        loss_fn = lambda x: loss_fn_args(x, *args)
+        return _ride_body(loss_fn, cfg, dim)(theta, e, lam, budget)
+
+    return ride_with_args
+
+
+def _ride_body(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig, dim: int):
     hess_fn = jax.hessian(loss_fn)
     follow_hessian = cfg.ridges == "hessian"
     path_len = cfg.max_ride_steps if cfg.record_paths else 1
@@ -246,7 +272,7 @@ def _make_ride(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig,
         theta, e, lam, loss, _, iters, steps, path, reason = jax.lax.while_loop(cond, body, init)
         return theta, e, lam, loss0, loss, iters, steps, path, reason
 
-    return jax.jit(ride)
+    return ride
 
 
 # -- the search (Algorithm 7) ---------------------------------------------------------------
@@ -277,20 +303,23 @@ class _Archive:
 
 
 def ridge_rider(
-    loss_fn: Callable[[jax.Array], jax.Array],
+    loss_fn: Callable[..., jax.Array],
     theta_start: jax.Array,
     cfg: RidgeRiderConfig = RidgeRiderConfig(),
     on_ride: Callable[[Ride], None] | None = None,
+    args: tuple = (),
 ) -> RidgeRiderResult:
     """Run Algorithm 7 from `theta_start` (the MIS) until the archive is empty or the budget
-    is spent. `loss_fn` maps a flat parameter vector to a scalar loss."""
+    is spent. `loss_fn(theta, *args)` maps a flat parameter vector to a scalar loss; pass data
+    through `args` (not a closure) to reuse compilations across problems of one shape."""
     theta_start = jnp.asarray(theta_start, jnp.float32)
     dim = theta_start.shape[0]
-    ride_fn = _make_ride(loss_fn, cfg, dim)
-    hess_fn = jax.jit(jax.hessian(loss_fn))
+    ride_c, hess_c, grad_c, loss_c, polish_c = _compiled(loss_fn, cfg, dim)
+    ride_fn = lambda th, e, lam, budget: ride_c(th, e, lam, budget, args)
+    hess_fn = lambda th: hess_c(th, *args)
+    grad_fn = lambda th: grad_c(th, *args)
+    polish = lambda th: polish_c(th, args)
     rng = np.random.default_rng(cfg.seed)
-
-    grad_fn = jax.jit(jax.grad(loss_fn))
 
     def ridges_at(theta):
         if cfg.ridges == "random":
@@ -303,10 +332,9 @@ def ridge_rider(
             out = [r for r in out if float(g @ r[2]) >= -cfg.descent_tol]
         return out
 
-    polish = jax.jit(lambda t: gradient_descent(loss_fn, t, cfg.polish_lr, cfg.polish_steps))
     result = RidgeRiderResult()
     archive = _Archive(cfg.archive)
-    start_loss = float(loss_fn(theta_start))
+    start_loss = float(loss_c(theta_start, *args))
     for rank, sign, e, lam in ridges_at(theta_start):
         archive.push(start_loss, (theta_start, e, lam, ((rank, sign),), None))
     result.iterations = 1

@@ -45,6 +45,11 @@ def expected_return(theta: jax.Array, rewards: jax.Array) -> jax.Array:
     return leaf_probs(theta, depth) @ rewards
 
 
+def tree_loss_fn(theta: jax.Array, rewards: jax.Array) -> jax.Array:
+    """L(theta; rewards) = -E[return]: pass the rewards as an argument to share compilations."""
+    return -expected_return(theta, rewards)
+
+
 def tree_loss(rewards: jax.Array):
     """The loss L(theta) = -E[return] of a tree, as a function of the flat logits."""
     rewards = jnp.asarray(rewards, jnp.float32)

@@ -1,0 +1,147 @@
+"""Thesis fig. 5.5: Ridge Rider vs gradient descent on random binary-tree MDPs.
+
+For each depth, random trees (leaf rewards -1 or +10, each +10 with probability 1/2): Ridge
+Rider (exact, BFS, N = 6 ridges, delta_break = 0.95, step halving) from the MIS, and with the
+*same number of iterations* RR used on that tree:
+  * gd_random: gradient descent restarts from N(0, 1) logits (100 steps each, lr 1),
+  * gd_mis: gradient descent restarts from the MIS plus N(0, 0.1^2) noise,
+  * random_mis: the RR search with random unit vectors (kept fixed) instead of eigenvectors.
+Metric: the fraction of the tree's positive leaves reached (the most probable leaf of each
+solution), mean and standard error over trees. An RR iteration is one Hessian + eigh (or one
+gradient step while polishing); a GD iteration is one gradient step, so GD gets the cheaper
+iterations. Resumable: one JSON per (depth, tree) under benchmarks/results/ridge_rider_tree/.
+
+Depth 20 is not run: its 2^20 - 1 = 1,048,575 parameters make the exact Hessian a 10^6 x 10^6
+matrix (4 TB in float32), and its ~524k positive leaves exceed any iteration budget here.
+
+    flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_ridge_rider_tree.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import RESULTS_DIR, machine_info  # noqa: E402
+from openended.atomic import atomic_write_text  # noqa: E402
+from openended.diversity import ridge_rider as rr  # noqa: E402
+from openended.diversity import tree_mdp as tm  # noqa: E402
+
+OUT = RESULTS_DIR / "ridge_rider_tree"
+METHODS = ("rr", "gd_random", "gd_mis", "random_mis")
+RR_CFG = rr.RidgeRiderConfig(
+    n_ridges=6,
+    delta_break=0.95,
+    alpha_max=8.0,
+    alpha_min=1e-2,
+    improve_tol=1e-4,
+    descent_only=False,
+    archive="bfs",
+)
+GD_STEPS, GD_LR = 100, 1.0
+MIS_LAMBDA = 2.0
+
+
+def _gd_batch(starts: jax.Array, rewards: jax.Array) -> jax.Array:
+    return jax.vmap(
+        lambda t: rr.gradient_descent(lambda x: tm.tree_loss_fn(x, rewards), t, GD_LR, GD_STEPS)
+    )(starts)
+
+
+_gd_batch_jit = jax.jit(_gd_batch)
+
+
+def run_tree(depth: int, tree: int, budget: int) -> dict:
+    rng = np.random.default_rng(10_000 * depth + tree)
+    rewards = tm.random_tree(rng, depth)
+    r = jnp.asarray(rewards)
+    n = tm.n_nodes(depth)
+    mis = rr.find_mis(tm.tree_loss(rewards), tm.policy_entropy, jnp.zeros(n), MIS_LAMBDA, 1000)
+    out = {"depth": depth, "tree": tree, "positive_leaves": int((rewards > 0).sum())}
+
+    t0 = time.time()
+    res = rr.ridge_rider(tm.tree_loss_fn, mis, rr.replace(RR_CFG, budget=budget), args=(r,))
+    used = res.iterations
+    found, total = tm.positive_leaves_found(res.solutions, rewards)
+    out["rr"] = {"found": found, "iterations": used, "rides": len(res.rides), "s": time.time() - t0}
+
+    restarts = max(1, used // GD_STEPS)
+    starts = jnp.asarray(rng.normal(size=(restarts, n)), jnp.float32)
+    found, _ = tm.positive_leaves_found(_gd_batch_jit(starts, r), rewards)
+    out["gd_random"] = {"found": found, "iterations": restarts * GD_STEPS}
+    starts = mis + 0.1 * jnp.asarray(rng.normal(size=(restarts, n)), jnp.float32)
+    found, _ = tm.positive_leaves_found(_gd_batch_jit(starts, r), rewards)
+    out["gd_mis"] = {"found": found, "iterations": restarts * GD_STEPS}
+
+    t0 = time.time()
+    cfg = rr.replace(RR_CFG, budget=used, ridges="random", seed=tree)
+    res = rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=(r,))
+    found, _ = tm.positive_leaves_found(res.solutions, rewards)
+    out["random_mis"] = {"found": found, "iterations": res.iterations, "s": time.time() - t0}
+    for m in METHODS:
+        out[m]["fraction"] = out[m]["found"] / total
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--depths", type=int, nargs="+", default=[4, 6, 8, 10])
+    ap.add_argument("--trees", type=int, default=20)
+    ap.add_argument(
+        "--trees-at", default="8:8,10:2", help="per-depth tree counts overriding --trees"
+    )
+    ap.add_argument("--budget-at", default="4:2000,6:3000,8:2000,10:600")
+    args = ap.parse_args()
+    trees_at = {int(k): int(v) for k, v in (x.split(":") for x in args.trees_at.split(",") if x)}
+    budget_at = {int(k): int(v) for k, v in (x.split(":") for x in args.budget_at.split(","))}
+    OUT.mkdir(parents=True, exist_ok=True)
+    summary = {}
+    for depth in args.depths:
+        if depth > 12:
+            print(f"depth {depth}: skipped, the exact Hessian has {tm.n_nodes(depth)}^2 entries")
+            continue
+        budget = budget_at.get(depth, 2000)
+        rows = []
+        for tree in range(trees_at.get(depth, args.trees)):
+            path = OUT / f"d{depth}-t{tree}-b{budget}.json"
+            if not path.exists():
+                row = run_tree(depth, tree, budget)
+                atomic_write_text(path, json.dumps(row) + "\n")
+                print(
+                    f"depth {depth} tree {tree}: "
+                    + " ".join(f"{m} {row[m]['fraction']:.2f}" for m in METHODS)
+                    + f" (rr {row['rr']['iterations']} it, {row['rr']['s']:.0f}s)",
+                    flush=True,
+                )
+            rows.append(json.loads(path.read_text()))
+        summary[depth] = {
+            m: {
+                "mean": float(np.mean([x[m]["fraction"] for x in rows])),
+                "se": float(np.std([x[m]["fraction"] for x in rows], ddof=1) / np.sqrt(len(rows)))
+                if len(rows) > 1
+                else 0.0,
+            }
+            for m in METHODS
+        }
+        summary[depth]["trees"] = len(rows)
+        summary[depth]["budget"] = budget
+    atomic_write_text(
+        OUT / "summary.json",
+        json.dumps({"summary": summary, "machine": machine_info()}, indent=2) + "\n",
+    )
+    print(f"\n{'depth':>5s} {'trees':>5s} " + " ".join(f"{m:>14s}" for m in METHODS))
+    for depth, s in summary.items():
+        cells = " ".join(f"{s[m]['mean']:.2f} ± {s[m]['se']:.2f}".rjust(14) for m in METHODS)
+        print(f"{depth:5d} {s['trees']:5d} {cells}")
+
+
+if __name__ == "__main__":
+    main()

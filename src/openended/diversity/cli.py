@@ -1,0 +1,229 @@
+"""``openended dvd`` (DvD-ES / ES / novelty search on the point maze) and ``openended
+ridge-rider`` (Ridge Rider on the tree MDP or the 2-D surfaces). Both write a run directory:
+config.json (config, seed, versions), metrics.jsonl, and pictures under plots/."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+from openended import runs
+from openended.diversity import dvd_es as de
+from openended.diversity import plots
+from openended.diversity import ridge_rider as rr
+from openended.diversity import tree_mdp as tm
+
+
+@dataclass
+class DvdCommand:
+    """Train a population on the deceptive point maze with DvD-ES, ES or novelty search."""
+
+    out: Path
+    """Run directory (must not exist unless --resume)."""
+    config: Annotated[de.DvDESConfig, tyro.conf.arg(name="")] = dataclasses.field(
+        default_factory=de.DvDESConfig
+    )
+    iterations: int = 300
+    log_every: int = 10
+    """Iterations per jitted chunk; one metrics line and one checkpoint per chunk."""
+    resume: bool = False
+    """Continue the run in --out from its last checkpoint (only --iterations may change)."""
+
+
+def _finite(tree) -> bool:
+    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))
+
+
+def dvd_main(argv: list[str]) -> int:
+    cmd = tyro.cli(DvdCommand, args=argv, prog="openended dvd")
+    if cmd.iterations < 1 or cmd.log_every < 1:
+        raise ValueError(
+            f"--iterations and --log-every must be >= 1, got {cmd.iterations}, {cmd.log_every}"
+        )
+    run_dir = runs.prepare_run_dir(cmd.out, cmd.resume)
+    cfg = cmd.config
+    if cmd.resume:
+        saved = runs.read_json(run_dir / "config.json")["config"]
+        cfg = de.DvDESConfig(**saved["es"])
+        cmd.log_every = saved["log_every"]
+    else:
+        runs.write_config(
+            run_dir,
+            {
+                "es": dataclasses.asdict(cfg),
+                "iterations": cmd.iterations,
+                "log_every": cmd.log_every,
+            },
+            cfg.seed,
+        )
+    algo = de.PopulationES(cfg)
+    state = algo.init(jax.random.PRNGKey(cfg.seed))
+    log = runs.MetricsLog(run_dir)
+    done = 0
+    ckpt = runs.latest_checkpoint(run_dir) if cmd.resume else None
+    if ckpt is not None:
+        state = runs.load_checkpoint(ckpt, state)
+        done = int(state.iteration)
+        log.truncate_after(done)
+        print(f"resuming {run_dir} at iteration {done}")
+    while done < cmd.iterations:
+        n = min(cmd.log_every, cmd.iterations - done)
+        state, m = algo.run(state, n)
+        if not _finite(state.params):
+            raise ValueError(f"non-finite parameters at iteration {done + n}; stopping the run")
+        done += n
+        row = {
+            "iteration": done,
+            "reward_max": float(m["reward_max"][-1]),
+            "reward_mean": float(m["reward_mean"][-1]),
+            "diversity": float(m["diversity"][-1]),
+            "lambda": float(jnp.mean(m["lambda"])),
+            "reached_any": bool(jnp.any(m["reached_any"])),
+        }
+        log.append(row)
+        runs.save_checkpoint(run_dir, done, state)
+        print(
+            f"[{cfg.method}] it {done:5d}  best {row['reward_max']:+.3f}  "
+            f"mean {row['reward_mean']:+.3f}  det K {row['diversity']:.3f}  "
+            f"lambda {row['lambda']:.2f}  goal {'yes' if row['reached_any'] else 'no'}"
+        )
+    ev = algo.evaluate(state)
+    rows = log.read()
+    result = {
+        "iterations": done,
+        "reached_final": bool(ev["reached_any"]),
+        "reached_ever": any(r["reached_any"] for r in rows),
+        "reward_max": float(ev["reward_max"]),
+        "reward_mean": float(ev["reward_mean"]),
+        "diversity": float(ev["diversity"]),
+        "final_positions": np.asarray(ev["positions"][:, -1]),
+    }
+    runs.write_json(run_dir / "eval.json", result)
+    plots.plot_maze_trajectories(
+        algo.env,
+        np.asarray(ev["positions"]),
+        run_dir / "plots" / "trajectories.png",
+        title=f"{cfg.method}, seed {cfg.seed}, iteration {done}",
+    )
+    plots.plot_es_curves(rows, run_dir / "plots" / "curves.png")
+    print(
+        f"run directory: {run_dir}\n  goal reached: ever {result['reached_ever']}, "
+        f"final {result['reached_final']}; det K {result['diversity']:.3f}"
+    )
+    return 0
+
+
+@dataclass
+class RidgeRiderCommand:
+    """Ridge Rider (exact, Algorithm 7) on the tree MDP of fig. 5.4 or a 2-D surface."""
+
+    out: Path
+    problem: Literal["tree", "surface", "quartic"] = "tree"
+    """tree: fig. 5.4 binary tree; surface: fig. 5.3 2-D loss; quartic: (x^2-1)^2 + (y^2-1)^2."""
+    depth: int = 6
+    p_positive: float = 0.5
+    mis_lambda: float = 2.0
+    """Entropy weight of the MIS objective |grad L| - lambda H (tree only)."""
+    config: Annotated[rr.RidgeRiderConfig, tyro.conf.arg(name="")] = dataclasses.field(
+        default_factory=lambda: rr.RidgeRiderConfig(
+            alpha_max=8.0, alpha_min=1e-2, improve_tol=1e-4, descent_only=False, budget=3000
+        )
+    )
+
+
+def _quartic(theta):
+    return (theta[0] ** 2 - 1) ** 2 + (theta[1] ** 2 - 1) ** 2
+
+
+def ridge_rider_main(argv: list[str]) -> int:
+    cmd = tyro.cli(RidgeRiderCommand, args=argv, prog="openended ridge-rider")
+    if cmd.problem == "tree" and not 1 <= cmd.depth <= 12:
+        raise ValueError(f"--depth must be in 1..12 for the exact Hessian, got {cmd.depth}")
+    run_dir = runs.prepare_run_dir(cmd.out, resume=False)
+    cfg = cmd.config
+    seed = cfg.seed  # seeds the tree's rewards and the random ridges
+    runs.write_config(
+        run_dir,
+        {
+            **{k: v for k, v in dataclasses.asdict(cmd).items() if k != "config"},
+            "ridge_rider": dataclasses.asdict(cfg),
+        },
+        seed,
+    )
+    log = runs.MetricsLog(run_dir)
+    rewards = None
+    if cmd.problem == "tree":
+        rewards = tm.random_tree(np.random.default_rng(seed), cmd.depth, cmd.p_positive)
+        loss, args = tm.tree_loss_fn, (jnp.asarray(rewards),)
+        start = rr.find_mis(
+            tm.tree_loss(rewards),
+            tm.policy_entropy,
+            jnp.zeros(tm.n_nodes(cmd.depth)),
+            cmd.mis_lambda,
+        )
+    else:
+        loss, args = (tm.surface_loss if cmd.problem == "surface" else _quartic), ()
+        start = jnp.zeros(2)
+        cfg = dataclasses.replace(
+            cfg,
+            record_paths=True,
+            alpha_max=min(cfg.alpha_max, 0.5),
+            alpha_min=min(cfg.alpha_min, 1e-4),
+        )
+
+    def on_ride(r: rr.Ride) -> None:
+        row = {
+            "iteration": r.ride_id,
+            "parent": r.parent,
+            "fingerprint": [list(f) for f in r.fingerprint],
+            "start_loss": r.start_loss,
+            "end_loss": r.end_loss,
+            "eigenvalue": r.eigenvalue,
+            "steps": r.steps,
+            "iterations": r.iterations,
+            "reason": r.reason,
+            "is_minimum": r.is_minimum,
+        }
+        if rewards is not None:
+            row["leaf"] = int(tm.reached_leaf(jnp.asarray(r.theta_solution), cmd.depth))
+            row["leaf_reward"] = float(rewards[row["leaf"]])
+        else:
+            row["theta_end"] = r.theta_end.tolist()
+        if not math.isfinite(r.end_loss):
+            raise ValueError(f"ride {r.ride_id} reached a non-finite loss; stopping")
+        log.append(row)
+
+    res = rr.ridge_rider(loss, start, cfg, on_ride=on_ride, args=args)
+    summary = {
+        "rides": len(res.rides),
+        "iterations": res.iterations,
+        "archive_left": res.archive_left,
+        "minima": len(res.minima),
+        "best_loss": min((r.end_loss for r in res.rides), default=None),
+    }
+    if rewards is not None:
+        found, total = tm.positive_leaves_found(res.solutions, rewards)
+        summary.update(
+            positive_leaves_found=found, positive_leaves=total, fraction_found=found / total
+        )
+    runs.write_json(run_dir / "summary.json", summary)
+    plots.plot_ridge_tree(res.rides, run_dir / "plots" / "ridge_tree.png")
+    if rewards is None:
+        plots.plot_surface_rides(
+            lambda t: loss(t),
+            res.rides,
+            run_dir / "plots" / "surface.png",
+            extent=6.0 if cmd.problem == "surface" else 1.6,
+        )
+    print(f"run directory: {run_dir}")
+    for k, v in summary.items():
+        print(f"  {k}: {v}")
+    return 0
