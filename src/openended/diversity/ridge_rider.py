@@ -33,6 +33,7 @@ import optax
 
 ARCHIVES = ("bfs", "dfs", "best")
 RIDGE_KINDS = ("hessian", "random")
+HESSIAN_MODES = ("exact", "lanczos")
 # Why a ride ended.
 END_RIDGE_LOST, END_NO_IMPROVEMENT, END_MAX_STEPS, END_BUDGET, END_POSITIVE = 1, 2, 3, 4, 5
 END_REASONS = {
@@ -77,6 +78,15 @@ class RidgeRiderConfig:
     thesis: once no negative curvature is left, "gradient descent could be performed to find a
     local optimum"). Each step counts one iteration of the budget."""
     polish_lr: float = 1.0
+    hessian: str = "exact"
+    """"exact": full Hessian and eigh; "lanczos": Hessian-vector products only (the scalable
+    version for neural networks): GetRidges and UpdateRidge use Ritz pairs of a Lanczos run."""
+    lanczos_iters: int = 30
+    degenerate_tol: float = 0.0
+    """UpdateRidge treats eigenvalues within this relative distance of the best-overlapping one
+    as one eigenspace and follows the projection of the old ridge onto it. Symmetries make
+    eigenvalues repeat (sec. 5.4.1); a step splits them slightly and the individual eigenvectors
+    rotate arbitrarily inside the space, which a plain max-overlap would call a lost ridge."""
     record_paths: bool = False
     """Keep every accepted point of every ride (for pictures of low-dimensional problems)."""
     seed: int = 0
@@ -87,6 +97,12 @@ class RidgeRiderConfig:
             raise ValueError(f"archive must be one of {ARCHIVES}, got {self.archive!r}")
         if self.ridges not in RIDGE_KINDS:
             raise ValueError(f"ridges must be one of {RIDGE_KINDS}, got {self.ridges!r}")
+        if self.hessian not in HESSIAN_MODES:
+            raise ValueError(f"hessian must be one of {HESSIAN_MODES}, got {self.hessian!r}")
+        if self.hessian == "lanczos" and self.lanczos_iters < self.n_ridges:
+            raise ValueError(
+                f"lanczos_iters ({self.lanczos_iters}) must be >= n_ridges ({self.n_ridges})"
+            )
         if self.n_ridges < 1:
             raise ValueError(f"n_ridges must be >= 1, got {self.n_ridges}")
         if not 0.0 < self.delta_break <= 1.0:
@@ -154,7 +170,11 @@ def get_ridges(
     negative eigenvalues (below -neg_tol) are ridges.
     """
     w, v = jnp.linalg.eigh(hess)  # ascending
-    w, v = np.asarray(w), np.asarray(v)
+    return ritz_ridges(np.asarray(w), np.asarray(v), n, neg_tol)
+
+
+def ritz_ridges(w: np.ndarray, v: np.ndarray, n: int, neg_tol: float = 1e-6):
+    """GetRidges from (approximate) eigenpairs given as ascending values and column vectors."""
     out = []
     for rank in range(min(n, len(w))):
         if w[rank] >= -neg_tol:
@@ -174,6 +194,50 @@ def _random_ridges(rng: np.random.Generator, dim: int, n: int):
     return out
 
 
+# -- Hessian-vector products and Lanczos (the approximate version) -----------------------
+
+
+def hvp(loss_fn: Callable[[jax.Array], jax.Array], theta: jax.Array, v: jax.Array) -> jax.Array:
+    """H(theta) v by forward-over-reverse autodiff, without forming H."""
+    return jax.jvp(jax.grad(loss_fn), (theta,), (v,))[1]
+
+
+def lanczos(
+    matvec: Callable[[jax.Array], jax.Array], v0: jax.Array, num_iters: int
+) -> tuple[jax.Array, jax.Array]:
+    """Ritz values (ascending) and Ritz vectors [dim, num_iters] of a symmetric operator.
+
+    Lanczos with full reorthogonalisation (num_iters is small: the extreme eigenpairs, which are
+    the ones Ridge Rider needs, converge first). A breakdown (an invariant subspace found early)
+    leaves zero rows, whose Ritz pairs are then spurious zeros; the caller only takes negative
+    eigenvalues below a tolerance.
+    """
+    dim = v0.shape[0]
+    q0 = v0 / jnp.linalg.norm(v0)
+
+    def body(carry, i):
+        basis, q, q_prev, beta_prev = carry
+        w = matvec(q) - beta_prev * q_prev
+        a = w @ q
+        w = w - a * q
+        w = w - basis.T @ (basis @ w)  # full reorthogonalisation (twice is enough)
+        w = w - basis.T @ (basis @ w)
+        b = jnp.linalg.norm(w)
+        q_next = jnp.where(b > 1e-6, w / jnp.maximum(b, 1e-30), 0.0)
+        basis = basis.at[i + 1].set(q_next)
+        return (basis, q_next, q, b), (a, b)
+
+    basis = jnp.zeros((num_iters + 1, dim), q0.dtype).at[0].set(q0)
+    (basis, *_), (alphas, betas) = jax.lax.scan(
+        body, (basis, q0, jnp.zeros_like(q0), jnp.float32(0.0)), jnp.arange(num_iters)
+    )
+    t = jnp.diag(alphas) + jnp.diag(betas[:-1], 1) + jnp.diag(betas[:-1], -1)
+    w, s = jnp.linalg.eigh(t)
+    ritz = basis[:num_iters].T @ s
+    ritz = ritz / jnp.maximum(jnp.linalg.norm(ritz, axis=0, keepdims=True), 1e-30)
+    return w, ritz
+
+
 # -- one ride (jitted) ---------------------------------------------------------------------
 
 
@@ -183,7 +247,14 @@ def _compiled(loss_fn: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int
     same loss function and config (extra loss arguments are traced, so e.g. every tree of one
     depth reuses one compilation)."""
     ride = jax.jit(_make_ride(loss_fn, cfg, dim))
-    hess = jax.jit(jax.hessian(loss_fn))
+    if cfg.hessian == "lanczos":
+        hess = jax.jit(
+            lambda t, v0, *args: lanczos(
+                lambda v: hvp(lambda x: loss_fn(x, *args), t, v), v0, cfg.lanczos_iters
+            )
+        )
+    else:
+        hess = jax.jit(jax.hessian(loss_fn))
     grad = jax.jit(jax.grad(loss_fn))
     loss = jax.jit(loss_fn)
     polish = jax.jit(
@@ -203,7 +274,7 @@ def _make_ride(loss_fn_args: Callable[..., jax.Array], cfg: RidgeRiderConfig, di
 
 
 def _ride_body(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig, dim: int):
-    hess_fn = jax.hessian(loss_fn)
+    hess_fn = jax.hessian(loss_fn) if cfg.hessian == "exact" else None
     follow_hessian = cfg.ridges == "hessian"
     path_len = cfg.max_ride_steps if cfg.record_paths else 1
 
@@ -211,10 +282,21 @@ def _ride_body(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig,
         """UpdateRidge: the eigenvector of H(theta) with maximal overlap, sign-aligned to e."""
         if not follow_hessian:
             return e, jnp.float32(jnp.nan), jnp.float32(1.0)
-        w, v = jnp.linalg.eigh(hess_fn(theta))
+        if cfg.hessian == "lanczos":
+            # Lanczos started from the old ridge: the Ritz vector overlapping it most.
+            w, v = lanczos(lambda u: hvp(loss_fn, theta, u), e, cfg.lanczos_iters)
+        else:
+            w, v = jnp.linalg.eigh(hess_fn(theta))
         ov = v.T @ e
         j = jnp.argmax(jnp.abs(ov))
-        return v[:, j] * jnp.sign(ov[j]), w[j], jnp.abs(ov[j])
+        if cfg.degenerate_tol <= 0:
+            return v[:, j] * jnp.sign(ov[j]), w[j], jnp.abs(ov[j])
+        near = jnp.abs(w - w[j]) <= cfg.degenerate_tol * jnp.maximum(jnp.abs(w[j]), 1e-6)
+        c = jnp.where(near, ov, 0.0)
+        proj = v @ c
+        norm = jnp.linalg.norm(proj)
+        lam = jnp.sum(w * c**2) / jnp.maximum(jnp.sum(c**2), 1e-30)
+        return proj / jnp.maximum(norm, 1e-30), lam, norm
 
     def try_step(theta, e, loss0, alpha, iters, budget):
         """Halve alpha until the step keeps the ridge and lowers the loss, or alpha < min."""
@@ -324,6 +406,10 @@ def ridge_rider(
     def ridges_at(theta):
         if cfg.ridges == "random":
             out = _random_ridges(rng, dim, cfg.n_ridges)
+        elif cfg.hessian == "lanczos":
+            v0 = jnp.asarray(rng.normal(size=dim), jnp.float32)
+            w, v = (np.asarray(x) for x in hess_c(theta, v0, *args))
+            out = ritz_ridges(w, v, cfg.n_ridges, cfg.neg_tol)
         else:
             out = get_ridges(hess_fn(theta), cfg.n_ridges, cfg.neg_tol)
         if cfg.descent_only:
