@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import heapq
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ import optax
 
 ARCHIVES = ("bfs", "dfs", "best")
 RIDGE_KINDS = ("hessian", "random")
+HESSIAN_MODES = ("exact", "lanczos")
 # Why a ride ended.
 END_RIDGE_LOST, END_NO_IMPROVEMENT, END_MAX_STEPS, END_BUDGET, END_POSITIVE = 1, 2, 3, 4, 5
 END_REASONS = {
@@ -76,6 +78,15 @@ class RidgeRiderConfig:
     thesis: once no negative curvature is left, "gradient descent could be performed to find a
     local optimum"). Each step counts one iteration of the budget."""
     polish_lr: float = 1.0
+    hessian: str = "exact"
+    """"exact": full Hessian and eigh; "lanczos": Hessian-vector products only (the scalable
+    version for neural networks): GetRidges and UpdateRidge use Ritz pairs of a Lanczos run."""
+    lanczos_iters: int = 30
+    degenerate_tol: float = 0.0
+    """UpdateRidge treats eigenvalues within this relative distance of the best-overlapping one
+    as one eigenspace and follows the projection of the old ridge onto it. Symmetries make
+    eigenvalues repeat (sec. 5.4.1); a step splits them slightly and the individual eigenvectors
+    rotate arbitrarily inside the space, which a plain max-overlap would call a lost ridge."""
     record_paths: bool = False
     """Keep every accepted point of every ride (for pictures of low-dimensional problems)."""
     seed: int = 0
@@ -86,6 +97,12 @@ class RidgeRiderConfig:
             raise ValueError(f"archive must be one of {ARCHIVES}, got {self.archive!r}")
         if self.ridges not in RIDGE_KINDS:
             raise ValueError(f"ridges must be one of {RIDGE_KINDS}, got {self.ridges!r}")
+        if self.hessian not in HESSIAN_MODES:
+            raise ValueError(f"hessian must be one of {HESSIAN_MODES}, got {self.hessian!r}")
+        if self.hessian == "lanczos" and self.lanczos_iters < self.n_ridges:
+            raise ValueError(
+                f"lanczos_iters ({self.lanczos_iters}) must be >= n_ridges ({self.n_ridges})"
+            )
         if self.n_ridges < 1:
             raise ValueError(f"n_ridges must be >= 1, got {self.n_ridges}")
         if not 0.0 < self.delta_break <= 1.0:
@@ -153,7 +170,11 @@ def get_ridges(
     negative eigenvalues (below -neg_tol) are ridges.
     """
     w, v = jnp.linalg.eigh(hess)  # ascending
-    w, v = np.asarray(w), np.asarray(v)
+    return ritz_ridges(np.asarray(w), np.asarray(v), n, neg_tol)
+
+
+def ritz_ridges(w: np.ndarray, v: np.ndarray, n: int, neg_tol: float = 1e-6):
+    """GetRidges from (approximate) eigenpairs given as ascending values and column vectors."""
     out = []
     for rank in range(min(n, len(w))):
         if w[rank] >= -neg_tol:
@@ -173,11 +194,87 @@ def _random_ridges(rng: np.random.Generator, dim: int, n: int):
     return out
 
 
+# -- Hessian-vector products and Lanczos (the approximate version) -----------------------
+
+
+def hvp(loss_fn: Callable[[jax.Array], jax.Array], theta: jax.Array, v: jax.Array) -> jax.Array:
+    """H(theta) v by forward-over-reverse autodiff, without forming H."""
+    return jax.jvp(jax.grad(loss_fn), (theta,), (v,))[1]
+
+
+def lanczos(
+    matvec: Callable[[jax.Array], jax.Array], v0: jax.Array, num_iters: int
+) -> tuple[jax.Array, jax.Array]:
+    """Ritz values (ascending) and Ritz vectors [dim, num_iters] of a symmetric operator.
+
+    Lanczos with full reorthogonalisation (num_iters is small: the extreme eigenpairs, which are
+    the ones Ridge Rider needs, converge first). A breakdown (an invariant subspace found early)
+    leaves zero rows, whose Ritz pairs are then spurious zeros; the caller only takes negative
+    eigenvalues below a tolerance.
+    """
+    dim = v0.shape[0]
+    q0 = v0 / jnp.linalg.norm(v0)
+
+    def body(carry, i):
+        basis, q, q_prev, beta_prev = carry
+        w = matvec(q) - beta_prev * q_prev
+        a = w @ q
+        w = w - a * q
+        w = w - basis.T @ (basis @ w)  # full reorthogonalisation (twice is enough)
+        w = w - basis.T @ (basis @ w)
+        b = jnp.linalg.norm(w)
+        q_next = jnp.where(b > 1e-6, w / jnp.maximum(b, 1e-30), 0.0)
+        basis = basis.at[i + 1].set(q_next)
+        return (basis, q_next, q, b), (a, b)
+
+    basis = jnp.zeros((num_iters + 1, dim), q0.dtype).at[0].set(q0)
+    (basis, *_), (alphas, betas) = jax.lax.scan(
+        body, (basis, q0, jnp.zeros_like(q0), jnp.float32(0.0)), jnp.arange(num_iters)
+    )
+    t = jnp.diag(alphas) + jnp.diag(betas[:-1], 1) + jnp.diag(betas[:-1], -1)
+    w, s = jnp.linalg.eigh(t)
+    ritz = basis[:num_iters].T @ s
+    ritz = ritz / jnp.maximum(jnp.linalg.norm(ritz, axis=0, keepdims=True), 1e-30)
+    return w, ritz
+
+
 # -- one ride (jitted) ---------------------------------------------------------------------
 
 
-def _make_ride(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig, dim: int):
-    hess_fn = jax.hessian(loss_fn)
+@functools.lru_cache(maxsize=32)
+def _compiled(loss_fn: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int):
+    """Jitted ride / Hessian / gradient / polish for one loss, shared by every call with the
+    same loss function and config (extra loss arguments are traced, so e.g. every tree of one
+    depth reuses one compilation)."""
+    ride = jax.jit(_make_ride(loss_fn, cfg, dim))
+    if cfg.hessian == "lanczos":
+        hess = jax.jit(
+            lambda t, v0, *args: lanczos(
+                lambda v: hvp(lambda x: loss_fn(x, *args), t, v), v0, cfg.lanczos_iters
+            )
+        )
+    else:
+        hess = jax.jit(jax.hessian(loss_fn))
+    grad = jax.jit(jax.grad(loss_fn))
+    loss = jax.jit(loss_fn)
+    polish = jax.jit(
+        lambda t, args: gradient_descent(
+            lambda x: loss_fn(x, *args), t, cfg.polish_lr, cfg.polish_steps
+        )
+    )
+    return ride, hess, grad, loss, polish
+
+
+def _make_ride(loss_fn_args: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int):
+    def ride_with_args(theta, e, lam, budget, args):
+        loss_fn = lambda x: loss_fn_args(x, *args)
+        return _ride_body(loss_fn, cfg, dim)(theta, e, lam, budget)
+
+    return ride_with_args
+
+
+def _ride_body(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig, dim: int):
+    hess_fn = jax.hessian(loss_fn) if cfg.hessian == "exact" else None
     follow_hessian = cfg.ridges == "hessian"
     path_len = cfg.max_ride_steps if cfg.record_paths else 1
 
@@ -185,10 +282,21 @@ def _make_ride(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig,
         """UpdateRidge: the eigenvector of H(theta) with maximal overlap, sign-aligned to e."""
         if not follow_hessian:
             return e, jnp.float32(jnp.nan), jnp.float32(1.0)
-        w, v = jnp.linalg.eigh(hess_fn(theta))
+        if cfg.hessian == "lanczos":
+            # Lanczos started from the old ridge: the Ritz vector overlapping it most.
+            w, v = lanczos(lambda u: hvp(loss_fn, theta, u), e, cfg.lanczos_iters)
+        else:
+            w, v = jnp.linalg.eigh(hess_fn(theta))
         ov = v.T @ e
         j = jnp.argmax(jnp.abs(ov))
-        return v[:, j] * jnp.sign(ov[j]), w[j], jnp.abs(ov[j])
+        if cfg.degenerate_tol <= 0:
+            return v[:, j] * jnp.sign(ov[j]), w[j], jnp.abs(ov[j])
+        near = jnp.abs(w - w[j]) <= cfg.degenerate_tol * jnp.maximum(jnp.abs(w[j]), 1e-6)
+        c = jnp.where(near, ov, 0.0)
+        proj = v @ c
+        norm = jnp.linalg.norm(proj)
+        lam = jnp.sum(w * c**2) / jnp.maximum(jnp.sum(c**2), 1e-30)
+        return proj / jnp.maximum(norm, 1e-30), lam, norm
 
     def try_step(theta, e, loss0, alpha, iters, budget):
         """Halve alpha until the step keeps the ridge and lowers the loss, or alpha < min."""
@@ -246,7 +354,7 @@ def _make_ride(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig,
         theta, e, lam, loss, _, iters, steps, path, reason = jax.lax.while_loop(cond, body, init)
         return theta, e, lam, loss0, loss, iters, steps, path, reason
 
-    return jax.jit(ride)
+    return ride
 
 
 # -- the search (Algorithm 7) ---------------------------------------------------------------
@@ -277,24 +385,31 @@ class _Archive:
 
 
 def ridge_rider(
-    loss_fn: Callable[[jax.Array], jax.Array],
+    loss_fn: Callable[..., jax.Array],
     theta_start: jax.Array,
     cfg: RidgeRiderConfig = RidgeRiderConfig(),
     on_ride: Callable[[Ride], None] | None = None,
+    args: tuple = (),
 ) -> RidgeRiderResult:
     """Run Algorithm 7 from `theta_start` (the MIS) until the archive is empty or the budget
-    is spent. `loss_fn` maps a flat parameter vector to a scalar loss."""
+    is spent. `loss_fn(theta, *args)` maps a flat parameter vector to a scalar loss; pass data
+    through `args` (not a closure) to reuse compilations across problems of one shape."""
     theta_start = jnp.asarray(theta_start, jnp.float32)
     dim = theta_start.shape[0]
-    ride_fn = _make_ride(loss_fn, cfg, dim)
-    hess_fn = jax.jit(jax.hessian(loss_fn))
+    ride_c, hess_c, grad_c, loss_c, polish_c = _compiled(loss_fn, cfg, dim)
+    ride_fn = lambda th, e, lam, budget: ride_c(th, e, lam, budget, args)
+    hess_fn = lambda th: hess_c(th, *args)
+    grad_fn = lambda th: grad_c(th, *args)
+    polish = lambda th: polish_c(th, args)
     rng = np.random.default_rng(cfg.seed)
-
-    grad_fn = jax.jit(jax.grad(loss_fn))
 
     def ridges_at(theta):
         if cfg.ridges == "random":
             out = _random_ridges(rng, dim, cfg.n_ridges)
+        elif cfg.hessian == "lanczos":
+            v0 = jnp.asarray(rng.normal(size=dim), jnp.float32)
+            w, v = (np.asarray(x) for x in hess_c(theta, v0, *args))
+            out = ritz_ridges(w, v, cfg.n_ridges, cfg.neg_tol)
         else:
             out = get_ridges(hess_fn(theta), cfg.n_ridges, cfg.neg_tol)
         if cfg.descent_only:
@@ -303,10 +418,9 @@ def ridge_rider(
             out = [r for r in out if float(g @ r[2]) >= -cfg.descent_tol]
         return out
 
-    polish = jax.jit(lambda t: gradient_descent(loss_fn, t, cfg.polish_lr, cfg.polish_steps))
     result = RidgeRiderResult()
     archive = _Archive(cfg.archive)
-    start_loss = float(loss_fn(theta_start))
+    start_loss = float(loss_c(theta_start, *args))
     for rank, sign, e, lam in ridges_at(theta_start):
         archive.push(start_loss, (theta_start, e, lam, ((rank, sign),), None))
     result.iterations = 1
