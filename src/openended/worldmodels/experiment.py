@@ -300,3 +300,18 @@ def evaluate_offline(state, model, env, base, cfg: OfflineRunConfig) -> dict[str
 
 def replace(cfg: Any, **kw: Any) -> Any:
     return dataclasses.replace(cfg, **kw)
+
+
+def restore_offline(run_dir: Path, cfg: OfflineRunConfig):
+    """The trained state, ensemble, env and base dynamics of a finished run directory."""
+    data_meta = load_dataset(cfg.dataset)[1]
+    od, ad = data_meta["obs_dim"], data_meta["act_dim"]
+    src = (Path(cfg.model_from) if cfg.model_from else Path(run_dir)) / "model.msgpack"
+    model = load_model(src, od, ad, cfg.ensemble)
+    template = offline_init(jax.random.key(0), od, ad, cfg.offline)
+    ckpt = latest_checkpoint(Path(run_dir))
+    if ckpt is None:
+        raise RunDirError(f"{run_dir} has no checkpoint to restore")
+    state = load_checkpoint(ckpt, template)
+    env, _ = _env(data_meta["env"])
+    return state, model, env, _env_params(data_meta)
