@@ -78,7 +78,7 @@ def run_config(args, kind: str, seed: int, aug: str, model_from: Path | None) ->
     return OfflineRunConfig(
         dataset=OUT / "datasets" / f"{kind}.npz",
         seed=seed,
-        ensemble=EnsembleConfig(hidden=(200, 200, 200), max_epochs=args.model_epochs),
+        ensemble=EnsembleConfig(hidden=(200, 200), max_epochs=args.model_epochs),
         offline=OfflineConfig(
             augmentation=aug,
             horizon=h,
@@ -240,8 +240,8 @@ def report(args) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--epochs", type=int, default=40)
-    ap.add_argument("--model-epochs", type=int, default=25)
+    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--model-epochs", type=int, default=20)
     ap.add_argument("--size", type=int, default=20000)
     ap.add_argument("--train-steps", type=int, default=20000)
     ap.add_argument("--max-minutes", type=float, default=9.0)
