@@ -1,0 +1,390 @@
+"""DR, PLR, ACCEL and ALP-GMM on the BipedalWalker terrains, with an MLP Gaussian PPO student.
+
+Box2D runs on the host, so this loop is host-side: ``num_envs`` walkers step in Python, the
+policy and the PPO update are jitted, and the curriculum decides each environment's next level
+whenever an episode ends (the dcd protocol, as opposed to the mazes' batch of levels per step):
+
+- **dr**: a fresh level from the 8-D design space (:func:`openended.envs.walker.sample_dr`).
+- **alp-gmm**: a level vector from :class:`openended.ued.alpgmm.ALPGMM`, told the episode's
+  return afterwards.
+- **plr**: with probability ``replay_prob`` (once the buffer holds ``min_fill``) a level from
+  the shared level buffer (:mod:`openended.ued.buffer`, rank prioritisation with staleness),
+  else a DR level; every episode's level is scored by positive value loss and curated.
+- **accel**: PLR from the easy start (table B.5) whose replayed levels are edited
+  (``num_edits`` random edits, B.3.1) into the next level of the same environment.
+
+An episode's score is the mean of ``max(GAE, 0)`` over all its steps, accumulated across
+rollouts; it is known once the rollout in which the episode ended is processed. Every rollout
+is trained on (no stop-gradient: this is PLR, not Robust PLR). Episodes end on falling, on
+reaching the end, or at ``max_episode_steps``; time-outs are treated as terminal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax.training.train_state import TrainState
+
+from openended import runs
+from openended.envs import walker as W
+from openended.rl.gae import gae
+from openended.rl.ppo import PPOConfig, make_optimizer
+from openended.rl.ppo_gaussian import GaussianActorCritic, act, update
+from openended.ued import buffer as lb
+from openended.ued.alpgmm import ALPGMM, ALPGMMConfig
+
+WALKER_ALGOS = ("dr", "plr", "accel", "alp-gmm")
+OBS_DIM, ACTION_DIM = 24, 4
+
+
+@dataclass(frozen=True)
+class WalkerConfig:
+    algo: Literal["dr", "plr", "accel", "alp-gmm"] = "accel"
+    total_steps: int = 1_000_000
+    seed: int = 0
+    num_envs: int = 8
+    num_steps: int = 256
+    """Steps per environment per rollout (one PPO update per rollout)."""
+    max_episode_steps: int = 2000
+    hidden: int = 64
+    replay_prob: float = 0.9
+    buffer_size: int = 1000
+    min_fill: float = 0.1
+    temperature: float = 0.3
+    staleness_coef: float = 0.3
+    num_edits: int = 3
+    eval_episodes: int = 3
+    eval_levels: tuple[str, ...] = ()
+    """Suite levels (empty: all of openended.envs.walker.TEST_SUITE)."""
+    alp_fit_rate: int = 100
+    ppo: PPOConfig = field(
+        default_factory=lambda: PPOConfig(
+            lr=3e-4,
+            anneal_lr=False,
+            gamma=0.99,
+            gae_lambda=0.9,
+            ent_coef=1e-3,
+            epochs=5,
+            minibatches=4,
+        )
+    )
+
+    def validate(self) -> WalkerConfig:
+        if self.algo not in WALKER_ALGOS:
+            raise ValueError(f"algo={self.algo!r} is invalid: allowed {' | '.join(WALKER_ALGOS)}")
+        for name in (
+            "total_steps",
+            "num_envs",
+            "num_steps",
+            "max_episode_steps",
+            "hidden",
+            "buffer_size",
+            "num_edits",
+            "eval_episodes",
+            "alp_fit_rate",
+        ):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= 1")
+        for name in ("replay_prob", "min_fill", "staleness_coef"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name}={getattr(self, name)!r} is invalid: allowed [0, 1]")
+        if not self.temperature > 0:
+            raise ValueError(f"temperature={self.temperature!r} is invalid: allowed > 0")
+        unknown = [n for n in self.eval_levels if n not in W.TEST_SUITE]
+        if unknown:
+            raise ValueError(f"eval_levels={unknown} is invalid: allowed {sorted(W.TEST_SUITE)}")
+        if (self.num_envs * self.num_steps) % self.ppo.minibatches:
+            raise ValueError(
+                f"ppo.minibatches={self.ppo.minibatches} must divide num_envs x num_steps "
+                f"= {self.num_envs * self.num_steps}"
+            )
+        self.ppo.validate()
+        return self
+
+
+class RunningNorm:
+    """Observation normalisation with running mean and variance (Kostrikov's PPO does this)."""
+
+    def __init__(self, dim: int):
+        self.mean, self.var, self.count = np.zeros(dim), np.ones(dim), 1e-4
+
+    def update(self, x: np.ndarray) -> None:
+        m, v, n = x.mean(0), x.var(0), x.shape[0]
+        d, tot = m - self.mean, self.count + n
+        self.mean = self.mean + d * n / tot
+        self.var = (self.var * self.count + v * n + d**2 * self.count * n / tot) / tot
+        self.count = tot
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -10, 10).astype(np.float32)
+
+
+@dataclass
+class _Slot:
+    """What one environment is playing."""
+
+    level: W.WalkerLevel
+    buffer_slot: int = -1  # >= 0: a replayed buffer level
+    steps: int = 0
+    ret: float = 0.0
+    pos_adv_sum: float = 0.0
+    pos_adv_count: int = 0
+
+
+class WalkerUED:
+    def __init__(self, cfg: WalkerConfig):
+        self.cfg = cfg.validate()
+        self.rng = np.random.default_rng(cfg.seed)
+        self.key = jax.random.PRNGKey(cfg.seed)
+        self.net = GaussianActorCritic(ACTION_DIM, cfg.hidden)
+        self.key, k = jax.random.split(self.key)
+        params = self.net.init(k, jnp.zeros((1, OBS_DIM)))
+        self.state = TrainState.create(
+            apply_fn=self.net.apply, params=params, tx=make_optimizer(cfg.ppo)
+        )
+        self.norm = RunningNorm(OBS_DIM)
+        self.buffer = lb.buffer_init(jnp.zeros(len(W.FIELDS), jnp.float32), cfg.buffer_size)
+        self.teacher = (
+            ALPGMM(np.zeros(len(W.FIELDS)), W.MAXIMA, ALPGMMConfig(cfg.alp_fit_rate, seed=cfg.seed))
+            if cfg.algo == "alp-gmm"
+            else None
+        )
+        self._act = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k))
+        self._act_det = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k, deterministic=True))
+        self._update = jax.jit(lambda k, s, b: update(k, s, b, cfg.ppo))
+        self.envs = [W.make_env(W.WalkerLevel()) for _ in range(cfg.num_envs)]
+        self.slots: list[_Slot] = []
+        self.obs = np.zeros((cfg.num_envs, OBS_DIM))
+        for i in range(cfg.num_envs):
+            self._start(i, self.next_level(None))
+        self.env_steps = 0
+        self.episodes: list[dict[str, Any]] = []  # finished episodes not yet logged
+
+    # -- curriculum -------------------------------------------------------------------------
+
+    def next_level(self, finished: _Slot | None) -> _Slot:
+        cfg, algo = self.cfg, self.cfg.algo
+        if algo == "dr":
+            return _Slot(W.sample_dr(self.rng))
+        if algo == "alp-gmm":
+            x = self.teacher.sample(1)[0]
+            return _Slot(W.WalkerLevel.from_vector(W._repair(x)))
+        if algo == "accel" and finished is not None and finished.buffer_slot >= 0:
+            return _Slot(W.edit_level(self.rng, finished.level, cfg.num_edits))
+        size = int(self.buffer.size)
+        if size >= max(1, int(np.ceil(cfg.min_fill * cfg.buffer_size))) and (
+            self.rng.uniform() < cfg.replay_prob
+        ):
+            self.key, k = jax.random.split(self.key)
+            self.buffer, idx, level = lb.sample(
+                self.buffer, k, 1, "rank", cfg.temperature, cfg.staleness_coef
+            )
+            return _Slot(W.WalkerLevel.from_vector(np.asarray(level[0])), int(idx[0]))
+        gen = W.sample_easy if algo == "accel" else W.sample_dr
+        return _Slot(gen(self.rng))
+
+    def _start(self, i: int, slot: _Slot) -> None:
+        env = self.envs[i]
+        env.set_level(slot.level)
+        obs, _ = env.reset(seed=int(self.rng.integers(2**31)))
+        self.obs[i] = obs
+        if len(self.slots) <= i:
+            self.slots.append(slot)
+        else:
+            self.slots[i] = slot
+
+    def _finish(self, slot: _Slot) -> None:
+        """Score a finished episode's level and curate it."""
+        score = slot.pos_adv_sum / max(slot.pos_adv_count, 1)
+        vec = jnp.asarray(slot.level.to_vector(), jnp.float32)[None]
+        if self.cfg.algo in ("plr", "accel"):
+            if slot.buffer_slot >= 0:
+                self.buffer = lb.update(
+                    self.buffer, jnp.array([slot.buffer_slot]), jnp.array([score])
+                )
+            else:
+                self.buffer, _ = lb.insert(self.buffer, vec, jnp.array([score], jnp.float32))
+        if self.teacher is not None:
+            self.teacher.update(slot.level.to_vector()[None], np.array([slot.ret]))
+        self.episodes.append(
+            {
+                "return": slot.ret,
+                "length": slot.steps,
+                "score": score,
+                "difficulty": W.poet_difficulty(slot.level),
+                "replay": slot.buffer_slot >= 0,
+            }
+        )
+
+    # -- one rollout + update ---------------------------------------------------------------
+
+    def iterate(self) -> dict[str, float]:
+        cfg = self.cfg
+        n, t_max = cfg.num_envs, cfg.num_steps
+        obs_buf = np.zeros((t_max, n, OBS_DIM), np.float32)
+        act_buf = np.zeros((t_max, n, ACTION_DIM), np.float32)
+        logp_buf, val_buf, rew_buf = (np.zeros((t_max, n), np.float32) for _ in range(3))
+        done_buf = np.zeros((t_max, n), bool)
+        # Which slot object each (t, env) belongs to, so advantages reach the right episode.
+        owner: list[list[_Slot]] = []
+        ended: list[tuple[int, int, _Slot]] = []
+        t0 = time.perf_counter()
+        for t in range(t_max):
+            self.norm.update(self.obs)
+            o = self.norm(self.obs)
+            self.key, k = jax.random.split(self.key)
+            a, logp, v = jax.device_get(self._act(self.state.params, o, k))
+            obs_buf[t], act_buf[t], logp_buf[t], val_buf[t] = o, a, logp, v
+            owner.append(list(self.slots))
+            for i, env in enumerate(self.envs):
+                obs, r, term, trunc, _ = env.step(np.clip(a[i], -1.0, 1.0))
+                slot = self.slots[i]
+                slot.steps += 1
+                slot.ret += float(r)
+                rew_buf[t, i] = r
+                done = term or trunc or slot.steps >= cfg.max_episode_steps
+                done_buf[t, i] = done
+                if done:
+                    ended.append((t, i, slot))
+                    self._start(i, self.next_level(slot))
+                else:
+                    self.obs[i] = obs
+        self.key, k = jax.random.split(self.key)
+        _, _, last_v = jax.device_get(self._act(self.state.params, self.norm(self.obs), k))
+        adv, targets = gae(
+            jnp.asarray(rew_buf),
+            jnp.asarray(val_buf),
+            jnp.asarray(done_buf),
+            jnp.asarray(last_v),
+            cfg.ppo.gamma,
+            cfg.ppo.gae_lambda,
+        )
+        adv_np = np.asarray(adv)
+        pos = np.maximum(adv_np, 0.0)
+        for t in range(t_max):
+            for i in range(n):
+                owner[t][i].pos_adv_sum += float(pos[t, i])
+                owner[t][i].pos_adv_count += 1
+        for _, _, slot in ended:
+            self._finish(slot)
+        rollout_s = time.perf_counter() - t0
+        flat = lambda x: jnp.asarray(x).reshape(t_max * n, *x.shape[2:])  # noqa: E731
+        batch = {
+            "obs": flat(obs_buf),
+            "action": flat(act_buf),
+            "log_prob": flat(logp_buf),
+            "value": flat(val_buf),
+            "advantage": flat(adv_np),
+            "target": flat(np.asarray(targets)),
+        }
+        self.key, k = jax.random.split(self.key)
+        self.state, losses = self._update(k, self.state, batch)
+        self.env_steps += t_max * n
+        losses = jax.device_get(losses)  # blocks until the update ran, so the timing is real
+        row: dict[str, float] = {k: float(v) for k, v in losses.items()}
+        row.update({"rollout_s": rollout_s, "steps_per_s": t_max * n / (time.perf_counter() - t0)})
+        return row
+
+    # -- evaluation -------------------------------------------------------------------------
+
+    def evaluate(self, names: list[str] | None = None, episodes: int | None = None) -> dict:
+        """Mean return and solved rate (reached the end) per suite level, deterministic policy."""
+        names = names or list(self.cfg.eval_levels) or list(W.TEST_SUITE)
+        episodes = episodes or self.cfg.eval_episodes
+        rng = np.random.default_rng(self.cfg.seed + 10_000_019)
+        out = {}
+        for name in names:
+            envs = [W.suite_env(name, rng) for _ in range(episodes)]
+            obs = np.stack([e.reset(seed=int(rng.integers(2**31)))[0] for e in envs])
+            ret, live, solved = (
+                np.zeros(episodes),
+                np.ones(episodes, bool),
+                np.zeros(episodes, bool),
+            )
+            for _ in range(self.cfg.max_episode_steps):
+                a, _, _ = jax.device_get(
+                    self._act_det(self.state.params, self.norm(obs), jax.random.PRNGKey(0))
+                )
+                for j, e in enumerate(envs):
+                    if not live[j]:
+                        continue
+                    obs[j], r, term, trunc, _ = e.step(np.clip(a[j], -1.0, 1.0))
+                    ret[j] += r
+                    if term or trunc:
+                        live[j] = False
+                        solved[j] = e.hull.position[0] > (W_END * (14 / 30))
+                if not live.any():
+                    break
+            out[name] = {
+                "return_mean": float(ret.mean()),
+                "solved_rate": float(solved.mean()),
+                "episodes": episodes,
+            }
+        return out
+
+    def buffer_composition(self) -> dict[str, float]:
+        """Fraction of buffer levels in each POET difficulty class (fig. 4.13)."""
+        buf = jax.device_get(self.buffer)
+        levels = buf.levels[buf.filled]
+        if not len(levels):
+            return {}
+        d = np.array([W.poet_difficulty(W.WalkerLevel.from_vector(x)) for x in levels])
+        return {
+            f"complexity/buffer_poet_{c.replace(' ', '_')}": float(np.mean(d == k))
+            for k, c in enumerate(W.DIFFICULTY)
+        }
+
+
+W_END = 200 - 10  # gymnasium's success line: (TERRAIN_LENGTH - TERRAIN_GRASS) terrain steps
+
+
+def train_walker(cfg: WalkerConfig, out: str | Path, progress: bool = False) -> Path:
+    """A walker run directory: config, metrics.jsonl (with level complexity), eval.json."""
+    cfg.validate()
+    run_dir = runs.prepare_run_dir(out, False)
+    runs.write_config(run_dir, dataclasses.asdict(cfg), cfg.seed)
+    tr = WalkerUED(cfg)
+    log = runs.MetricsLog(run_dir)
+    it, elapsed = 0, 0.0
+    while tr.env_steps < cfg.total_steps:
+        t = time.perf_counter()
+        row = tr.iterate()
+        elapsed += time.perf_counter() - t
+        it += 1
+        eps, tr.episodes = tr.episodes, []
+        if not np.isfinite(row["loss/total"]):
+            raise FloatingPointError(f"loss/total is {row['loss/total']} at PPO update {it}")
+        row.update({"iteration": it, "env_steps": tr.env_steps, "time_s": elapsed})
+        if eps:
+            row["train/return"] = float(np.mean([e["return"] for e in eps]))
+            row["train/episodes"] = len(eps)
+            row["train/score"] = float(np.mean([e["score"] for e in eps]))
+            row["complexity/train_poet_difficulty"] = float(np.mean([e["difficulty"] for e in eps]))
+        row.update(tr.buffer_composition())
+        row["buffer/size"] = int(tr.buffer.size)
+        log.append(row)
+        if progress:
+            print(
+                f"[{cfg.algo}] {tr.env_steps} steps, {row['steps_per_s']:.0f}/s, "
+                f"return {row.get('train/return', float('nan')):.1f}",
+                flush=True,
+            )
+    result = {"env_steps": tr.env_steps, "levels": tr.evaluate()}
+    from openended.evaluate.stats import summarize_run_eval
+
+    try:
+        result["aggregate"] = summarize_run_eval(
+            {k: {**v, "solved_rate": v["solved_rate"]} for k, v in result["levels"].items()}
+        )
+    except Exception as e:  # the aggregate is a convenience; per-level numbers are the result
+        result["aggregate_error"] = str(e)
+    runs.write_json(run_dir / "eval.json", result)
+    return run_dir

@@ -1,0 +1,109 @@
+"""The walker curricula (DR, PLR, ACCEL, ALP-GMM) and the Gaussian PPO they train."""
+
+import dataclasses
+import importlib.util
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax.training.train_state import TrainState
+
+from openended.envs import walker as W
+from openended.rl.ppo import PPOConfig, make_optimizer
+from openended.rl.ppo_gaussian import GaussianActorCritic, act, update
+
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("Box2D") is None or importlib.util.find_spec("sklearn") is None,
+    reason="walker curricula need gymnasium[box2d] and scikit-learn",
+)
+
+
+def test_gaussian_ppo_learns_a_continuous_bandit():
+    """One-step episodes paying -(a - 0.5)^2 per dimension: the mean action must go to 0.5."""
+    cfg = PPOConfig(lr=1e-2, anneal_lr=False, epochs=4, minibatches=2, ent_coef=0.0)
+    net = GaussianActorCritic(2, hidden=16)
+    params = net.init(jax.random.PRNGKey(0), jnp.zeros((1, 3)))
+    state = TrainState.create(apply_fn=net.apply, params=params, tx=make_optimizer(cfg))
+
+    @jax.jit
+    def step(state, key):
+        k1, k2, k3 = jax.random.split(key, 3)
+        obs = jax.random.normal(k1, (256, 3))
+        a, logp, v = act(net.apply, state.params, obs, k2)
+        r = -jnp.sum((a - 0.5) ** 2, -1)
+        batch = {
+            "obs": obs,
+            "action": a,
+            "log_prob": logp,
+            "value": v,
+            "advantage": r - v,
+            "target": r,
+        }
+        state, m = update(k3, state, batch, cfg)
+        return state, r.mean()
+
+    rewards = []
+    for k in jax.random.split(jax.random.PRNGKey(1), 60):
+        state, r = step(state, k)
+        rewards.append(float(r))
+    mean, _, _ = net.apply(state.params, jnp.zeros((1, 3)))
+    np.testing.assert_allclose(mean[0], [0.5, 0.5], atol=0.15)
+    assert np.mean(rewards[-5:]) > np.mean(rewards[:5]) + 0.2
+
+
+from openended.ued import buffer as lb  # noqa: E402
+from openended.ued.walker_train import WalkerConfig, WalkerUED, train_walker  # noqa: E402
+
+TINY = WalkerConfig(
+    algo="accel",
+    total_steps=4 * 32 * 2,
+    num_envs=4,
+    num_steps=32,
+    max_episode_steps=40,
+    eval_episodes=1,
+    eval_levels=("Basic", "Stump"),
+    buffer_size=16,
+    min_fill=0.1,
+    alp_fit_rate=10,
+    num_edits=2,
+)
+
+
+def test_accel_edits_the_level_it_just_replayed():
+    tr = WalkerUED(TINY)
+    parent = W.WalkerLevel(stump_low=1, stump_high=2, stair_steps=3, roughness=2, pit_high=4)
+    vec = jnp.asarray(parent.to_vector(), jnp.float32)[None]
+    tr.buffer, idx = lb.insert(tr.buffer, vec, jnp.array([1.0]))
+    finished = tr.next_level(None)
+    finished = dataclasses.replace(finished, level=parent, buffer_slot=int(idx[0]))
+    for _ in range(20):
+        child = tr.next_level(finished)
+        assert child.buffer_slot == -1
+        moved = np.abs(child.level.to_vector() - parent.to_vector()) > 1e-9
+        assert 1 <= moved.sum() <= 2 * TINY.num_edits
+
+
+def test_episodes_reach_the_buffer_and_the_teacher(tmp_path):
+    run = train_walker(TINY, tmp_path / "accel")
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and rows[-1]["env_steps"] == 256
+    assert rows[-1]["buffer/size"] > 0  # 40-step episodes: several ended and were scored
+    comp = [rows[-1][f"complexity/buffer_poet_{c.replace(' ', '_')}"] for c in W.DIFFICULTY]
+    assert sum(comp) == pytest.approx(1.0) and comp[0] == 1.0  # the easy start stays easy
+    ev = json.loads((run / "eval.json").read_text())
+    assert set(ev["levels"]) == {"Basic", "Stump"}
+    tr = WalkerUED(dataclasses.replace(TINY, algo="alp-gmm"))
+    for _ in range(5):
+        tr.iterate()
+    assert len(tr.teacher.returns) == len(tr.episodes) > 10 and tr.teacher.gmm is not None
+
+
+def test_walker_config_errors():
+    with pytest.raises(ValueError, match="algo='poet' is invalid: allowed dr | plr"):
+        dataclasses.replace(TINY, algo="poet").validate()
+    with pytest.raises(ValueError, match=r"eval_levels=\['Moon'\] is invalid"):
+        dataclasses.replace(TINY, eval_levels=("Moon",)).validate()
+    with pytest.raises(ValueError, match="ppo.minibatches=3 must divide"):
+        dataclasses.replace(TINY, ppo=PPOConfig(minibatches=3)).validate()
