@@ -94,6 +94,8 @@ def test_episodes_reach_the_buffer_and_the_teacher(tmp_path):
     assert sum(comp) == pytest.approx(1.0) and comp[0] == 1.0  # the easy start stays easy
     ev = json.loads((run / "eval.json").read_text())
     assert set(ev["levels"]) == {"Basic", "Stump"}
+    for name in ("training", "complexity", "poet_composition", "rose_top_levels"):
+        assert (run / "plots" / f"{name}.png").stat().st_size > 1000, name
     tr = WalkerUED(dataclasses.replace(TINY, algo="alp-gmm"))
     for _ in range(5):
         tr.iterate()

@@ -387,4 +387,29 @@ def train_walker(cfg: WalkerConfig, out: str | Path, progress: bool = False) -> 
     except Exception as e:  # the aggregate is a convenience; per-level numbers are the result
         result["aggregate_error"] = str(e)
     runs.write_json(run_dir / "eval.json", result)
+    write_walker_plots(run_dir, tr)
     return run_dir
+
+
+def write_walker_plots(run_dir: Path, tr: WalkerUED) -> None:
+    """Training curves, complexity, the buffer's POET composition and a rose of its top levels."""
+    from openended.evaluate.plots import plot_complexity, plot_training_curves, read_metrics
+    from openended.evaluate.walker_plots import plot_poet_composition, plot_rose
+
+    plots = run_dir / "plots"
+    plots.mkdir(exist_ok=True)
+    m = read_metrics(run_dir / "metrics.jsonl")
+    plot_training_curves(m, plots / "training.png")
+    if any(k.startswith("complexity/") for k in m):
+        plot_complexity(m, plots / "complexity.png")
+    if "complexity/buffer_poet_easy" in m:
+        plot_poet_composition(m, plots / "poet_composition.png")
+        buf = jax.device_get(tr.buffer)
+        filled = np.nonzero(buf.filled)[0]
+        top = filled[np.argsort(-buf.scores[filled])][:6]
+        levels = [W.WalkerLevel.from_vector(buf.levels[i]) for i in top]
+        plot_rose(
+            [dataclasses.asdict(lv) for lv in levels],
+            [f"score {buf.scores[i]:.3f}" for i in top],
+            plots / "rose_top_levels.png",
+        )
