@@ -109,3 +109,12 @@ def test_walker_config_errors():
         dataclasses.replace(TINY, eval_levels=("Moon",)).validate()
     with pytest.raises(ValueError, match="ppo.minibatches=3 must divide"):
         dataclasses.replace(TINY, ppo=PPOConfig(minibatches=3)).validate()
+
+
+def test_walker_cli_refuses_bad_values(tmp_path, capsys):
+    from openended.cli import main
+
+    rc = main(["walker", "--out", str(tmp_path / "w"), "--replay-prob", "2", "--no-progress"])
+    assert rc == 2
+    assert "replay_prob=2.0 is invalid: allowed [0, 1]" in capsys.readouterr().err
+    assert not (tmp_path / "w").exists()

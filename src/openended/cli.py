@@ -174,6 +174,11 @@ PART_COMMANDS: dict[str, tuple[str, str, str]] = {
     "mopo": ("openended.worldmodels.cli", "mopo_main", "offline model-based RL with MOPO"),
     "augwm": ("openended.worldmodels.cli", "augwm_main", "Augmented World Models"),
     "rp1": ("openended.worldmodels.cli", "rp1_main", "Ready Policy One"),
+    "walker": (
+        "openended.ued.walker_cli",
+        "walker_main",
+        "BipedalWalker UED: dr | plr | accel | alp-gmm",
+    ),
 }
 
 

@@ -1,0 +1,34 @@
+"""``openended walker``: train a BipedalWalker curriculum (dr | plr | accel | alp-gmm)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from openended.ued.walker_train import WalkerConfig
+
+
+@dataclass
+class WalkerCommand:
+    """Train on the BipedalWalker terrains, then evaluate on the test suite."""
+
+    out: Path
+    """Run directory; it must not exist yet."""
+    config: Annotated[WalkerConfig, tyro.conf.arg(name="")] = dataclasses.field(
+        default_factory=WalkerConfig
+    )
+    progress: bool = True
+
+
+def walker_main(argv: list[str]) -> int:
+    from openended.ued.walker_train import train_walker
+
+    cmd = tyro.cli(WalkerCommand, args=argv, prog="openended walker")
+    run = train_walker(cmd.config, cmd.out, progress=cmd.progress)
+    print(f"run directory: {run}")
+    print(f"eval: {run / 'eval.json'}")
+    return 0
