@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from openended.rl.ppo import PPOConfig
+from openended.rl.ppo import PPOConfig, clipped_objective
 
 
 class GaussianActorCritic(nn.Module):
@@ -75,24 +75,13 @@ def gaussian_ppo_loss(
     """PPO's clipped objective (eqs. 2.14-2.15) for a diagonal Gaussian policy."""
     _, (mean, log_std), value = apply_fn(params, init_hidden, traj.obs, traj.start)
     log_prob = gaussian_log_prob(mean, log_std, traj.action)
-    ratio = jnp.exp(log_prob - traj.log_prob)
-    adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-    pg_loss = -jnp.minimum(
-        ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv
-    ).mean()
-    v_err = jnp.square(value - targets)
-    if cfg.clip_value:
-        v_clipped = traj.value + jnp.clip(value - traj.value, -cfg.clip_eps, cfg.clip_eps)
-        v_err = jnp.maximum(v_err, jnp.square(v_clipped - targets))
-    value_loss = 0.5 * v_err.mean()
-    entropy = gaussian_entropy(log_std).mean()
-    total = pg_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
-    approx_kl = ((ratio - 1) - jnp.log(ratio)).mean()
-    return total, {
-        "loss/total": total,
-        "loss/policy": pg_loss,
-        "loss/value": value_loss,
-        "loss/entropy": entropy,
-        "ppo/approx_kl": approx_kl,
-        "ppo/clip_frac": (jnp.abs(ratio - 1) > cfg.clip_eps).mean(),
-    }
+    return clipped_objective(
+        log_prob,
+        gaussian_entropy(log_std),
+        value,
+        traj.log_prob,
+        traj.value,
+        advantages,
+        targets,
+        cfg,
+    )

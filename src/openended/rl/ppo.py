@@ -158,6 +158,44 @@ def compute_advantages(traj: Transition, last_value: jax.Array, cfg: PPOConfig):
     return gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
 
 
+def clipped_objective(
+    log_prob: jax.Array,
+    entropy: jax.Array,
+    value: jax.Array,
+    old_log_prob: jax.Array,
+    old_value: jax.Array,
+    advantages: jax.Array,
+    targets: jax.Array,
+    cfg: PPOConfig,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """PPO's clipped surrogate (thesis eqs. 2.14-2.15), value loss and entropy bonus.
+
+    Independent of the action distribution: every policy (categorical, Gaussian, recurrent or
+    not) computes its log-probabilities and entropy and hands them here, so there is one PPO
+    objective in the project. Advantages are normalised over the batch given.
+    """
+    ratio = jnp.exp(log_prob - old_log_prob)
+    adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    pg_loss = -jnp.minimum(
+        ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv
+    ).mean()
+    v_err = jnp.square(value - targets)
+    if cfg.clip_value:
+        v_clipped = old_value + jnp.clip(value - old_value, -cfg.clip_eps, cfg.clip_eps)
+        v_err = jnp.maximum(v_err, jnp.square(v_clipped - targets))
+    value_loss = 0.5 * v_err.mean()
+    entropy = entropy.mean()
+    total = pg_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
+    return total, {
+        "loss/total": total,
+        "loss/policy": pg_loss,
+        "loss/value": value_loss,
+        "loss/entropy": entropy,
+        "ppo/approx_kl": ((ratio - 1) - jnp.log(ratio)).mean(),
+        "ppo/clip_frac": (jnp.abs(ratio - 1) > cfg.clip_eps).mean(),
+    }
+
+
 def ppo_loss(
     params: Any,
     apply_fn: Any,
@@ -167,31 +205,14 @@ def ppo_loss(
     targets: jax.Array,
     cfg: PPOConfig,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """The PPO loss of a categorical policy over a time-major trajectory."""
     _, logits, value = apply_fn(params, init_hidden, traj.obs, traj.start)
     log_probs = jax.nn.log_softmax(logits)
     log_prob = jnp.take_along_axis(log_probs, traj.action[..., None], -1)[..., 0]
-    ratio = jnp.exp(log_prob - traj.log_prob)
-    adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-    pg_loss = -jnp.minimum(
-        ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv
-    ).mean()
-    v_err = jnp.square(value - targets)
-    if cfg.clip_value:
-        v_clipped = traj.value + jnp.clip(value - traj.value, -cfg.clip_eps, cfg.clip_eps)
-        v_err = jnp.maximum(v_err, jnp.square(v_clipped - targets))
-    value_loss = 0.5 * v_err.mean()
-    entropy = -(jnp.exp(log_probs) * log_probs).sum(-1).mean()
-    total = pg_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
-    approx_kl = ((ratio - 1) - jnp.log(ratio)).mean()
-    clip_frac = (jnp.abs(ratio - 1) > cfg.clip_eps).mean()
-    return total, {
-        "loss/total": total,
-        "loss/policy": pg_loss,
-        "loss/value": value_loss,
-        "loss/entropy": entropy,
-        "ppo/approx_kl": approx_kl,
-        "ppo/clip_frac": clip_frac,
-    }
+    entropy = -(jnp.exp(log_probs) * log_probs).sum(-1)
+    return clipped_objective(
+        log_prob, entropy, value, traj.log_prob, traj.value, advantages, targets, cfg
+    )
 
 
 def ppo_update(

@@ -17,9 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax.training.train_state import TrainState
 
-from openended.rl.ppo import PPOConfig
-
-_LOG_2PI = float(np.log(2 * np.pi))
+from openended.rl.gaussian import gaussian_entropy, gaussian_log_prob
+from openended.rl.ppo import PPOConfig, clipped_objective
 
 
 class GaussianActorCritic(nn.Module):
@@ -43,15 +42,6 @@ class GaussianActorCritic(nn.Module):
         return mean, jnp.broadcast_to(log_std, mean.shape), value
 
 
-def log_prob(mean: jax.Array, log_std: jax.Array, action: jax.Array) -> jax.Array:
-    z = (action - mean) * jnp.exp(-log_std)
-    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * _LOG_2PI, axis=-1)
-
-
-def entropy(log_std: jax.Array) -> jax.Array:
-    return jnp.sum(log_std + 0.5 * (1.0 + _LOG_2PI), axis=-1)
-
-
 def act(
     apply_fn: Any, params: Any, obs: jax.Array, key: jax.Array, deterministic: bool = False
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -59,31 +49,23 @@ def act(
     mean, log_std, value = apply_fn(params, obs)
     noise = jax.random.normal(key, mean.shape)
     action = mean if deterministic else mean + jnp.exp(log_std) * noise
-    return action, log_prob(mean, log_std, action), value
+    return action, gaussian_log_prob(mean, log_std, action), value
 
 
 def loss(
     params: Any, apply_fn: Any, batch: dict[str, jax.Array], cfg: PPOConfig
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     mean, log_std, value = apply_fn(params, batch["obs"])
-    ratio = jnp.exp(log_prob(mean, log_std, batch["action"]) - batch["log_prob"])
-    adv = batch["advantage"]
-    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-    pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv).mean()
-    err = jnp.square(value - batch["target"])
-    if cfg.clip_value:
-        clipped = batch["value"] + jnp.clip(value - batch["value"], -cfg.clip_eps, cfg.clip_eps)
-        err = jnp.maximum(err, jnp.square(clipped - batch["target"]))
-    v_loss = 0.5 * err.mean()
-    ent = entropy(log_std).mean()
-    total = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
-    return total, {
-        "loss/total": total,
-        "loss/policy": pg,
-        "loss/value": v_loss,
-        "loss/entropy": ent,
-        "ppo/approx_kl": ((ratio - 1) - jnp.log(ratio)).mean(),
-    }
+    return clipped_objective(
+        gaussian_log_prob(mean, log_std, batch["action"]),
+        gaussian_entropy(log_std),
+        value,
+        batch["log_prob"],
+        batch["value"],
+        batch["advantage"],
+        batch["target"],
+        cfg,
+    )
 
 
 def update(
