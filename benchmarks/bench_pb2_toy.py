@@ -142,7 +142,7 @@ def run(method: str, seed: int, log: bool = False) -> dict:
     }
 
 
-def latency(reps: int = 5) -> dict:
+def latency(reps: int = 3) -> dict:
     rng = np.random.default_rng(0)
     n, pop = 500, 8
     t = np.repeat(np.arange(1, n // pop + 2), pop)[:n].astype(float)

@@ -165,3 +165,28 @@ def test_schedulers_are_reproducible_with_their_key():
     ]
     a, b = ([np.r_[u, c] for _, u, c in ch] for _, ch in runs)
     np.testing.assert_array_equal(np.array(a), np.array(b))
+
+
+def test_pending_points_from_other_calls_push_the_next_choice_away():
+    """The Ray adapter explores one trial per call: earlier choices in the round are pending."""
+    space = SearchSpace([Continuous("x", 0.0, 1.0)])
+    sch = Scheduler(space, SchedulerConfig(method="pb2", population=4, max_data=16))
+    st, _ = sch.init(jax.random.key(0))
+    rng = np.random.default_rng(0)
+    n = 12
+    u = rng.uniform(0.0, 0.4, size=(n, 1))  # data on the left only: UCB explores the right
+    st = st.replace(
+        round=3,
+        scores=np.zeros(4),
+        data_u=u,
+        data_ctx=np.zeros(n),
+        data_c=np.zeros((n, 0), np.int32),
+        data_t=np.repeat([1.0, 2.0, 3.0], 4),
+        data_y=np.sin(5 * u[:, 0]) + 0.01 * rng.normal(size=n),
+    )
+    no_cats = np.zeros((1, 0), np.int32)
+    _, first = sch._gp_continuous(st, jax.random.key(1), np.array([0]), no_cats)
+    pending = (first, np.zeros(1), no_cats)
+    _, second = sch._gp_continuous(st, jax.random.key(1), np.array([0]), no_cats, pending)
+    assert first[0, 0] > 0.4
+    assert abs(second[0, 0] - first[0, 0]) > 0.1
