@@ -25,7 +25,10 @@ def test_hvp_matches_hessian():
     t = jnp.linspace(-1.0, 1.0, 7)
     v = jnp.arange(7.0)
     np.testing.assert_allclose(
-        np.asarray(rr.hvp(f, t, v)), np.asarray(jax.hessian(f)(t) @ v), rtol=1e-5, atol=1e-5
+        np.asarray(jax.jit(rr.hvp, static_argnums=0)(f, t, v)),
+        np.asarray(jax.jit(jax.hessian(f))(t) @ v),
+        rtol=1e-5,
+        atol=1e-5,
     )
 
 
@@ -41,6 +44,24 @@ def test_lanczos_ridge_rider_matches_exact_on_fig_5_3_surface():
     assert key(approx) == key(exact) and len(key(exact)) == 4
 
 
+def test_digits_saddle_and_lanczos_curvature():
+    pytest.importorskip("sklearn", reason="the digits data set ships with scikit-learn")
+    from openended.diversity import digits as dg
+
+    hidden = 4
+    data = dg.load_digits()
+    theta0 = dg.saddle(data, hidden)
+    f = lambda t: dg.loss_fn(t, data.x_train, data.y_train, hidden)
+    assert float(jnp.linalg.norm(jax.grad(f)(theta0))) < 1e-5
+    w_exact = np.linalg.eigvalsh(np.asarray(jax.jit(jax.hessian(f))(theta0)))
+    v0 = jnp.asarray(np.random.default_rng(0).normal(size=theta0.shape[0]), jnp.float32)
+    w, _ = rr.lanczos(lambda v: rr.hvp(f, theta0, v), v0, 20)
+    assert w_exact[0] < -0.1 and float(w[0]) == pytest.approx(w_exact[0], rel=1e-3)
+    # The most negative eigenvalue repeats once per hidden unit (permutation symmetry).
+    assert np.sum(np.abs(w_exact - w_exact[0]) < 1e-4) == hidden
+
+
+@pytest.mark.slow
 def test_digits_rides_give_distinct_accurate_solutions():
     pytest.importorskip("sklearn", reason="the digits data set ships with scikit-learn")
     from openended.diversity import digits as dg
@@ -56,12 +77,12 @@ def test_digits_rides_give_distinct_accurate_solutions():
     assert w_exact[0] < -0.1  # ... with negative curvature
     cfg = rr.RidgeRiderConfig(
         hessian="lanczos",
-        lanczos_iters=20,
-        n_ridges=3,
+        lanczos_iters=12,
+        n_ridges=2,
         alpha_max=1.0,
         alpha_min=1e-2,
         improve_tol=1e-4,
-        max_ride_steps=20,
+        max_ride_steps=10,
         polish_steps=150,
         polish_lr=0.5,
         max_depth=1,

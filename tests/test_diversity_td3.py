@@ -77,7 +77,7 @@ def test_dvd_td3_lambda_zero_is_independent_td3():
     key = jax.random.PRNGKey(2)
     joint, _ = jax.jit(algo._update)(state.agents, batch, key)
     keys = jax.random.split(key, TINY.num_agents)
-    indep = jax.vmap(lambda a, k: algo.td3.update(a, batch, k)[0])(state.agents, keys)
+    indep = jax.jit(jax.vmap(lambda a, k: algo.td3.update(a, batch, k)[0]))(state.agents, keys)
     for x, y in zip(jax.tree.leaves(joint.actor), jax.tree.leaves(indep.actor)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-7)
 
