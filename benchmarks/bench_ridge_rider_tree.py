@@ -1,7 +1,7 @@
 """Thesis fig. 5.5: Ridge Rider vs gradient descent on random binary-tree MDPs.
 
 For each depth, random trees (leaf rewards -1 or +10, each +10 with probability 1/2): Ridge
-Rider (exact, BFS, N = 6 ridges, delta_break = 0.95, step halving) from the MIS, and with the
+Rider (exact, BFS, N = 6 ridges, delta_break = 0.5, step halving) from the MIS, and with the
 *same number of iterations* RR used on that tree:
   * gd_random: gradient descent restarts from N(0, 1) logits (100 steps each, lr 1),
   * gd_mis: gradient descent restarts from the MIS plus N(0, 0.1^2) noise,
@@ -20,6 +20,7 @@ matrix (4 TB in float32), and its ~524k positive leaves exceed any iteration bud
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -39,7 +40,8 @@ OUT = RESULTS_DIR / "ridge_rider_tree"
 METHODS = ("rr", "gd_random", "gd_mis", "random_mis")
 RR_CFG = rr.RidgeRiderConfig(
     n_ridges=6,
-    delta_break=0.95,
+    delta_break=0.5,
+    degenerate_tol=0.05,
     alpha_max=8.0,
     alpha_min=1e-2,
     improve_tol=1e-4,
@@ -59,7 +61,7 @@ def _gd_batch(starts: jax.Array, rewards: jax.Array) -> jax.Array:
 _gd_batch_jit = jax.jit(_gd_batch)
 
 
-def run_tree(depth: int, tree: int, budget: int) -> dict:
+def run_tree(depth: int, tree: int, budget: int, rr_cfg: rr.RidgeRiderConfig = RR_CFG) -> dict:
     rng = np.random.default_rng(10_000 * depth + tree)
     rewards = tm.random_tree(rng, depth)
     r = jnp.asarray(rewards)
@@ -68,7 +70,7 @@ def run_tree(depth: int, tree: int, budget: int) -> dict:
     out = {"depth": depth, "tree": tree, "positive_leaves": int((rewards > 0).sum())}
 
     t0 = time.time()
-    res = rr.ridge_rider(tm.tree_loss_fn, mis, rr.replace(RR_CFG, budget=budget), args=(r,))
+    res = rr.ridge_rider(tm.tree_loss_fn, mis, rr.replace(rr_cfg, budget=budget), args=(r,))
     used = res.iterations
     found, total = tm.positive_leaves_found(res.solutions, rewards)
     out["rr"] = {"found": found, "iterations": used, "rides": len(res.rides), "s": time.time() - t0}
@@ -82,7 +84,7 @@ def run_tree(depth: int, tree: int, budget: int) -> dict:
     out["gd_mis"] = {"found": found, "iterations": restarts * GD_STEPS}
 
     t0 = time.time()
-    cfg = rr.replace(RR_CFG, budget=used, ridges="random", seed=tree)
+    cfg = rr.replace(rr_cfg, budget=used, ridges="random", seed=tree)
     res = rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=(r,))
     found, _ = tm.positive_leaves_found(res.solutions, rewards)
     out["random_mis"] = {"found": found, "iterations": res.iterations, "s": time.time() - t0}
@@ -99,7 +101,19 @@ def main() -> None:
         "--trees-at", default="8:8,10:2", help="per-depth tree counts overriding --trees"
     )
     ap.add_argument("--budget-at", default="4:2000,6:3000,8:2000,10:600")
+    ap.add_argument(
+        "--delta-break",
+        type=float,
+        default=RR_CFG.delta_break,
+        help="EndRide overlap threshold (the thesis: 0.95; see docs/benchmarks.md)",
+    )
     args = ap.parse_args()
+    cfg = rr.replace(
+        RR_CFG,
+        delta_break=args.delta_break,
+        degenerate_tol=RR_CFG.degenerate_tol if args.delta_break < 0.95 else 0.0,
+    )
+    tag = f"db{args.delta_break:g}"
     trees_at = {int(k): int(v) for k, v in (x.split(":") for x in args.trees_at.split(",") if x)}
     budget_at = {int(k): int(v) for k, v in (x.split(":") for x in args.budget_at.split(","))}
     OUT.mkdir(parents=True, exist_ok=True)
@@ -111,9 +125,9 @@ def main() -> None:
         budget = budget_at.get(depth, 2000)
         rows = []
         for tree in range(trees_at.get(depth, args.trees)):
-            path = OUT / f"d{depth}-t{tree}-b{budget}.json"
+            path = OUT / f"d{depth}-t{tree}-b{budget}-{tag}.json"
             if not path.exists():
-                row = run_tree(depth, tree, budget)
+                row = run_tree(depth, tree, budget, cfg)
                 atomic_write_text(path, json.dumps(row) + "\n")
                 print(
                     f"depth {depth} tree {tree}: "
@@ -134,8 +148,12 @@ def main() -> None:
         summary[depth]["trees"] = len(rows)
         summary[depth]["budget"] = budget
     atomic_write_text(
-        OUT / "summary.json",
-        json.dumps({"summary": summary, "machine": machine_info()}, indent=2) + "\n",
+        OUT / f"summary-{tag}.json",
+        json.dumps(
+            {"summary": summary, "config": dataclasses.asdict(cfg), "machine": machine_info()},
+            indent=2,
+        )
+        + "\n",
     )
     print(f"\n{'depth':>5s} {'trees':>5s} " + " ".join(f"{m:>14s}" for m in METHODS))
     for depth, s in summary.items():

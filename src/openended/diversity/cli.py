@@ -134,7 +134,13 @@ class RidgeRiderCommand:
     """Entropy weight of the MIS objective |grad L| - lambda H (tree only)."""
     config: Annotated[rr.RidgeRiderConfig, tyro.conf.arg(name="")] = dataclasses.field(
         default_factory=lambda: rr.RidgeRiderConfig(
-            alpha_max=8.0, alpha_min=1e-2, improve_tol=1e-4, descent_only=False, budget=3000
+            alpha_max=8.0,
+            alpha_min=1e-2,
+            improve_tol=1e-4,
+            descent_only=False,
+            budget=3000,
+            delta_break=0.5,
+            degenerate_tol=0.05,
         )
     )
 
