@@ -52,34 +52,51 @@ def plot_es_curves(rows: list[dict[str, Any]], path: Path) -> Path:
 
 
 def plot_ridge_tree(rides: list[Any], path: Path, title: str = "") -> Path:
-    """The tree of rides: each ride a node at (order among its depth, end loss), joined to the
-    ride it branched from; minima (no negative curvature left) drawn filled."""
-    fig, ax = plt.subplots(figsize=(8, 4))
-    depth_count: dict[int, int] = {}
-    xy = {}
+    """The tree of ridges: one node per ride at its branching depth (top: rides from the MIS),
+    children under the ride they branched from, leaves spread left to right in depth-first
+    order; colour is the loss at the ride's end, a black ring marks a minimum."""
+    children: dict[int | None, list[Any]] = {}
     for r in rides:
-        d = len(r.fingerprint)
-        depth_count[d] = depth_count.get(d, 0) + 1
-    seen: dict[int, int] = {}
+        children.setdefault(r.parent, []).append(r)
+    xs: dict[int, float] = {}
+    counter = [0]
+
+    def place(r) -> float:
+        kids = children.get(r.ride_id, [])
+        if not kids:
+            xs[r.ride_id] = counter[0]
+            counter[0] += 1
+        else:
+            xs[r.ride_id] = float(np.mean([place(k) for k in kids]))
+        return xs[r.ride_id]
+
+    for r in children.get(None, []):
+        place(r)
+    fig, ax = plt.subplots(figsize=(max(6, min(16, 0.12 * counter[0] + 4)), 4))
     for r in rides:
-        d = len(r.fingerprint)
-        seen[d] = seen.get(d, 0) + 1
-        xy[r.ride_id] = ((seen[d] - 0.5) / depth_count[d], r.end_loss, d)
-    for r in rides:
-        x, y, d = xy[r.ride_id]
-        if r.parent is not None and r.parent in xy:
-            px, py, _ = xy[r.parent]
-            ax.plot([px, x], [py, y], color="grey", lw=0.5, zorder=1)
-        ax.scatter(
-            x,
-            y,
-            s=18,
-            c=[plt.cm.viridis(min(d, 8) / 8)],
-            edgecolors="black" if r.is_minimum else "none",
-            zorder=2,
-        )
-    ax.set(xlabel="rides (ordered within each branching depth)", ylabel="loss at ride end")
-    ax.set_title(title or "tree of ridges (colour: branching depth, ringed: minimum)")
+        if r.parent is not None and r.parent in xs:
+            ax.plot(
+                [xs[r.parent], xs[r.ride_id]],
+                [len(r.fingerprint) - 1, len(r.fingerprint)],
+                color="grey",
+                lw=0.5,
+                zorder=1,
+            )
+    sc = ax.scatter(
+        [xs[r.ride_id] for r in rides],
+        [len(r.fingerprint) for r in rides],
+        c=[r.end_loss for r in rides],
+        cmap="viridis_r",
+        s=22,
+        edgecolors=["black" if r.is_minimum else "none" for r in rides],
+        zorder=2,
+    )
+    fig.colorbar(sc, ax=ax, label="loss at ride end")
+    depths = sorted({len(r.fingerprint) for r in rides}) or [1]
+    ax.set_yticks(range(depths[0], depths[-1] + 1))
+    ax.invert_yaxis()
+    ax.set(xlabel="rides (depth-first order)", ylabel="branching depth", xticks=[])
+    ax.set_title(title or "tree of ridges (black ring: minimum)")
     return _save(fig, path)
 
 
