@@ -52,3 +52,31 @@ def test_ridge_rider_quartic_run_dir(tmp_path):
     assert ends == {(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)}
     assert len(rides) == summary["rides"] and (out / "plots" / "ridge_tree.png").exists()
     assert (out / "plots" / "surface.png").exists()
+
+
+def test_dvd_td3_run_dir_and_resume(tmp_path):
+    out = tmp_path / "td3"
+    flags = [
+        "--num-agents",
+        "2",
+        "--num-embed-states",
+        "4",
+        "--warmup-steps",
+        "40",
+        "--td3.hidden",
+        "8",
+        "--td3.batch-size",
+        "16",
+        "--buffer-size",
+        "500",
+    ]
+    assert (
+        main(["dvd", "td3", "--out", str(out), "--total-steps", "80", "--log-every", "40", *flags])
+        == 0
+    )
+    assert main(["dvd", "td3", "--out", str(out), "--total-steps", "120", "--resume"]) == 0
+    rows = runs.MetricsLog(out).read()
+    assert [r["iteration"] for r in rows] == [40, 80, 120]
+    assert np.isfinite(rows[-1]["critic_loss"]) and (out / "plots" / "trajectories.png").exists()
+    saved = json.loads((out / "config.json").read_text())["config"]["dvd_td3"]
+    assert saved["num_agents"] == 2 and saved["td3"]["hidden"] == [8]

@@ -1,6 +1,7 @@
-"""``openended dvd`` (DvD-ES / ES / novelty search on the point maze) and ``openended
-ridge-rider`` (Ridge Rider on the tree MDP or the 2-D surfaces). Both write a run directory:
-config.json (config, seed, versions), metrics.jsonl, and pictures under plots/."""
+"""``openended dvd`` (DvD-ES / ES / novelty search on the point maze), ``openended dvd td3``
+(DvD-TD3 / TD3) and ``openended ridge-rider`` (Ridge Rider on the tree MDP or the 2-D
+surfaces). Each writes a run directory: config.json (config, seed, versions), metrics.jsonl,
+and pictures under plots/."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import tyro
 
 from openended import runs
 from openended.diversity import dvd_es as de
+from openended.diversity import dvd_td3 as dt
 from openended.diversity import plots
 from openended.diversity import ridge_rider as rr
 from openended.diversity import tree_mdp as tm
@@ -42,7 +44,91 @@ def _finite(tree) -> bool:
     return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))
 
 
+@dataclass
+class DvdTD3Command:
+    """Train DvD-TD3 (lam > 0) or TD3 with the same number of actors (lam = 0) on the maze."""
+
+    out: Path
+    config: Annotated[dt.DvDTD3Config, tyro.conf.arg(name="")] = dataclasses.field(
+        default_factory=dt.DvDTD3Config
+    )
+    log_every: int = 1000
+    """Environment steps per jitted chunk; one evaluation, metrics line and checkpoint each."""
+    resume: bool = False
+
+
+def dvd_td3_main(argv: list[str]) -> int:
+    cmd = tyro.cli(DvdTD3Command, args=argv, prog="openended dvd td3")
+    if cmd.log_every < 1:
+        raise ValueError(f"--log-every must be >= 1, got {cmd.log_every}")
+    run_dir = runs.prepare_run_dir(cmd.out, cmd.resume)
+    cfg = cmd.config
+    if cmd.resume:
+        saved = runs.read_json(run_dir / "config.json")["config"]
+        td3_cfg = dt.TD3Config(
+            **{**saved["dvd_td3"]["td3"], "hidden": tuple(saved["dvd_td3"]["td3"]["hidden"])}
+        )
+        cfg = dt.DvDTD3Config(
+            **{**saved["dvd_td3"], "td3": td3_cfg, "total_steps": cfg.total_steps}
+        )
+        cmd.log_every = saved["log_every"]
+    else:
+        runs.write_config(
+            run_dir, {"dvd_td3": dataclasses.asdict(cfg), "log_every": cmd.log_every}, cfg.seed
+        )
+    algo = dt.DvDTD3(cfg)
+    state = algo.init(jax.random.PRNGKey(cfg.seed))
+    probe = dt.probe_states(jax.random.PRNGKey(12345))
+    log = runs.MetricsLog(run_dir)
+    ckpt = runs.latest_checkpoint(run_dir) if cmd.resume else None
+    if ckpt is not None:
+        state = runs.load_checkpoint(ckpt, state)
+        log.truncate_after(int(state.step))
+        print(f"resuming {run_dir} at step {int(state.step)}")
+    while int(state.step) < cfg.total_steps:
+        n = min(cmd.log_every, cfg.total_steps - int(state.step))
+        state, m = algo.run(state, n)
+        if not _finite(state.agents.actor) or not _finite(state.agents.critic):
+            raise ValueError(f"non-finite network weights at step {int(state.step)}; stopping")
+        ev = algo.evaluate(state, probe)
+        row = {
+            "iteration": int(state.step),
+            "return_mean": float(ev["return_mean"]),
+            "return_max": float(ev["return_max"]),
+            "diversity": float(ev["diversity"]),
+            "reached_any": bool(ev["reached_any"]),
+            "critic_loss": float(jnp.nanmean(m["critic_loss"])),
+        }
+        log.append(row)
+        runs.save_checkpoint(run_dir, int(state.step), state)
+        print(
+            f"[lam {cfg.lam}] step {row['iteration']:6d}  return mean {row['return_mean']:.1f}"
+            f"  max {row['return_max']:.1f}  det K {row['diversity']:.3f}  "
+            f"goal {'yes' if row['reached_any'] else 'no'}"
+        )
+    ev = algo.evaluate(state, probe)
+    runs.write_json(
+        run_dir / "eval.json",
+        {
+            "steps": int(state.step),
+            "returns": np.asarray(ev["returns"]),
+            "reached_any": bool(ev["reached_any"]),
+            "diversity": float(ev["diversity"]),
+        },
+    )
+    plots.plot_maze_trajectories(
+        algo.env,
+        np.asarray(ev["positions"]),
+        run_dir / "plots" / "trajectories.png",
+        title=f"TD3 actors, lam {cfg.lam}, seed {cfg.seed}, step {int(state.step)}",
+    )
+    print(f"run directory: {run_dir}")
+    return 0
+
+
 def dvd_main(argv: list[str]) -> int:
+    if argv[:1] == ["td3"]:
+        return dvd_td3_main(argv[1:])
     cmd = tyro.cli(DvdCommand, args=argv, prog="openended dvd")
     if cmd.iterations < 1 or cmd.log_every < 1:
         raise ValueError(
