@@ -6,7 +6,8 @@ env-step budget (thesis tables B.1 and B.4), through the same resumable driver a
         --eval-episodes 20
 
 Configs: the peers' maze config of ``bench_zero_shot.py`` for every method.
-- dr, robust-plr, accel: as in ``bench_zero_shot.py`` (ACCEL from empty rooms).
+- dr, robust-plr, accel: as in ``bench_zero_shot.py`` (ACCEL from empty rooms), except the
+  buffer: 1000 levels, replay once 10% full (see SMALL_BUFFER below).
 - paired: teacher LSTM 256 placing goal, agent, then up to 60 walls; antagonist return = best
   completed episode; teacher entropy 0 (dcd). Both students' steps count, so at an equal
   env-step budget the protagonist gets half the PPO updates of DR.
@@ -28,21 +29,31 @@ from bench_zero_shot import ALGOS as BASE  # noqa: E402
 from bench_zero_shot import main  # noqa: E402
 from openended.config import TrainConfig, UEDConfig  # noqa: E402
 
-ABLATION = UEDConfig(replay_prob=0.9, generator="dr")
+# At this small budget the peers' buffer (4000 levels, replay once half full) would spend the
+# whole run filling it, and Robust PLR and ACCEL would take no PPO update at all; every buffer
+# method here uses 1000 levels and replays once 10% full (as `openended demo` does).
+SMALL_BUFFER = {"buffer_size": 1000, "min_fill": 0.1}
+
+
+def _ued(**kw: object) -> UEDConfig:
+    return UEDConfig(**{**SMALL_BUFFER, **kw})
+
 
 ALGOS: dict[str, TrainConfig] = {
-    **BASE,
+    "dr": BASE["dr"],
+    "robust-plr": TrainConfig(algo="robust-plr", ued=_ued(replay_prob=0.5)),
+    "accel": TrainConfig(algo="accel", ued=_ued(replay_prob=0.8, generator="empty")),
     "paired": TrainConfig(algo="paired"),
     "minimax": TrainConfig(algo="minimax"),
-    "accel-dr": TrainConfig(algo="accel", ued=ABLATION),
+    "accel-dr": TrainConfig(algo="accel", ued=_ued(replay_prob=0.9, generator="dr")),
     "accel-batch": TrainConfig(
-        algo="accel", ued=UEDConfig(replay_prob=0.9, generator="dr", edit_criterion="batch")
+        algo="accel", ued=_ued(replay_prob=0.9, generator="dr", edit_criterion="batch")
     ),
     "accel-learned": TrainConfig(
-        algo="accel", ued=UEDConfig(replay_prob=0.9, generator="dr", editor="learned")
+        algo="accel", ued=_ued(replay_prob=0.9, generator="dr", editor="learned")
     ),
     "accel-none": TrainConfig(
-        algo="accel", ued=UEDConfig(replay_prob=0.9, generator="dr", editor="none")
+        algo="accel", ued=_ued(replay_prob=0.9, generator="dr", editor="none")
     ),
 }
 
