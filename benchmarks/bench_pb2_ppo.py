@@ -126,7 +126,7 @@ def summarize(res: dict) -> None:
             e = est["mean"]
             print(
                 f"  {m:8s} n={len(scores[m])}  best-agent final return mean "
-                f"{500 * e['point']:.1f} [{500 * e['lo']:.1f}, {500 * e['hi']:.1f}]  IQM "
+                f"{500 * e['point']:.1f} [{500 * e['ci'][0]:.1f}, {500 * e['ci'][1]:.1f}]  IQM "
                 f"{500 * est['iqm']['point']:.1f}"
             )
 
