@@ -94,7 +94,10 @@ def test_population_of_two_and_bad_score_count():
 def _simulate(method, space, gain, rounds=12, pop=4, seed=0):
     """Scores grow by gain(u, cats) each interval; clones inherit their parent's score."""
     sch = Scheduler(
-        space, SchedulerConfig(method=method, population=pop, num_rounds=rounds, max_data=16)
+        space,
+        SchedulerConfig(
+            method=method, population=pop, num_rounds=rounds, max_data=16, gp_starts=2, gp_steps=30
+        ),
     )
     st, hp = sch.init(jax.random.key(seed))
     rng = np.random.default_rng(seed)
@@ -170,7 +173,8 @@ def test_schedulers_are_reproducible_with_their_key():
 def test_pending_points_from_other_calls_push_the_next_choice_away():
     """The Ray adapter explores one trial per call: earlier choices in the round are pending."""
     space = SearchSpace([Continuous("x", 0.0, 1.0)])
-    sch = Scheduler(space, SchedulerConfig(method="pb2", population=4, max_data=16))
+    cfg = SchedulerConfig(method="pb2", population=4, max_data=16, gp_starts=2, gp_steps=30)
+    sch = Scheduler(space, cfg)
     st, _ = sch.init(jax.random.key(0))
     rng = np.random.default_rng(0)
     n = 12
