@@ -255,3 +255,20 @@ def test_teacher_learns_from_its_return():
         rates.append(float(r))
     assert np.mean(rates[:5]) < 0.35, rates
     assert np.mean(rates[-5:]) > 0.8, rates
+
+
+@pytest.mark.slow  # a second PAIRED compile (~30 s); restoring is covered by the test above
+def test_paired_resume_continues_the_run(paired_run, tmp_path):
+    """A finished run resumed with a bigger budget continues from its checkpoint."""
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(paired_run, run)
+    cfg = dataclasses.replace(
+        experiment.load_run_config(run), total_steps=SMALL.total_steps * 3 // 2
+    )
+    experiment.train(cfg, run, resume=True, progress=False, evaluate=False)
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [1024, 2048, 3072]
+    _, _, state = experiment.restore_run(run)
+    assert int(state.iteration) == 6 and int(state.grad_updates) == 6
