@@ -154,6 +154,29 @@ def rollout(
     return carry, traj, last_value[0]
 
 
+def rollout_on_levels(
+    key: jax.Array,
+    params: Any,
+    net: Any,
+    env: Any,
+    env_params: Any,
+    levels: Any,
+    num_steps: int,
+    cfg: PPOConfig,
+) -> tuple[Any, Transition, jax.Array, jax.Array]:
+    """Fresh episodes on a batch of levels, `num_steps` steps each, with GAE.
+
+    Returns ``(initial hidden, trajectory, advantages, value targets)``: the batch a PPO update
+    or a level score needs. Every curriculum (DR/PLR/ACCEL, PAIRED's students) rolls out here.
+    """
+    k_reset, k_roll = jax.random.split(key)
+    hidden0 = net.initial_hidden(jax.tree.leaves(levels)[0].shape[0])
+    carry = reset_carry(k_reset, env, env_params, levels, hidden0)
+    _, traj, last_value = rollout(k_roll, params, net.apply, env, env_params, carry, num_steps)
+    adv, targets = compute_advantages(traj, last_value, cfg)
+    return hidden0, traj, adv, targets
+
+
 def compute_advantages(traj: Transition, last_value: jax.Array, cfg: PPOConfig):
     return gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
 

@@ -38,6 +38,7 @@ from openended.rl.ppo import (
     ppo_update,
     reset_carry,
     rollout,
+    rollout_on_levels,
     set_learning_rate,
 )
 from openended.ued import buffer as lb
@@ -177,14 +178,16 @@ class UEDTrainer:
     # -- one step ---------------------------------------------------------------------------
 
     def _rollout(self, params: Any, levels: Any, key: jax.Array):
-        k_reset, k_roll = jax.random.split(key)
-        hidden0 = self.net.initial_hidden(self.cfg.num_envs)
-        carry = reset_carry(k_reset, self.env, self.env_params, levels, hidden0)
-        _, traj, last_value = rollout(
-            k_roll, params, self.net.apply, self.env, self.env_params, carry, self.cfg.num_steps
+        return rollout_on_levels(
+            key,
+            params,
+            self.net,
+            self.env,
+            self.env_params,
+            levels,
+            self.cfg.num_steps,
+            self.cfg.ppo,
         )
-        adv, targets = compute_advantages(traj, last_value, self.cfg.ppo)
-        return hidden0, traj, adv, targets
 
     def _update(self, state: UEDState, key: jax.Array, batch: tuple) -> tuple[TrainState, dict]:
         cfg = self.cfg
