@@ -10,10 +10,6 @@ import openended.autorl.experiment as ex
 from openended.autorl.cli import tune_main
 from openended.autorl.experiment import TuneConfig
 
-# The population runner intermittently never returns from block_until_ready on XLA's CPU
-# runtime (jax 0.10.2) on a quiet machine (gdb: every worker idle). Until that is fixed these
-# tests run only on request: pytest -m slow.
-pytestmark = pytest.mark.slow
 
 
 ARGS = [

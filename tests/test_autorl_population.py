@@ -12,10 +12,6 @@ from openended.autorl.schedulers import Decision, Scheduler, SchedulerConfig
 from openended.autorl.space import SearchSpace
 from openended.autorl.trainers import GymnaxPPO, GymnaxPPOConfig
 
-# The population runner intermittently never returns from block_until_ready on XLA's CPU
-# runtime (jax 0.10.2) on a quiet machine (gdb: every worker idle). Until that is fixed these
-# tests run only on request: pytest -m slow.
-pytestmark = pytest.mark.slow
 
 
 SPACE = SearchSpace.from_dict(
@@ -121,3 +117,19 @@ def test_accel_population_trains_and_exploits():
     assert all(np.all(np.isfinite(r.scores)) for r in res.history)
     assert int(np.asarray(res.states.iteration)[0]) == 12
     assert np.all(np.asarray(res.states.buffer.size) > 0)
+
+
+def test_init_builds_each_agent_as_alone(runner):
+    # Agents are initialised with lax.map (see PopulationRunner.__init__); each one must be what
+    # the trainer builds for that agent's key and hyperparameters on its own.
+    key = jax.random.key(5)
+    states, sched = runner.init(key)
+    k_agents, _ = jax.random.split(key)
+    keys = jax.random.split(k_agents, 4)
+    for b in (0, 3):
+        hp = {k: jnp.asarray(np.asarray(v)[b]) for k, v in sched.hparams.items()}
+        hp = {k: v.astype(jnp.int32 if k == "optimizer" else jnp.float32) for k, v in hp.items()}
+        alone = runner.trainer.init(keys[b], hp)
+        mine = jax.tree.map(lambda a: a[b], states)
+        for x, y in zip(jax.tree.leaves(mine.train_state), jax.tree.leaves(alone.train_state)):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)

@@ -43,6 +43,15 @@ def _to_jax(hp: dict[str, np.ndarray]) -> dict[str, jax.Array]:
     return {k: cast(v) for k, v in hp.items()}
 
 
+def _init_each(init: Callable) -> Callable:
+    """``init`` over a batch of keys and hyperparameters, one agent at a time."""
+
+    def batched(keys: jax.Array, hparams: dict[str, jax.Array]) -> Any:
+        return jax.lax.map(lambda a: init(*a), (keys, hparams))
+
+    return batched
+
+
 def exploit(states: Any, parents: jax.Array) -> Any:
     """Agent b takes agent ``parents[b]``'s whole state, but keeps its own PRNG key."""
     copied = jax.tree.map(lambda a: a[parents], states)
@@ -96,7 +105,12 @@ class PopulationRunner:
             )
         self.trainer, self.scheduler, self.t_ready = trainer, scheduler, t_ready
         self.population = scheduler.cfg.population
-        self._init = jax.jit(jax.vmap(trainer.init))
+        # Agents are initialised one after another (lax.map), not under vmap: a vmapped network
+        # init puts several batched QR decompositions (the orthogonal initialisers) into one
+        # program, and XLA's CPU runtime (jax 0.10.2) then sometimes never finishes it (the
+        # main thread waits forever, every worker idle; scripts/repro_cpu_qr_hang.py). Init runs
+        # once per run and per ASHA restart, so its speed does not matter.
+        self._init = jax.jit(_init_each(trainer.init))
         self._train = jax.jit(jax.vmap(lambda s, h: trainer.train(s, h, t_ready)), donate_argnums=0)
         self._exploit = jax.jit(exploit)
         self._reset = jax.jit(reset_agents)
