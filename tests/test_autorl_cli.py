@@ -10,8 +10,6 @@ import openended.autorl.experiment as ex
 from openended.autorl.cli import tune_main
 from openended.autorl.experiment import TuneConfig
 
-
-
 ARGS = [
     "--method",
     "pb2-mix",

@@ -12,8 +12,6 @@ from openended.autorl.schedulers import Decision, Scheduler, SchedulerConfig
 from openended.autorl.space import SearchSpace
 from openended.autorl.trainers import GymnaxPPO, GymnaxPPOConfig
 
-
-
 SPACE = SearchSpace.from_dict(
     {"lr": (3e-4, 3e-3, "log"), "clip_eps": (0.1, 0.3), "optimizer": ["adam", "rmsprop", "sgd"]}
 )
