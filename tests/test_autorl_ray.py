@@ -103,3 +103,13 @@ def test_ray_scheduler_validates_input():
         make_ray_scheduler("pb2", SPACE, metric="score", mode="up")
     with pytest.raises(ValueError, match="log-scale bounds must be > 0"):
         make_ray_scheduler("pb2", {"lr": (0.0, 1.0, "log")}, metric="score")
+
+
+def test_ray_scheduler_state_without_categoricals():
+    # A purely continuous space has no category columns; the data arrays must still be 2-D.
+    sched = make_ray_scheduler("pb2", {"lr": (1e-4, 1e-2)}, metric="score")
+    for t in (1.0, 2.0):
+        sched._rows.append((np.array([0.5]), np.zeros(0, np.int32), 1.0, t, 0.1))
+    st = sched._state(1.0, 2)
+    assert st.data_u.shape == (2, 1) and st.data_c.shape == (2, 0)
+    assert st.data_t.tolist() == [1.0, 2.0]

@@ -152,9 +152,10 @@ def make_ray_scheduler(
                 hparams={},
                 scores=np.array([clone_score]),
                 start_scores=np.array([clone_score]),
-                data_u=np.array([r[0] for r in rows]).reshape(-1, d),
+                # reshape(n, ...) not (-1, ...): a space without categoricals has m = 0.
+                data_u=np.array([r[0] for r in rows]).reshape(len(rows), d),
                 data_ctx=np.array([r[2] for r in rows]),
-                data_c=np.array([r[1] for r in rows], np.int32).reshape(-1, m),
+                data_c=np.array([r[1] for r in rows], np.int32).reshape(len(rows), m),
                 data_t=np.array([r[3] for r in rows]),
                 data_y=np.array([r[4] for r in rows]),
                 gp_warm=self._warm,

@@ -1,0 +1,201 @@
+"""Ray Tune's PB2 against our PB2, both as Ray Tune schedulers, on Ray's ``pbt_function`` toy.
+
+``bench_pb2_toy.py`` calls Ray's PB2 numerics inside our synchronous loop. This one runs both
+schedulers the way a Ray user would: ``tune.Tuner`` with a checkpointing function trainable,
+trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``synch=False``).
+
+- ``ray``: ``ray.tune.schedulers.PB2`` (Ray's own class, unchanged);
+- ``ours``: ``openended.autorl.ray_tune.make_ray_scheduler("pb2", ...)``;
+- ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining``, for reference.
+
+Same objective as ``bench_pb2_toy.py`` (accuracy grows fastest when lr tracks an optimum that
+moves with the accuracy; noise), 4 trials, ready every 5 iterations, quantile 25%, 200
+iterations, lr in [1e-4, 2e-2], the same 4 initial learning rates per seed for every method
+(a grid drawn from the seed). The objective's noise is seeded per trial and iteration, but Ray
+delivers results asynchronously, so a seed does not fix a run exactly. Score: the best trial's
+final accuracy. Results go to ``benchmarks/results/pb2_tune.json``; finished (method, seed)
+pairs are skipped, so the command can be rerun to add seeds.
+
+    flock /tmp/oe-heavy.lock env PYTHONPATH=src .venv/bin/python benchmarks/bench_pb2_tune.py \
+        --seeds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path(__file__).resolve().parent / "results" / "pb2_tune.json"
+LO, HI = 1e-4, 2e-2
+POP, INTERVAL, STEPS = 4, 5, 200
+METHODS = ("ray", "ours", "ray-pbt")
+
+
+def optimal_lr(acc: float) -> float:
+    mid = 100.0
+    opt = 0.01 * acc / mid if acc < mid else 0.01 - 0.01 * (acc - mid) / mid
+    return float(np.clip(opt, 0.001, 0.01))
+
+
+def toy_trainable(config: dict) -> None:
+    """One trial: the objective of ``bench_pb2_toy.step``, checkpointed every ready step."""
+    from ray import tune
+
+    state = {"acc": 0.0, "it": 0}
+    ckpt = tune.get_checkpoint()
+    if ckpt is not None:
+        with ckpt.as_directory() as d, open(os.path.join(d, "state.json")) as f:
+            state = json.load(f)
+    lr = float(config["lr"])
+    while state["it"] < STEPS:
+        rng = np.random.default_rng([config["seed"], int(lr * 1e9), state["it"]])
+        opt = optimal_lr(state["acc"])
+        q = max(lr, opt) / min(lr, opt)
+        u = rng.uniform()
+        if q < 3:
+            state["acc"] += u / q
+        elif lr > opt:
+            state["acc"] -= (q - 3) * u
+        state["acc"] = max(state["acc"] + 2.0 * rng.normal(), 0.0)
+        state["it"] += 1
+        metrics = {"mean_accuracy": state["acc"], "lr": lr}
+        if state["it"] % INTERVAL == 0:
+            with tempfile.TemporaryDirectory() as d:
+                with open(os.path.join(d, "state.json"), "w") as f:
+                    json.dump(state, f)
+                tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(d))
+        else:
+            tune.report(metrics)
+
+
+def scheduler(method: str, seed: int):
+    from ray.tune.schedulers import PopulationBasedTraining
+    from ray.tune.schedulers.pb2 import PB2
+
+    common = dict(metric="mean_accuracy", mode="max", perturbation_interval=INTERVAL)
+    if method == "ray":
+        np.random.seed(seed)  # noqa: NPY002 - Ray's PB2 draws from numpy's global generator
+        return PB2(
+            time_attr="training_iteration",
+            hyperparam_bounds={"lr": [LO, HI]},
+            quantile_fraction=0.25,
+            **common,
+        )
+    if method == "ray-pbt":
+        np.random.seed(seed)  # noqa: NPY002
+        return PopulationBasedTraining(
+            time_attr="training_iteration",
+            hyperparam_mutations={"lr": [LO, HI]},
+            quantile_fraction=0.25,
+            **common,
+        )
+    from openended.autorl.ray_tune import make_ray_scheduler
+
+    return make_ray_scheduler(
+        "pb2",
+        {"lr": (LO, HI)},
+        population=POP,
+        num_rounds=STEPS // INTERVAL,
+        seed=seed,
+        **common,
+    )
+
+
+def one_run(method: str, seed: int, storage: str) -> dict:
+    from ray import tune
+
+    lrs = np.random.default_rng(seed).uniform(LO, HI, POP).tolist()
+    tuner = tune.Tuner(
+        tune.with_resources(toy_trainable, {"cpu": 0.5}),
+        param_space={"lr": tune.grid_search(lrs), "seed": seed},
+        tune_config=tune.TuneConfig(scheduler=scheduler(method, seed), num_samples=1),
+        run_config=tune.RunConfig(
+            storage_path=storage,
+            name=f"{method}-s{seed}",
+            stop={"training_iteration": STEPS},
+            verbose=0,
+        ),
+    )
+    t0 = time.perf_counter()
+    results = tuner.fit()
+    seconds = time.perf_counter() - t0
+    finals = [float(r.metrics["mean_accuracy"]) for r in results]
+    iters = [int(r.metrics["training_iteration"]) for r in results]
+    if min(iters) < STEPS:
+        raise RuntimeError(f"{method} seed {seed}: a trial stopped early at {min(iters)} steps")
+    return {
+        "method": method,
+        "seed": seed,
+        "best_final": max(finals),
+        "finals": finals,
+        "initial_lrs": lrs,
+        "seconds": seconds,
+    }
+
+
+def bootstrap_ci(x: np.ndarray, reps: int = 2000) -> tuple[float, float]:
+    """95% percentile bootstrap interval of the mean over seeds."""
+    rng = np.random.default_rng(0)
+    means = rng.choice(x, (reps, len(x))).mean(1)
+    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def summarize(res: dict) -> None:
+    print(f"best trial's final accuracy after {STEPS} iterations, {POP} trials:")
+    by = {m: [r["best_final"] for r in res.values() if r["method"] == m] for m in METHODS}
+    for m, v in by.items():
+        if v:
+            lo, hi = bootstrap_ci(np.asarray(v))
+            print(f"  {m:8s} n={len(v)}  mean {np.mean(v):6.1f} [{lo:6.1f}, {hi:6.1f}]")
+    common = sorted(
+        set(r["seed"] for r in res.values() if r["method"] == "ray")
+        & set(r["seed"] for r in res.values() if r["method"] == "ours")
+    )
+    if common:
+        ours = np.mean([res[f"ours-{s}"]["best_final"] for s in common])
+        ray = np.mean([res[f"ray-{s}"]["best_final"] for s in common])
+        print(f"  ratio ours / ray over {len(common)} paired seeds: {ours / ray:.3f}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    ap.add_argument("--summary", action="store_true")
+    args = ap.parse_args()
+    res = json.loads(OUT.read_text()) if OUT.exists() else {}
+    if not args.summary:
+        import ray
+
+        here = Path(__file__).resolve().parent
+        path = os.pathsep.join([str(here), str(here.parent / "src")])
+        ray.init(
+            num_cpus=2,
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
+        )
+        with tempfile.TemporaryDirectory() as storage:
+            for seed in range(args.seeds):
+                for m in args.methods:
+                    if f"{m}-{seed}" in res:
+                        continue
+                    res[f"{m}-{seed}"] = r = one_run(m, seed, storage)
+                    print(json.dumps(r), flush=True)
+                    OUT.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = OUT.with_suffix(".tmp")
+                    tmp.write_text(json.dumps(res, indent=1))
+                    tmp.replace(OUT)
+        ray.shutdown()
+    summarize(res)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
