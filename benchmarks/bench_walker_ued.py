@@ -5,12 +5,11 @@ env-step budget, on the walker test suite, with bootstrap CIs.
 
 Each (algorithm, seed) is a run directory ``ROOT/ALGO-sSEED-STEPS``; one with ``eval.json`` is
 complete and skipped, so the comparison is built up over sittings (rerun the same command).
-An interrupted run (no ``eval.json``) is moved aside to ``*.incomplete-N`` and restarted: the
-host-side walker loop keeps Box2D worlds and the ALP-GMM teacher in memory and does not
-checkpoint. Scores: the mean return per suite level, mapped to [0, 1] by
-``(return + 100) / 400`` (falling costs -100, a full crossing pays about 300) for the IQM /
-mean / optimality gap; the raw returns are in the table. Writes ``ROOT/comparison.json`` and
-``ROOT/comparison.md``.
+An interrupted run (no ``eval.json``) resumes from its last checkpoint (every 10 PPO updates;
+the episodes in flight restart their levels, see ``train_walker``). Scores: the mean return
+per suite level, mapped to [0, 1] by ``(return + 100) / 400`` (falling costs -100, a full
+crossing pays about 300) for the IQM / mean / optimality gap; the raw returns are in the
+table. Writes ``ROOT/comparison.json`` and ``ROOT/comparison.md``.
 """
 
 from __future__ import annotations
@@ -44,7 +43,8 @@ def main() -> int:
             if (run / "eval.json").exists():
                 print(f"[skip] {run} is complete", flush=True)
                 continue
-            if run.exists():
+            resume = (run / "config.json").exists()
+            if run.exists() and not resume:
                 n = 0
                 while run.with_name(f"{run.name}.incomplete-{n}").exists():
                     n += 1
@@ -53,8 +53,8 @@ def main() -> int:
                 algo=algo, seed=seed, total_steps=args.total_steps, eval_episodes=args.eval_episodes
             )
             t = time.time()
-            print(f"[start] {run}", flush=True)
-            train_walker(cfg, run, progress=True)
+            print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
+            train_walker(cfg, run, progress=True, resume=resume)
             print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
 
     levels = None

@@ -3,6 +3,7 @@
 import dataclasses
 import importlib.util
 import json
+import pickle
 
 import jax
 import jax.numpy as jnp
@@ -13,6 +14,7 @@ from flax.training.train_state import TrainState
 from openended.envs import walker as W
 from openended.rl.ppo import PPOConfig, make_optimizer
 from openended.rl.ppo_gaussian import GaussianActorCritic, act, update
+from openended.runs import RunDirError
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("Box2D") is None or importlib.util.find_spec("sklearn") is None,
@@ -118,3 +120,50 @@ def test_walker_cli_refuses_bad_values(tmp_path, capsys):
     assert rc == 2
     assert "replay_prob=2.0 is invalid: allowed [0, 1]" in capsys.readouterr().err
     assert not (tmp_path / "w").exists()
+
+
+def test_interrupted_walker_run_resumes_from_its_checkpoint(tmp_path, monkeypatch):
+    cfg = dataclasses.replace(TINY, algo="alp-gmm", total_steps=4 * 4 * 32)  # 4 PPO updates
+    full = train_walker(cfg, tmp_path / "full", checkpoint_every=2)
+    # The same run, killed during its third update (after the checkpoint at update 2).
+    calls = {"n": 0}
+    real = WalkerUED.iterate
+
+    def dies_on_third(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(WalkerUED, "iterate", dies_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        train_walker(cfg, tmp_path / "cut", checkpoint_every=2)
+    monkeypatch.setattr(WalkerUED, "iterate", real)
+    cut = tmp_path / "cut"
+    assert not (cut / "eval.json").exists()
+    with pytest.raises(RunDirError, match="refusing to overwrite"):
+        train_walker(cfg, cut)
+    with pytest.raises(RunDirError, match=r"differs .* \['seed'\]"):
+        train_walker(dataclasses.replace(cfg, seed=9), cut, resume=True)
+
+    # The checkpoint holds exactly the uninterrupted run's state after update 2.
+    def restored(run):
+        tr = WalkerUED(cfg)
+        with open(run / "checkpoints" / "walker-0000002.pkl", "rb") as f:
+            tr.load_state_dict(pickle.load(f)["trainer"])
+        return tr
+
+    a, b = restored(full), restored(cut)
+    for x, y in zip(jax.tree.leaves(a.state.params), jax.tree.leaves(b.state.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert a.teacher.returns == b.teacher.returns and len(a.teacher.returns) > 0
+    assert a.env_steps == b.env_steps == 2 * 4 * 32
+
+    train_walker(cfg, cut, resume=True, checkpoint_every=2)
+    rows = [json.loads(x) for x in (cut / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    full_rows = [json.loads(x) for x in (full / "metrics.jsonl").read_text().splitlines()]
+    assert rows[1]["loss/total"] == full_rows[1]["loss/total"]
+    assert (cut / "eval.json").exists()
+    with pytest.raises(RunDirError, match="finished run"):
+        train_walker(cfg, cut, resume=True)

@@ -22,6 +22,8 @@ reaching the end, or at ``max_episode_steps``; time-outs are treated as terminal
 from __future__ import annotations
 
 import dataclasses
+import json
+import pickle
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +35,7 @@ import numpy as np
 from flax.training.train_state import TrainState
 
 from openended import runs
+from openended.atomic import atomic_write_bytes
 from openended.envs import walker as W
 from openended.rl.gae import gae
 from openended.rl.ppo import PPOConfig, make_optimizer
@@ -293,6 +296,43 @@ class WalkerUED:
         row.update({"rollout_s": rollout_s, "steps_per_s": t_max * n / (time.perf_counter() - t0)})
         return row
 
+    # -- checkpoints ------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the curriculum and the student carry, as host values (see resume notes)."""
+        leaves = jax.tree.leaves((self.state, self.buffer))
+        return {
+            "leaves": [np.asarray(x) for x in jax.device_get(leaves)],
+            "key": np.asarray(self.key),
+            "rng": self.rng.bit_generator.state,
+            "norm": (self.norm.mean, self.norm.var, self.norm.count),
+            "teacher": self.teacher,
+            "slots": [(s.level.to_vector(), s.buffer_slot) for s in self.slots],
+            "env_steps": self.env_steps,
+        }
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`. Box2D worlds cannot be saved, so each environment restarts
+        the level it was playing (from its start, as a fresh episode)."""
+        treedef = jax.tree.structure((self.state, self.buffer))
+        ours = jax.tree.leaves((self.state, self.buffer))
+        if len(d["leaves"]) != len(ours) or any(
+            np.shape(a) != np.shape(b) for a, b in zip(d["leaves"], ours)
+        ):
+            raise ValueError("checkpoint does not match this walker config (network or buffer)")
+        leaves = [
+            jnp.asarray(a, dtype=getattr(b, "dtype", None)) for a, b in zip(d["leaves"], ours)
+        ]
+        self.state, self.buffer = jax.tree.unflatten(treedef, leaves)
+        self.key = jnp.asarray(d["key"])
+        self.rng.bit_generator.state = d["rng"]
+        self.norm.mean, self.norm.var, self.norm.count = d["norm"]
+        self.teacher = d["teacher"]
+        self.env_steps = int(d["env_steps"])
+        self.episodes = []
+        for i, (vec, slot) in enumerate(d["slots"]):
+            self._start(i, _Slot(W.WalkerLevel.from_vector(np.asarray(vec)), int(slot)))
+
     # -- evaluation -------------------------------------------------------------------------
 
     def evaluate(self, names: list[str] | None = None, episodes: int | None = None) -> dict:
@@ -346,14 +386,65 @@ class WalkerUED:
 W_END = 200 - 10  # gymnasium's success line: (TERRAIN_LENGTH - TERRAIN_GRASS) terrain steps
 
 
-def train_walker(cfg: WalkerConfig, out: str | Path, progress: bool = False) -> Path:
-    """A walker run directory: config, metrics.jsonl (with level complexity), eval.json."""
+CHECKPOINT = "walker-{:07d}.pkl"
+
+
+def _walker_checkpoints(run_dir: Path) -> list[Path]:
+    return sorted((run_dir / "checkpoints").glob("walker-*.pkl"))
+
+
+def _save_walker(run_dir: Path, tr: WalkerUED, it: int, elapsed: float, keep: int = 2) -> None:
+    blob = {"iteration": it, "time_s": elapsed, "trainer": tr.state_dict()}
+    path = run_dir / "checkpoints" / CHECKPOINT.format(it)
+    path.parent.mkdir(exist_ok=True)
+    atomic_write_bytes(path, pickle.dumps(blob))
+    for old in _walker_checkpoints(run_dir)[:-keep]:
+        old.unlink()
+
+
+def train_walker(
+    cfg: WalkerConfig,
+    out: str | Path,
+    progress: bool = False,
+    resume: bool = False,
+    checkpoint_every: int = 10,
+) -> Path:
+    """A walker run directory: config, metrics.jsonl (with level complexity), eval.json.
+
+    Every ``checkpoint_every`` PPO updates the whole trainer is written to ``checkpoints/``
+    (atomically; the last two are kept). ``resume=True`` continues the run in ``out`` from its
+    last checkpoint: the student, optimizer, level buffer, ALP-GMM teacher, observation
+    normaliser and random streams are restored exactly, the episodes that were in flight
+    restart their levels (Box2D worlds cannot be saved), and metrics logged after the
+    checkpoint are dropped and recomputed.
+    """
     cfg.validate()
-    run_dir = runs.prepare_run_dir(out, False)
-    runs.write_config(run_dir, dataclasses.asdict(cfg), cfg.seed)
+    if checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every={checkpoint_every} is invalid: allowed >= 1")
+    run_dir = runs.prepare_run_dir(out, resume)
     tr = WalkerUED(cfg)
     log = runs.MetricsLog(run_dir)
     it, elapsed = 0, 0.0
+    if resume:
+        saved = runs.read_json(run_dir / "config.json")["config"]
+        mine = json.loads(json.dumps(dataclasses.asdict(cfg), default=runs._json_default))
+        diff = sorted(k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k))
+        if diff:
+            raise runs.RunDirError(
+                f"--resume: the config differs from the one in {run_dir} in {diff}; "
+                "resume with the same config"
+            )
+        if (run_dir / "eval.json").exists():
+            raise runs.RunDirError(f"{run_dir} is a finished run (eval.json exists)")
+        ckpts = _walker_checkpoints(run_dir)
+        if ckpts:
+            with open(ckpts[-1], "rb") as f:
+                blob = pickle.load(f)
+            tr.load_state_dict(blob["trainer"])
+            it, elapsed = int(blob["iteration"]), float(blob["time_s"])
+        log.truncate_after(it)
+    else:
+        runs.write_config(run_dir, dataclasses.asdict(cfg), cfg.seed)
     while tr.env_steps < cfg.total_steps:
         t = time.perf_counter()
         row = tr.iterate()
@@ -371,6 +462,8 @@ def train_walker(cfg: WalkerConfig, out: str | Path, progress: bool = False) -> 
         row.update(tr.buffer_composition())
         row["buffer/size"] = int(tr.buffer.size)
         log.append(row)
+        if it % checkpoint_every == 0 and tr.env_steps < cfg.total_steps:
+            _save_walker(run_dir, tr, it, elapsed)
         if progress:
             print(
                 f"[{cfg.algo}] {tr.env_steps} steps, {row['steps_per_s']:.0f}/s, "
