@@ -1,4 +1,4 @@
-"""Ridge Rider (thesis sec. 5.4, Algorithm 7), exact version with the full Hessian.
+"""Ridge Rider (thesis sec. 5.4, Algorithm 7), with the full Hessian or matrix-free.
 
 From a saddle (ideally the maximally invariant saddle, MIS), Ridge Rider branches into replicas
 that each follow one eigenvector of the Hessian with negative eigenvalue (a "ridge"), in both
@@ -10,10 +10,15 @@ ride ends (EndRide) and the end point branches again (GetRidges). The search ord
 archive of unexplored ridges is BFS, DFS or best-first (lowest loss first). Each ride carries a
 fingerprint: the (eigenvalue rank, sign) chosen at every branching point on its way.
 
-A ride is one jitted `lax.while_loop`; only the archive bookkeeping runs on the host, so the
-cost is one Hessian plus one `eigh` per tried step. `ridges="random"` replaces the eigenvectors
-with random unit vectors that are never updated: the thesis' ablation that shows following the
-Hessian matters.
+A ride is one jitted `lax.while_loop`; only the archive bookkeeping runs on the host. With
+`hessian="exact"` every tried step costs one Hessian plus one `eigh` (O(dim^2) memory, O(dim^3)
+time); with `hessian="lanczos"` it costs `lanczos_iters` Hessian-vector products (forward-over-
+reverse autodiff, never forming H) and a small tridiagonal eigenproblem, so memory and time grow
+linearly with dim. GetRidges then uses block Lanczos (block size N), which, unlike single-vector
+Lanczos, also finds repeated eigenvalues (symmetric subtrees make them). `hessian="auto"` (the
+default) is exact up to `exact_max_dim` parameters and matrix-free above. `ridges="random"`
+replaces the eigenvectors with random unit vectors that are never updated: the thesis'
+ablation that shows following the Hessian matters.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ import optax
 
 ARCHIVES = ("bfs", "dfs", "best")
 RIDGE_KINDS = ("hessian", "random")
-HESSIAN_MODES = ("exact", "lanczos")
+HESSIAN_MODES = ("auto", "exact", "lanczos")
 # Why a ride ended.
 END_RIDGE_LOST, END_NO_IMPROVEMENT, END_MAX_STEPS, END_BUDGET, END_POSITIVE = 1, 2, 3, 4, 5
 END_REASONS = {
@@ -78,10 +83,19 @@ class RidgeRiderConfig:
     thesis: once no negative curvature is left, "gradient descent could be performed to find a
     local optimum"). Each step counts one iteration of the budget."""
     polish_lr: float = 1.0
-    hessian: str = "exact"
+    hessian: str = "auto"
     """"exact": full Hessian and eigh; "lanczos": Hessian-vector products only (the scalable
-    version for neural networks): GetRidges and UpdateRidge use Ritz pairs of a Lanczos run."""
+    version): UpdateRidge uses the Ritz pairs of a Lanczos run started from the old ridge,
+    GetRidges those of a block Lanczos run from random vectors; "auto": exact when the problem
+    has at most `exact_max_dim` parameters, lanczos otherwise."""
+    exact_max_dim: int = 128
+    """"auto" switches to matrix-free above this many parameters. Measured on the tree MDP
+    (docs/benchmarks.md): below ~100 parameters an exact step is as cheap and resolves
+    near-degenerate eigenspaces exactly; at 255 it is already ~50-1000x slower than Lanczos."""
     lanczos_iters: int = 30
+    """Lanczos iterations (Hessian-vector products) per UpdateRidge."""
+    ridge_blocks: int = 8
+    """Block-Lanczos iterations of GetRidges (each n_ridges Hessian-vector products)."""
     degenerate_tol: float = 0.0
     """UpdateRidge treats eigenvalues within this relative distance of the best-overlapping one
     as one eigenspace and follows the projection of the old ridge onto it. Symmetries make
@@ -99,10 +113,12 @@ class RidgeRiderConfig:
             raise ValueError(f"ridges must be one of {RIDGE_KINDS}, got {self.ridges!r}")
         if self.hessian not in HESSIAN_MODES:
             raise ValueError(f"hessian must be one of {HESSIAN_MODES}, got {self.hessian!r}")
-        if self.hessian == "lanczos" and self.lanczos_iters < self.n_ridges:
+        if self.hessian != "exact" and self.lanczos_iters < self.n_ridges:
             raise ValueError(
                 f"lanczos_iters ({self.lanczos_iters}) must be >= n_ridges ({self.n_ridges})"
             )
+        if self.hessian != "exact" and self.ridge_blocks < 2:
+            raise ValueError(f"ridge_blocks must be >= 2, got {self.ridge_blocks}")
         if self.n_ridges < 1:
             raise ValueError(f"n_ridges must be >= 1, got {self.n_ridges}")
         if not 0.0 < self.delta_break <= 1.0:
@@ -238,6 +254,46 @@ def lanczos(
     return w, ritz
 
 
+def _orthonormalise_against(basis: jax.Array, w: jax.Array) -> jax.Array:
+    """Columns of w made orthonormal and orthogonal to the (zero-padded) columns of basis."""
+    for _ in range(2):  # twice is enough (Kahan / Parlett)
+        w = w - basis @ (basis.T @ w)
+        w = w - basis @ (basis.T @ w)
+        w, _ = jnp.linalg.qr(w)
+    return w
+
+
+def block_lanczos(
+    matvec: Callable[[jax.Array], jax.Array], v0: jax.Array, num_blocks: int
+) -> tuple[jax.Array, jax.Array]:
+    """Ritz values (ascending) and vectors [dim, b * num_blocks] from a block Krylov space.
+
+    Starts from the b columns of v0 [dim, b], applies the operator to b vectors at a time
+    (vmapped), keeps the basis fully orthonormal and does Rayleigh-Ritz with the stored
+    products (T = Q^T H Q), so no three-term recurrence can lose orthogonality. A block of b
+    vectors resolves eigenvalues of multiplicity up to b, which single-vector Lanczos cannot
+    (its Krylov space meets each eigenspace in one direction only).
+    """
+    dim, b = v0.shape
+    num_blocks = max(1, min(num_blocks, dim // b))  # the basis cannot outgrow the space
+    k = b * num_blocks
+    matmat = jax.vmap(matvec, in_axes=1, out_axes=1)
+    q0, _ = jnp.linalg.qr(v0)
+
+    def body(carry, i):
+        basis, hbasis, q = carry
+        hq = matmat(q)
+        basis = jax.lax.dynamic_update_slice(basis, q, (0, i * b))
+        hbasis = jax.lax.dynamic_update_slice(hbasis, hq, (0, i * b))
+        return (basis, hbasis, _orthonormalise_against(basis, hq)), None
+
+    zeros = jnp.zeros((dim, k), q0.dtype)
+    (basis, hbasis, _), _ = jax.lax.scan(body, (zeros, zeros, q0), jnp.arange(num_blocks))
+    t = basis.T @ hbasis
+    w, s = jnp.linalg.eigh((t + t.T) / 2)
+    return w, basis @ s
+
+
 # -- one ride (jitted) ---------------------------------------------------------------------
 
 
@@ -249,8 +305,8 @@ def _compiled(loss_fn: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int
     ride = jax.jit(_make_ride(loss_fn, cfg, dim))
     if cfg.hessian == "lanczos":
         hess = jax.jit(
-            lambda t, v0, *args: lanczos(
-                lambda v: hvp(lambda x: loss_fn(x, *args), t, v), v0, cfg.lanczos_iters
+            lambda t, v0, *args: block_lanczos(
+                lambda v: hvp(lambda x: loss_fn(x, *args), t, v), v0, cfg.ridge_blocks
             )
         )
     else:
@@ -396,7 +452,11 @@ def ridge_rider(
     through `args` (not a closure) to reuse compilations across problems of one shape."""
     theta_start = jnp.asarray(theta_start, jnp.float32)
     dim = theta_start.shape[0]
-    ride_c, hess_c, grad_c, loss_c, polish_c = _compiled(loss_fn, cfg, dim)
+    cfg = replace(cfg, hessian=resolve_hessian(cfg, dim))
+    # budget and seed never enter the compiled code: one compilation for every value.
+    ride_c, hess_c, grad_c, loss_c, polish_c = _compiled(
+        loss_fn, replace(cfg, budget=1, seed=0), dim
+    )
     ride_fn = lambda th, e, lam, budget: ride_c(th, e, lam, budget, args)
     hess_fn = lambda th: hess_c(th, *args)
     grad_fn = lambda th: grad_c(th, *args)
@@ -407,7 +467,7 @@ def ridge_rider(
         if cfg.ridges == "random":
             out = _random_ridges(rng, dim, cfg.n_ridges)
         elif cfg.hessian == "lanczos":
-            v0 = jnp.asarray(rng.normal(size=dim), jnp.float32)
+            v0 = jnp.asarray(rng.normal(size=(dim, cfg.n_ridges)), jnp.float32)
             w, v = (np.asarray(x) for x in hess_c(theta, v0, *args))
             out = ritz_ridges(w, v, cfg.n_ridges, cfg.neg_tol)
         else:
@@ -517,6 +577,13 @@ def gradient_descent(
         return theta - lr * g(theta), None
 
     return jax.lax.scan(step, theta0, None, length=steps)[0]
+
+
+def resolve_hessian(cfg: RidgeRiderConfig, dim: int) -> str:
+    """The Hessian mode actually used for a problem with `dim` parameters."""
+    if cfg.hessian != "auto":
+        return cfg.hessian
+    return "exact" if dim <= cfg.exact_max_dim else "lanczos"
 
 
 def replace(cfg: RidgeRiderConfig, **kw: Any) -> RidgeRiderConfig:
