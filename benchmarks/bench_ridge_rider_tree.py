@@ -1,18 +1,21 @@
 """Thesis fig. 5.5: Ridge Rider vs gradient descent on random binary-tree MDPs.
 
 For each depth, random trees (leaf rewards -1 or +10, each +10 with probability 1/2): Ridge
-Rider (exact, BFS, N = 6 ridges, delta_break = 0.5, step halving) from the MIS, and with the
+Rider (BFS, N = 6 ridges, delta_break = 0.5, step halving; exact Hessian up to 128 parameters,
+i.e. depth <= 6, matrix-free Lanczos from Hessian-vector products above) from the MIS, and with the
 *same number of iterations* RR used on that tree:
   * gd_random: gradient descent restarts from N(0, 1) logits (100 steps each, lr 1),
   * gd_mis: gradient descent restarts from the MIS plus N(0, 0.1^2) noise,
   * random_mis: the RR search with random unit vectors (kept fixed) instead of eigenvectors.
 Metric: the fraction of the tree's positive leaves reached (the most probable leaf of each
-solution), mean and standard error over trees. An RR iteration is one Hessian + eigh (or one
-gradient step while polishing); a GD iteration is one gradient step, so GD gets the cheaper
-iterations. Resumable: one JSON per (depth, tree) under benchmarks/results/ridge_rider_tree/.
+solution), mean and standard error over trees. An RR iteration is one tried step (one Hessian +
+eigh, or one Lanczos run of `lanczos_iters` Hessian-vector products); a GD iteration is one
+gradient step, so GD gets the cheaper iterations. Resumable: one JSON per (depth, tree) under
+benchmarks/results/ridge_rider_tree/, written atomically as each tree finishes.
 
-Depth 20 is not run: its 2^20 - 1 = 1,048,575 parameters make the exact Hessian a 10^6 x 10^6
-matrix (4 TB in float32), and its ~524k positive leaves exceed any iteration budget here.
+Depth 20 (2^20 - 1 = 1,048,575 parameters; the exact Hessian would be 4 TB in float32) is only
+timed: `--time-depth 20` measures one Hessian-vector product, one RR iteration and one MIS step
+matrix-free; its ~524k positive leaves are out of reach of any iteration budget here.
 
     flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_ridge_rider_tree.py
 """
@@ -47,6 +50,8 @@ RR_CFG = rr.RidgeRiderConfig(
     improve_tol=1e-4,
     descent_only=False,
     archive="bfs",
+    hessian="auto",
+    exact_max_dim=128,
 )
 GD_STEPS, GD_LR = 100, 1.0
 MIS_LAMBDA = 2.0
@@ -68,6 +73,7 @@ def run_tree(depth: int, tree: int, budget: int, rr_cfg: rr.RidgeRiderConfig = R
     n = tm.n_nodes(depth)
     mis = rr.find_mis(tm.tree_loss(rewards), tm.policy_entropy, jnp.zeros(n), MIS_LAMBDA, 1000)
     out = {"depth": depth, "tree": tree, "positive_leaves": int((rewards > 0).sum())}
+    out["hessian"] = rr.resolve_hessian(rr_cfg, n)
 
     t0 = time.time()
     res = rr.ridge_rider(tm.tree_loss_fn, mis, rr.replace(rr_cfg, budget=budget), args=(r,))
@@ -93,14 +99,52 @@ def run_tree(depth: int, tree: int, budget: int, rr_cfg: rr.RidgeRiderConfig = R
     return out
 
 
+def time_depth(depth: int, iters: int, rr_cfg: rr.RidgeRiderConfig) -> dict:
+    """Seconds per Hessian-vector product, MIS step and RR iteration at one depth (matrix-free)."""
+
+    def timed(fn, *a, reps=3):
+        jax.block_until_ready(fn(*a))  # compile
+        t0 = time.time()
+        for _ in range(reps):
+            jax.block_until_ready(fn(*a))
+        return (time.time() - t0) / reps
+
+    rng = np.random.default_rng(10_000 * depth)
+    rewards = tm.random_tree(rng, depth)
+    r = jnp.asarray(rewards)
+    n = tm.n_nodes(depth)
+    theta = jnp.asarray(0.1 * rng.normal(size=n), jnp.float32)
+    f = lambda t: tm.tree_loss_fn(t, r)
+    out = {"depth": depth, "params": n, "positive_leaves": int((rewards > 0).sum())}
+    out["loss_s"] = timed(jax.jit(f), theta)
+    out["hvp_s"] = timed(jax.jit(lambda t, v: rr.hvp(f, t, v)), theta, theta)
+    mis_obj = lambda t: jnp.linalg.norm(jax.grad(f)(t)) - MIS_LAMBDA * tm.policy_entropy(t)
+    out["mis_step_s"] = timed(jax.jit(jax.grad(mis_obj)), theta)
+    cfg = rr.replace(rr_cfg, hessian="lanczos")
+    t0 = time.time()
+    rr.ridge_rider(tm.tree_loss_fn, theta, rr.replace(cfg, budget=2), args=(r,))
+    out["rr_compile_s"] = time.time() - t0
+    t0 = time.time()
+    res = rr.ridge_rider(tm.tree_loss_fn, theta, rr.replace(cfg, budget=iters), args=(r,))
+    out["rr_iterations"] = res.iterations
+    out["rr_s_per_iteration"] = (time.time() - t0) / res.iterations
+    out["lanczos_iters"] = cfg.lanczos_iters
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--depths", type=int, nargs="+", default=[4, 6, 8, 10])
     ap.add_argument("--trees", type=int, default=20)
+    ap.add_argument("--trees-at", default="", help="per-depth tree counts overriding --trees")
+    ap.add_argument("--budget-at", default="4:2000,6:3000,8:20000,10:20000")
     ap.add_argument(
-        "--trees-at", default="8:8,10:2", help="per-depth tree counts overriding --trees"
+        "--time-depth",
+        type=int,
+        default=0,
+        help="only time the matrix-free steps at this depth (e.g. 20) and exit",
     )
-    ap.add_argument("--budget-at", default="4:2000,6:3000,8:2000,10:600")
+    ap.add_argument("--time-iters", type=int, default=20)
     ap.add_argument(
         "--delta-break",
         type=float,
@@ -113,19 +157,30 @@ def main() -> None:
         delta_break=args.delta_break,
         degenerate_tol=RR_CFG.degenerate_tol if args.delta_break < 0.95 else 0.0,
     )
+    if args.time_depth:
+        row = time_depth(args.time_depth, args.time_iters, cfg)
+        OUT.mkdir(parents=True, exist_ok=True)
+        path = OUT / f"timing-d{args.time_depth}.json"
+        atomic_write_text(path, json.dumps({**row, "machine": machine_info()}, indent=2) + "\n")
+        print(json.dumps(row, indent=2))
+        return
     tag = f"db{args.delta_break:g}"
     trees_at = {int(k): int(v) for k, v in (x.split(":") for x in args.trees_at.split(",") if x)}
     budget_at = {int(k): int(v) for k, v in (x.split(":") for x in args.budget_at.split(","))}
     OUT.mkdir(parents=True, exist_ok=True)
+    summary_path = OUT / f"summary-{tag}.json"
+    # Depths not rerun keep their earlier summary (runs are built up depth by depth).
     summary = {}
+    if summary_path.exists():
+        summary = {int(k): v for k, v in json.loads(summary_path.read_text())["summary"].items()}
     for depth in args.depths:
-        if depth > 12:
-            print(f"depth {depth}: skipped, the exact Hessian has {tm.n_nodes(depth)}^2 entries")
-            continue
         budget = budget_at.get(depth, 2000)
+        # Matrix-free results get their own files (depth <= 6 keeps the exact ones).
+        mode = rr.resolve_hessian(cfg, tm.n_nodes(depth))
+        dtag = tag if mode == "exact" else f"{tag}-lz{cfg.lanczos_iters}"
         rows = []
         for tree in range(trees_at.get(depth, args.trees)):
-            path = OUT / f"d{depth}-t{tree}-b{budget}-{tag}.json"
+            path = OUT / f"d{depth}-t{tree}-b{budget}-{dtag}.json"
             if not path.exists():
                 row = run_tree(depth, tree, budget, cfg)
                 atomic_write_text(path, json.dumps(row) + "\n")
@@ -147,8 +202,10 @@ def main() -> None:
         }
         summary[depth]["trees"] = len(rows)
         summary[depth]["budget"] = budget
+        summary[depth]["hessian"] = mode
+    summary = dict(sorted(summary.items()))
     atomic_write_text(
-        OUT / f"summary-{tag}.json",
+        summary_path,
         json.dumps(
             {"summary": summary, "config": dataclasses.asdict(cfg), "machine": machine_info()},
             indent=2,
