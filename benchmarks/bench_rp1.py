@@ -1,13 +1,21 @@
-"""Ready Policy One vs greedy vs V+R (thesis table 6.1 layout) on the JAX Pendulum.
+"""Ready Policy One vs greedy vs V+R (thesis table 6.1 layout): JAX Pendulum or a MuJoCo task.
 
 Each method learns an ensemble and a Gaussian PPO policy from scratch; the only differences
 are how lambda is chosen (exponential weights / 0 / 0.5), RP1's early stopping of data
 collection, and the greedy baseline's collection noise. We report the best evaluation return
 reached within each real-step budget (median over seeds, as the thesis) and Welch t-statistics.
 
-Resumable (each run saves its state every round); ``--max-minutes`` bounds one invocation:
+Resumable (each run saves its state every round and finished runs are skipped);
+``--max-minutes`` bounds one invocation, stopping inside a run after the round that crosses it:
 
-    flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_rp1.py --max-minutes 9
+    flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_rp1.py \
+        --budgets 3000 5000 --max-minutes 9
+    flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_rp1.py \
+        --task halfcheetah --budgets 10000 --max-minutes 9      # repeat until done
+
+MuJoCo tasks (gymnasium, ``openended[mujoco]``) run real episodes of ``--episode-steps`` steps
+(100 for HalfCheetah as in the thesis' RP1 setup, which also trains the policy on 100-step
+imagined episodes), so returns are on the thesis' table 6.1 scale.
 """
 
 from __future__ import annotations
@@ -27,11 +35,16 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import numpy as np  # noqa: E402
 
+from openended.envs.mujoco import TASKS as MUJOCO_TASKS  # noqa: E402
 from openended.envs.pendulum import Pendulum, make_params, pendulum_termination  # noqa: E402
 from openended.runs import prepare_run_dir, read_json, write_config, write_json  # noqa: E402
 from openended.worldmodels.rp1 import METHODS, RP1Config, _cfg_json, best_at, run_rp1  # noqa: E402
 
-OUT = REPO / "benchmarks" / "results" / "rp1"
+RESULTS = REPO / "benchmarks" / "results"
+
+
+def out_dir(args) -> Path:
+    return RESULTS / ("rp1" if args.task == "pendulum" else f"rp1_{args.task}")
 
 
 def config(args, method: str, seed: int) -> RP1Config:
@@ -39,72 +52,115 @@ def config(args, method: str, seed: int) -> RP1Config:
         method=method,
         seed=seed,
         real_steps=max(args.budgets),
-        init_samples=1000,
-        max_samples=1000,
+        init_samples=args.init_samples,
+        max_samples=args.max_samples,
         alpha=args.alpha,
         ppo_iters=args.ppo_iters,
+        model_envs=args.model_envs,
+        model_horizon=args.model_horizon,
     )
+
+
+def make_env(args, seed: int):
+    """``(env, params, termination_fn, episode_steps)`` for ``run_rp1``."""
+    if args.task == "pendulum":
+        return Pendulum(), make_params(), pendulum_termination, None
+    from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
+
+    env = MujocoDynamicsEnv(args.task, seed=seed)
+    return env, None, termination_fn(args.task), args.episode_steps
 
 
 def train_all(args) -> None:
     t0 = time.time()
+    out = out_dir(args)
     for seed in range(args.seeds):
         for method in METHODS:
-            d = OUT / f"{method}_s{seed}"
+            d = out / f"{method}_s{seed}"
             if (d / "result.json").exists():
                 continue
-            if (time.time() - t0) / 60 > args.max_minutes:
+            left = args.max_minutes * 60 - (time.time() - t0)
+            if left <= 0:
                 print(f"time budget of {args.max_minutes} min used; rerun to continue")
                 return
             cfg = config(args, method, seed)
             resume = (d / "config.json").exists()
             prepare_run_dir(d, resume)
             if not resume:
-                write_config(d, _cfg_json(cfg), seed)
+                write_config(
+                    d,
+                    {"rp1": _cfg_json(cfg), "task": args.task, "episode_steps": args.episode_steps},
+                    seed,
+                )
             print(f"== {method} seed {seed}")
-            res = run_rp1(cfg, Pendulum(), make_params(), pendulum_termination, run_dir=d)
+            env, params, term, episode_steps = make_env(args, seed)
+            res = run_rp1(
+                cfg,
+                env,
+                params,
+                term,
+                run_dir=d,
+                episode_steps=episode_steps,
+                max_seconds=left,
+            )
+            if not res["finished"]:
+                print(f"time budget of {args.max_minutes} min used inside a run; rerun to resume")
+                return
             write_json(d / "result.json", res)
+
+
+def _interval(x: list[float]) -> tuple[float, float, float]:
+    """Mean with a 95% t-interval over seeds."""
+    from scipy import stats
+
+    x = np.asarray(x, float)
+    m = float(np.mean(x))
+    if len(x) < 2:
+        return m, float("nan"), float("nan")
+    half = float(stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x)))
+    return m, m - half, m + half
 
 
 def report(args) -> None:
     from scipy import stats
 
+    out = out_dir(args)
     table, rows = {}, []
     for budget in args.budgets:
         vals = {}
         for method in METHODS:
-            vals[method] = [
-                best_at(read_json(p)["rounds"], budget)
-                for p in sorted(OUT.glob(f"{method}_s*/result.json"))
-            ]
+            vals[method] = []
+            for p in sorted(out.glob(f"{method}_s*/result.json")):
+                rounds = read_json(p)["rounds"]
+                if rounds and rounds[-1]["real_steps"] >= budget:  # the run reached the budget
+                    vals[method].append(best_at(rounds, budget))
         if not all(vals.values()):
             continue
-        t = lambda a, b: (
-            float(stats.ttest_ind(vals[a], vals[b], equal_var=False).statistic)
-            if min(len(vals[a]), len(vals[b])) > 1
-            else float("nan")
-        )
+
+        def welch(a: str, b: str) -> tuple[float, float]:
+            if min(len(vals[a]), len(vals[b])) < 2:
+                return float("nan"), float("nan")
+            r = stats.ttest_ind(vals[a], vals[b], equal_var=False)
+            return float(r.statistic), float(r.pvalue)
+
+        t1, t2 = welch("rp1", "greedy"), welch("rp1", "vr")
         table[budget] = {
             "best_return": vals,
             "median": {m: float(np.median(v)) for m, v in vals.items()},
-            "t_rp1_vs_greedy": t("rp1", "greedy"),
-            "t_rp1_vs_vr": t("rp1", "vr"),
+            "mean_ci95": {m: _interval(v) for m, v in vals.items()},
+            "t_rp1_vs_greedy": t1[0],
+            "p_rp1_vs_greedy": t1[1],
+            "t_rp1_vs_vr": t2[0],
+            "p_rp1_vs_vr": t2[1],
         }
-        med = table[budget]["median"]
-        rows.append(
-            [
-                budget,
-                len(vals["rp1"]),
-                f"{med['greedy']:.0f}",
-                f"{med['vr']:.0f}",
-                f"{med['rp1']:.0f}",
-                f"{table[budget]['t_rp1_vs_greedy']:.2f}",
-                f"{table[budget]['t_rp1_vs_vr']:.2f}",
-            ]
-        )
+        med, ci = table[budget]["median"], table[budget]["mean_ci95"]
+        cell = lambda m: f"{med[m]:.1f} ({ci[m][0]:.1f} [{ci[m][1]:.1f}, {ci[m][2]:.1f}])"
+        star = lambda t: f"{t[0]:.2f}{'*' if t[1] < 0.05 else ''} (p {t[1]:.2f})"
+        n = min(len(v) for v in vals.values())
+        rows.append([budget, n, cell("greedy"), cell("vr"), cell("rp1"), star(t1), star(t2)])
     print_table(["real steps", "seeds", "Greedy", "V+R", "RP1", "T1", "T2"], rows)
     lam_rows = []
-    for p in sorted(OUT.glob("rp1_s*/result.json")):
+    for p in sorted(out.glob("rp1_s*/result.json")):
         rounds = read_json(p)["rounds"]
         lam_rows.append(
             {
@@ -113,20 +169,30 @@ def report(args) -> None:
                 "new_samples": [r["new_samples"] for r in rounds],
             }
         )
-    first = OUT / "rp1_s0" / "result.json"
+    seconds = {
+        p.parent.name: read_json(p)["rounds"][-1]["seconds"]
+        for p in sorted(out.glob("*_s*/result.json"))
+    }
+    first = out / "rp1_s0" / "result.json"
     if first.exists():
         from openended.worldmodels.plots import plot_lambdas
 
         rounds = read_json(first)["rounds"]
         plot_lambdas(
-            OUT / "lambdas_rp1_s0.png",
+            out / "lambdas_rp1_s0.png",
             [r["lambda"] for r in rounds],
             np.asarray([r["probs"] for r in rounds]),
             RP1Config().lambdas,
         )
     write_json(
-        OUT / "summary.json",
-        {"table": table, "rp1_choices": lam_rows, "machine": machine_info(), "args": vars(args)},
+        out / "summary.json",
+        {
+            "table": table,
+            "rp1_choices": lam_rows,
+            "seconds_per_run": seconds,
+            "machine": machine_info(),
+            "args": vars(args),
+        },
     )
 
 
@@ -136,6 +202,12 @@ def main() -> None:
     ap.add_argument("--budgets", type=int, nargs="+", default=[5000, 10000])
     ap.add_argument("--alpha", type=float, default=0.02)
     ap.add_argument("--ppo-iters", type=int, default=20)
+    ap.add_argument("--task", default="pendulum", choices=["pendulum", *MUJOCO_TASKS])
+    ap.add_argument("--episode-steps", type=int, default=100, help="real episode length (MuJoCo)")
+    ap.add_argument("--init-samples", type=int, default=1000)
+    ap.add_argument("--max-samples", type=int, default=1000)
+    ap.add_argument("--model-envs", type=int, default=64)
+    ap.add_argument("--model-horizon", type=int, default=100)
     ap.add_argument("--max-minutes", type=float, default=9.0)
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()

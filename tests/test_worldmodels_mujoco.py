@@ -55,3 +55,81 @@ def test_walker2d_model_termination_matches_the_env_rule():
     np.testing.assert_array_equal(np.asarray(walker2d_termination(obs, None, nxt)), [0, 1, 1, 1])
     env = MujocoDynamicsEnv("walker2d", seed=0)
     assert env.obs_dim == 17 and env.act_dim == 6
+
+
+def test_rp1_host_collector_on_mujoco_is_seeded_bounded_and_stops_at_termination():
+    import jax
+    import jax.numpy as jnp
+
+    from openended.envs.mujoco import termination_fn
+    from openended.worldmodels.rp1 import RP1Config, make_host_collector, make_policy
+
+    env = MujocoDynamicsEnv("walker2d", seed=0)
+    net = make_policy(env.act_dim, RP1Config(policy_hidden=(8,)))
+    params = net.init(
+        jax.random.key(0), net.initial_hidden(1), jnp.zeros((1, 1, env.obs_dim)), None
+    )
+    collect, uniform = make_host_collector(env, net, env.act_dim, horizon=1000)
+    data = uniform(jax.random.key(1), 400)
+    assert data["obs"].shape == (400, 17) and data["action"].shape == (400, 6)
+    a = data["action"]
+    assert a.min() >= -1 and a.max() <= 1
+    # uniform on [-1, 1]: mean 0, variance 1/3 (400 x 6 draws, loose bounds)
+    assert abs(a.mean()) < 0.05 and abs(a.var() - 1 / 3) < 0.03
+    # random actions topple the walker long before 1000 steps: several episodes, each ending
+    # in exactly one terminal step, consistent with the model-side rule
+    ends = np.flatnonzero(data["terminal"])
+    assert len(ends) >= 2
+    term = np.asarray(termination_fn("walker2d")(None, None, data["next_obs"]))
+    np.testing.assert_array_equal(term, data["terminal"])
+    ep1 = collect(jax.random.key(5), params)
+    ep2 = collect(jax.random.key(5), params)
+    np.testing.assert_array_equal(ep1["obs"], ep2["obs"])  # same key, same episode
+    assert ep1["terminal"][-1] and not ep1["terminal"][:-1].any()
+    noisy = collect(jax.random.key(5), params, noise=0.5)
+    assert np.abs(noisy["action"][0] - ep1["action"][0]).max() > 1e-3
+    det = collect(jax.random.key(5), params, deterministic=True)
+    det2 = collect(jax.random.key(6), params, deterministic=True)
+    # deterministic actions depend on the state only: same start seed differs, same first action
+    # given the same observation
+    mean0 = np.asarray(net.apply(params, net.initial_hidden(1), det["obs"][None, :1], None)[1][0])
+    np.testing.assert_allclose(det["action"][0], np.clip(mean0[0, 0], -1, 1), atol=1e-6)
+    assert det2["obs"].shape[1] == 17
+    with pytest.raises(ValueError, match="task 'ant' is unknown"):
+        termination_fn("ant")
+
+
+def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
+    from openended.rl.ppo import PPOConfig
+    from openended.worldmodels.ensemble import EnsembleConfig
+    from openended.worldmodels.rp1 import RP1Config, run_rp1
+
+    cfg = RP1Config(
+        method="rp1",
+        real_steps=90,
+        init_samples=30,
+        max_samples=30,
+        alpha=1.0 + 1e-9,  # stop after the first episode of every round
+        model_horizon=5,
+        model_envs=4,
+        ppo_iters=1,
+        policy_hidden=(8,),
+        eval_episodes=1,
+        ppo=PPOConfig(lr=3e-4, epochs=1, minibatches=1),
+        ensemble=EnsembleConfig(num_members=2, num_elites=2, hidden=(8,), max_epochs=2),
+    )
+    env = MujocoDynamicsEnv("halfcheetah", seed=0)
+    quiet = lambda s: None
+    with pytest.raises(ValueError, match="needs episode_steps"):
+        run_rp1(cfg, env, None, log=quiet)
+    out = run_rp1(cfg, env, None, run_dir=tmp_path, log=quiet, episode_steps=15, max_seconds=0)
+    assert not out["finished"] and len(out["rounds"]) == 1  # max_seconds stops after a round
+    out = run_rp1(cfg, env, None, run_dir=tmp_path, log=quiet, episode_steps=15)
+    assert out["finished"]
+    assert [r["new_samples"] for r in out["rounds"]] == [15, 15, 15, 15]
+    assert [r["real_steps"] for r in out["rounds"]] == [45, 60, 75, 90]
+    secs = [r["seconds"] for r in out["rounds"]]
+    assert secs == sorted(secs)  # compute time accumulates across the resume
+    saved = np.load(tmp_path / "rp1_state.npz")
+    assert saved["obs"].shape == (90, 17) and saved["action"].shape == (90, 6)
+    assert np.abs(saved["action"]).max() <= 1

@@ -113,3 +113,10 @@ def walker2d_termination(obs, action, next_obs):
     z, angle = next_obs[:, 0], next_obs[:, 1]
     healthy = (z > 0.8) & (z < 2.0) & (angle > -1.0) & (angle < 1.0)
     return ~healthy
+
+
+def termination_fn(task: str) -> Callable | None:
+    """The model-side termination for ``task`` (None: the task never terminates)."""
+    if task not in TASKS:
+        raise ValueError(f"task {task!r} is unknown; allowed: {', '.join(TASKS)}")
+    return {"halfcheetah": None, "walker2d": walker2d_termination}[task]

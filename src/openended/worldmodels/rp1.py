@@ -309,6 +309,75 @@ def make_collector(env: Any, params: Any, net: GaussianActorCritic, act_dim: int
     return collect, uniform
 
 
+# -- real-environment collection (host-side environments: gymnasium MuJoCo) ---------------------
+
+
+def make_host_collector(env: Any, net: GaussianActorCritic, act_dim: int, horizon: int):
+    """The interface of :func:`make_collector` for a host-side env (``reset(seed) -> obs``,
+    ``step(action) -> (obs, reward, terminated, truncated)``, actions in ``[-1, 1]``), e.g.
+    :class:`openended.envs.mujoco.MujocoDynamicsEnv`.
+
+    An episode ends at termination, truncation or ``horizon`` steps, so episodes can be shorter
+    than ``horizon``. The reset seed and all action noise of an episode are drawn from its key up
+    front (one device call per episode, not per step); the policy is one jitted call per step.
+    """
+    if horizon < 1:
+        raise ValueError(f"horizon={horizon!r} is invalid: must be >= 1")
+    hidden0 = net.initial_hidden(1)
+
+    @jax.jit
+    def policy_dist(policy_params, obs):
+        _, (mean, log_std), _ = net.apply(policy_params, hidden0, obs[None, None], None)
+        return mean[0, 0], log_std[0, 0]
+
+    @jax.jit
+    def episode_noise(key):
+        k_seed, k_n = jax.random.split(key)
+        seed = jax.random.randint(k_seed, (), 0, 2**31 - 1)
+        return seed, jax.random.normal(k_n, (2, horizon, act_dim))
+
+    def run(key, choose):
+        seed, eps = jax.device_get(episode_noise(key))
+        obs = env.reset(seed=int(seed))
+        out: dict[str, list] = {f: [] for f in ("obs", "action", "reward", "next_obs", "terminal")}
+        for t in range(horizon):
+            a = np.clip(choose(obs, eps[:, t]), -1.0, 1.0).astype(np.float32)
+            nxt, r, term, trunc = env.step(a)
+            for f, v in zip(out, (obs, a, r, nxt, term), strict=True):
+                out[f].append(v)
+            obs = nxt
+            if term or trunc:
+                break
+        dtypes = (np.float32, np.float32, np.float32, np.float32, bool)
+        return {f: np.asarray(v, d) for (f, v), d in zip(out.items(), dtypes, strict=True)}
+
+    def collect(key, policy_params, noise=0.0, deterministic=False):
+        def choose(obs, eps):
+            mean, log_std = jax.device_get(policy_dist(policy_params, obs))
+            a = mean if deterministic else mean + np.exp(log_std) * eps[0]
+            return a + noise * eps[1]
+
+        return run(key, choose)
+
+    def uniform(key, n_steps):
+        eps, n, i = [], 0, 0
+        while n < n_steps:
+            # a uniform action from the episode's normal draws (Phi maps N(0, 1) to U(0, 1))
+            ep = run(jax.random.fold_in(key, i), lambda obs, e: 2 * _normal_cdf(e[0]) - 1)
+            eps.append(ep)
+            n += len(ep["obs"])
+            i += 1
+        return {f: np.concatenate([e[f] for e in eps])[:n_steps] for f in eps[0]}
+
+    return collect, uniform
+
+
+def _normal_cdf(x: np.ndarray) -> np.ndarray:
+    from scipy.special import ndtr
+
+    return ndtr(x)
+
+
 # -- the loop ---------------------------------------------------------------------------------
 
 
@@ -319,8 +388,15 @@ def run_rp1(
     termination_fn: Callable | None = None,
     run_dir: Path | None = None,
     log: Callable[[str], None] = print,
+    episode_steps: int | None = None,
+    max_seconds: float | None = None,
 ) -> dict[str, Any]:
     """Algorithm 10 (or a baseline) until ``real_steps`` real steps; returns the history.
+
+    ``env, params`` is a functional JAX env (its episodes last ``params.max_steps``), or, with
+    ``params=None``, a host-side env such as the gymnasium MuJoCo adapter, whose episodes last
+    at most ``episode_steps``. ``max_seconds`` stops after the first round that ends past it
+    (``finished`` is then false; with ``run_dir`` the run resumes from there).
 
     With ``run_dir``, every round is appended to ``metrics.jsonl`` and the whole state (data,
     policy, weights, history) is saved, so an interrupted run resumes at its last round.
@@ -338,7 +414,12 @@ def run_rp1(
         tx=make_optimizer(cfg.ppo),
     )
     train_policy = make_model_ppo(net, cfg, termination_fn)
-    collect, uniform = make_collector(env, params, net, act_dim)
+    if params is None:
+        if episode_steps is None:
+            raise ValueError("a host-side env (params=None) needs episode_steps")
+        collect, uniform = make_host_collector(env, net, act_dim, episode_steps)
+    else:
+        collect, uniform = make_collector(env, params, net, act_dim)
 
     data = uniform(k_init, cfg.init_samples)
     logits = np.zeros(len(cfg.lambdas))
@@ -360,7 +441,9 @@ def run_rp1(
         metrics.truncate_after(start_round)
         log(f"resuming after round {start_round} ({len(data['obs'])} real steps)")
 
-    t0 = time.perf_counter()
+    # "seconds" in the history is the run's compute time, summed over resumed invocations
+    t0 = time.perf_counter() - (rounds[-1]["seconds"] if rounds else 0.0)
+    t_start = time.perf_counter()
     rnd = start_round
     while len(data["obs"]) < cfg.real_steps:
         rkey = jax.random.fold_in(key, rnd)
@@ -436,7 +519,14 @@ def run_rp1(
                 {"logits": logits.tolist(), "g_history": g_history, "rounds": rounds},
             )
         rnd += 1
-    return {"config": _cfg_json(cfg), "rounds": rounds, "best_return": _best(rounds)}
+        if max_seconds is not None and time.perf_counter() - t_start > max_seconds:
+            break
+    return {
+        "config": _cfg_json(cfg),
+        "rounds": rounds,
+        "best_return": _best(rounds),
+        "finished": len(data["obs"]) >= cfg.real_steps,
+    }
 
 
 def _best(rounds: list[dict]) -> float:
