@@ -133,3 +133,32 @@ def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
     saved = np.load(tmp_path / "rp1_state.npz")
     assert saved["obs"].shape == (90, 17) and saved["action"].shape == (90, 6)
     assert np.abs(saved["action"]).max() <= 1
+
+
+def test_rp1_cli_on_halfcheetah_records_the_task_and_refuses_a_changed_resume(tmp_path, capsys):
+    import json
+
+    from openended.worldmodels.rp1 import rp1_cli
+
+    out = tmp_path / "run"
+    tiny = [
+        "--config.init-samples", "20", "--config.max-samples", "20", "--config.model-horizon", "5",
+        "--config.model-envs", "4", "--config.ppo-iters", "1", "--config.policy-hidden", "8",
+        "--config.eval-episodes", "1", "--config.ppo.epochs", "1", "--config.ppo.minibatches", "1",
+        "--config.ensemble.num-members", "2", "--config.ensemble.num-elites", "2",
+        "--config.ensemble.hidden", "8", "--config.ensemble.max-epochs", "2",
+    ]  # fmt: skip
+    args = ["--out", str(out), "--task", "halfcheetah", "--episode-steps", "10", *tiny]
+    assert rp1_cli([*args, "--config.real-steps", "40"]) == 0
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert cfg["task"] == "halfcheetah" and cfg["episode_steps"] == 10
+    res = json.loads((out / "result.json").read_text())
+    assert [r["real_steps"] for r in res["rounds"]] == [40]  # 20 random + one round of 20
+    assert (out / "plots" / "lambdas.png").exists()
+    # a longer budget resumes; another task does not
+    assert rp1_cli([*args, "--config.real-steps", "60", "--resume"]) == 0
+    res = json.loads((out / "result.json").read_text())
+    assert [r["real_steps"] for r in res["rounds"]] == [40, 60]
+    bad = [a if a != "halfcheetah" else "walker2d" for a in args]
+    with pytest.raises(ValueError, match="differs from the saved one"):
+        rp1_cli([*bad, "--config.real-steps", "80", "--resume"])

@@ -601,17 +601,26 @@ def rp1_cli(argv: list[str]) -> int:
 
     @dataclass
     class RP1Command:
-        """Ready Policy One (or --method greedy | vr) on the JAX Pendulum."""
+        """Ready Policy One (or --method greedy | vr) on the JAX Pendulum or a MuJoCo task."""
 
         out: Path
         config: RP1Config = field(default_factory=RP1Config)
+        task: Literal["pendulum", "halfcheetah", "walker2d"] = "pendulum"
+        """pendulum: our JAX env; halfcheetah / walker2d: gymnasium MuJoCo (openended[mujoco])."""
+        episode_steps: int = 100
+        """Real episode length on MuJoCo tasks (the thesis: 100 for HalfCheetah)."""
         resume: bool = False
 
     cmd = tyro.cli(RP1Command, args=argv, prog="openended rp1")
+    if cmd.task != "pendulum" and cmd.episode_steps < 1:
+        raise ValueError(f"--episode-steps={cmd.episode_steps} is invalid: must be >= 1")
+    steps = None if cmd.task == "pendulum" else cmd.episode_steps
+    given = {**_cfg_json(cmd.config), "task": cmd.task, "episode_steps": steps}
     run_dir = prepare_run_dir(cmd.out, cmd.resume)
     if cmd.resume:
         saved = read_json(run_dir / "config.json")["config"]
-        given = _cfg_json(cmd.config)
+        saved.setdefault("task", "pendulum")  # runs from before MuJoCo support
+        saved.setdefault("episode_steps", None)
         saved["real_steps"] = given["real_steps"]
         if json_norm(saved) != json_norm(given):
             raise ValueError(
@@ -619,8 +628,15 @@ def rp1_cli(argv: list[str]) -> int:
                 "only --config.real-steps may change"
             )
     else:
-        write_config(run_dir, _cfg_json(cmd.config), cmd.config.seed)
-    result = run_rp1(cmd.config, Pendulum(), make_params(), pendulum_termination, run_dir=run_dir)
+        write_config(run_dir, given, cmd.config.seed)
+    if cmd.task == "pendulum":
+        env, params, term = Pendulum(), make_params(), pendulum_termination
+    else:
+        from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
+
+        env, params, term = MujocoDynamicsEnv(cmd.task, seed=cmd.config.seed), None, None
+        term = termination_fn(cmd.task)
+    result = run_rp1(cmd.config, env, params, term, run_dir=run_dir, episode_steps=steps)
     write_json(run_dir / "result.json", result)
     rounds = result["rounds"]
     if rounds:
