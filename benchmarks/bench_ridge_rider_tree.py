@@ -146,6 +146,11 @@ def main() -> None:
     )
     ap.add_argument("--time-iters", type=int, default=20)
     ap.add_argument(
+        "--summary",
+        default="",
+        help="summary file name (default summary-db<delta>.json; use another for other budgets)",
+    )
+    ap.add_argument(
         "--delta-break",
         type=float,
         default=RR_CFG.delta_break,
@@ -168,7 +173,7 @@ def main() -> None:
     trees_at = {int(k): int(v) for k, v in (x.split(":") for x in args.trees_at.split(",") if x)}
     budget_at = {int(k): int(v) for k, v in (x.split(":") for x in args.budget_at.split(","))}
     OUT.mkdir(parents=True, exist_ok=True)
-    summary_path = OUT / f"summary-{tag}.json"
+    summary_path = OUT / (args.summary or f"summary-{tag}.json")
     # Depths not rerun keep their earlier summary (runs are built up depth by depth).
     summary = {}
     if summary_path.exists():
