@@ -113,3 +113,13 @@ def test_suite_envs_step_with_gymnasium_interfaces():
     a = _terrain(W.WalkerLevel(stump_high=3, pit_high=6, roughness=4), seed=3)[1]
     b = _terrain(W.WalkerLevel(stump_high=3, pit_high=6, roughness=4), seed=3)[1]
     np.testing.assert_array_equal(a, b)
+
+
+def test_a_sliver_obstacle_does_not_crash_box2d():
+    # A stump 1e-9 high (edits can make one) used to fail Box2D's "area > b2_epsilon" assert.
+    env = W.make_env(W.WalkerLevel(stump_low=0.0, stump_high=1e-9, stair_high=1e-9, stair_steps=2))
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        assert np.all(np.isfinite(obs))
+    obs, *_ = env.step(np.zeros(4))
+    assert np.all(np.isfinite(obs))

@@ -211,6 +211,11 @@ def _terrain_class(bw: Any) -> type:
             self.level = level.validate()
 
         def _box(self, x0: float, y0: float, x1: float, y1: float) -> None:
+            # Box2D asserts on a polygon of (near) zero area; such a sliver (a stump or stair a
+            # fraction of a millimetre high, which edits and U(0, high) draws can produce) is
+            # flat ground anyway, so it is left out.
+            if abs(x1 - x0) * abs(y1 - y0) < 1e-6:
+                return
             self.fd_polygon.shape.vertices = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
             body = self.world.CreateStaticBody(fixtures=self.fd_polygon)
             body.color1, body.color2 = (255, 255, 255), (153, 153, 153)
