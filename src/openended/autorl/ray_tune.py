@@ -13,6 +13,11 @@ asynchronously, so a PB2 batch is the set of explore calls in the same round: la
 the earlier ones as pending points, exactly as in the in-JAX runner. The seed fixes our
 randomness; the order in which Ray delivers results can still vary between runs.
 
+Measured (``benchmarks/bench_pb2_tune.py``, docs/benchmarks.md): through ``tune.Tuner`` on Ray's
+``pbt_function`` toy this scheduler currently ends below Ray's own ``PB2`` (0.73x, 3 seeds),
+although the same numerics beat Ray's in a synchronous loop (1.19x, 10 seeds); how it is fed
+inside Tune's asynchronous PBT is under investigation.
+
 Requires ``pip install 'openended[ray]'``.
 """
 
