@@ -14,9 +14,9 @@ the earlier ones as pending points, exactly as in the in-JAX runner. The seed fi
 randomness; the order in which Ray delivers results can still vary between runs.
 
 Measured (``benchmarks/bench_pb2_tune.py``, docs/benchmarks.md): through ``tune.Tuner`` on Ray's
-``pbt_function`` toy this scheduler ended below Ray's own ``PB2`` on 3 of 3 seeds (0.73x),
-although the same numerics beat Ray's in a synchronous loop (1.19x over 10 seeds, 0.91x over
-the same 3): not yet separated from seed noise.
+``pbt_function`` toy this scheduler ends below Ray's own ``PB2`` (0.82x over 5 seeds, lower on
+4), although the same numerics beat Ray's in a synchronous loop (1.19x over 10 seeds): how it
+is fed inside Tune's asynchronous PBT still has a weakness, not yet found.
 
 Requires ``pip install 'openended[ray]'``.
 """
