@@ -206,3 +206,16 @@ def test_maxmc_and_regret_scores_stay_finite_with_short_rollouts():
             opt = buf.extras["optimal_return"][buf.filled]
             assert np.all(buf.scores[buf.filled] <= opt + 1e-6)
             assert np.all(buf.scores[buf.filled] >= -1e-6)
+
+
+def test_config_diff_names_every_nested_difference():
+    from openended.runs import config_diff
+
+    saved = {"lr": 1e-3, "ppo": {"epochs": 4, "clip": 0.2}, "gone": 1}
+    given = {"lr": 1e-3, "ppo": {"epochs": 5, "clip": 0.2}, "new": 2}
+    assert config_diff(saved, given) == [
+        "gone: saved 1, given None",
+        "new: saved None, given 2",
+        "ppo.epochs: saved 4, given 5",
+    ]
+    assert config_diff(saved, dict(saved)) == []

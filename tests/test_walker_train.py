@@ -143,7 +143,7 @@ def test_interrupted_walker_run_resumes_from_its_checkpoint(tmp_path, monkeypatc
     assert not (cut / "eval.json").exists()
     with pytest.raises(RunDirError, match="refusing to overwrite"):
         train_walker(cfg, cut)
-    with pytest.raises(RunDirError, match=r"differs .* \['seed'\]"):
+    with pytest.raises(RunDirError, match=r"differs .*: seed: saved 0, given 9; resume"):
         train_walker(dataclasses.replace(cfg, seed=9), cut, resume=True)
 
     # The checkpoint holds exactly the uninterrupted run's state after update 2.

@@ -78,6 +78,21 @@ def prepare_run_dir(out: str | os.PathLike, resume: bool) -> Path:
     return out
 
 
+def config_diff(saved: dict[str, Any], given: dict[str, Any], prefix: str = "") -> list[str]:
+    """Where two config dicts (as in config.json) differ: ``"key.sub: saved X, given Y"``.
+
+    Used to refuse a ``--resume`` whose config is not the saved one, naming every difference.
+    """
+    out = []
+    for k in sorted(set(saved) | set(given)):
+        a, b = saved.get(k), given.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_diff(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: saved {a!r}, given {b!r}")
+    return out
+
+
 def write_config(run_dir: Path, config: dict[str, Any], seed: int) -> None:
     write_json(
         run_dir / "config.json",

@@ -41,14 +41,7 @@ def _check_resume_config(saved: TrainConfig, given: TrainConfig) -> None:
     """A resumed run keeps its config; only the budget may grow."""
     a, b = config_to_dict(saved), config_to_dict(given)
     a.pop("total_steps"), b.pop("total_steps")
-    diffs = []
-    for k in a:
-        if isinstance(a[k], dict):
-            diffs += [
-                f"{k}.{j}: saved {a[k][j]!r}, given {b[k][j]!r}" for j in a[k] if a[k][j] != b[k][j]
-            ]
-        elif a[k] != b[k]:
-            diffs.append(f"{k}: saved {a[k]!r}, given {b[k]!r}")
+    diffs = runs.config_diff(a, b)
     if diffs:
         raise runs.RunDirError(
             "cannot resume with a different config (only total_steps may change): "

@@ -428,10 +428,10 @@ def train_walker(
     if resume:
         saved = runs.read_json(run_dir / "config.json")["config"]
         mine = json.loads(json.dumps(dataclasses.asdict(cfg), default=runs._json_default))
-        diff = sorted(k for k in set(saved) | set(mine) if saved.get(k) != mine.get(k))
+        diff = runs.config_diff(saved, mine)
         if diff:
             raise runs.RunDirError(
-                f"--resume: the config differs from the one in {run_dir} in {diff}; "
+                f"--resume: the config differs from the one in {run_dir}: {'; '.join(diff)}; "
                 "resume with the same config"
             )
         if (run_dir / "eval.json").exists():

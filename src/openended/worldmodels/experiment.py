@@ -29,6 +29,7 @@ from openended.rl.sac import SACConfig
 from openended.runs import (
     MetricsLog,
     RunDirError,
+    config_diff,
     latest_checkpoint,
     load_checkpoint,
     prepare_run_dir,
@@ -184,10 +185,10 @@ def train_offline(
         saved = read_json(run_dir / "config.json")["config"]
         given = _config_dict(cfg)
         saved["offline"]["epochs"] = given["offline"]["epochs"]
-        if saved != given:
-            diff = [k for k in saved if saved[k] != given.get(k)]
+        diff = config_diff(saved, given)
+        if diff:
             raise RunDirError(
-                f"--resume with a config that differs from the saved one in {diff}; "
+                f"--resume with a config that differs from the saved one: {'; '.join(diff)}; "
                 "only --offline.epochs may change"
             )
     else:
