@@ -37,15 +37,11 @@ POP, INTERVAL, STEPS = 4, 5, 200
 METHODS = ("ray", "ours", "ray-pbt")
 
 
-def optimal_lr(acc: float) -> float:
-    mid = 100.0
-    opt = 0.01 * acc / mid if acc < mid else 0.01 - 0.01 * (acc - mid) / mid
-    return float(np.clip(opt, 0.001, 0.01))
-
-
 def toy_trainable(config: dict) -> None:
-    """One trial: the objective of ``bench_pb2_toy.step``, checkpointed every ready step."""
+    """One trial: ``bench_pb2_toy.step``, checkpointed every ready step."""
     from ray import tune
+
+    from bench_pb2_toy import step  # the same objective, one trial at a time
 
     state = {"acc": 0.0, "it": 0}
     ckpt = tune.get_checkpoint()
@@ -55,14 +51,7 @@ def toy_trainable(config: dict) -> None:
     lr = float(config["lr"])
     while state["it"] < STEPS:
         rng = np.random.default_rng([config["seed"], int(lr * 1e9), state["it"]])
-        opt = optimal_lr(state["acc"])
-        q = max(lr, opt) / min(lr, opt)
-        u = rng.uniform()
-        if q < 3:
-            state["acc"] += u / q
-        elif lr > opt:
-            state["acc"] -= (q - 3) * u
-        state["acc"] = max(state["acc"] + 2.0 * rng.normal(), 0.0)
+        state["acc"] = float(step(np.array([state["acc"]]), np.array([lr]), rng)[0])
         state["it"] += 1
         metrics = {"mean_accuracy": state["acc"], "lr": lr}
         if state["it"] % INTERVAL == 0:
