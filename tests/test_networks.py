@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from openended.rl.lstm import lstm_scan, lstm_scan_reference
-from openended.rl.networks import ActorCritic
+from openended.rl.networks import ActorCritic, PatchConv
 
 
 def test_custom_vjp_lstm_matches_autodiff():
@@ -54,3 +54,25 @@ def test_recurrent_state_resets_at_episode_start(cell):
     )
     np.testing.assert_allclose(logits[2:, 0], logits2[:, 0], rtol=1e-5, atol=1e-6)
     assert not np.allclose(logits[2:, 1], logits2[:, 1])  # env 1 did not restart
+
+
+@pytest.mark.parametrize("shape", [(4, 5, 5, 3), (2, 3, 9, 7, 3)])
+def test_patch_conv_equals_native_valid_conv(shape):
+    """Same parameter tree and init as ``nn.Conv(padding="VALID")``, same outputs and gradients."""
+    import flax.linen as nn
+
+    x = jax.random.normal(jax.random.PRNGKey(0), shape)
+    native = nn.Conv(16, kernel_size=(3, 3), padding="VALID")
+    params = native.init(jax.random.PRNGKey(1), x)
+    ours_init = PatchConv(16).init(jax.random.PRNGKey(1), x)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(ours_init)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(PatchConv(16).apply(params, x), native.apply(params, x), atol=1e-5)
+
+    def loss(mod):
+        return lambda p: jnp.sum(jnp.sin(mod.apply(p, x)))
+
+    g_native = jax.grad(loss(native))(params)
+    g_ours = jax.grad(loss(PatchConv(16)))(params)
+    for a, b in zip(jax.tree.leaves(g_native), jax.tree.leaves(g_ours)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)

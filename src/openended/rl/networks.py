@@ -110,12 +110,39 @@ class ResetLSTM(nn.Module):
         return scan(LSTM_CELLS[self.cell](self.features), carry, (xs, resets))
 
 
+class PatchConv(nn.Module):
+    """A VALID 2-D convolution written as patch extraction plus one matmul.
+
+    Same parameters (``kernel [kh, kw, C_in, C_out]``, ``bias``) and outputs as
+    ``nn.Conv(padding="VALID")``. On XLA's CPU backend (jax 0.10.2) the gradient of the native
+    convolution costs ~0.13 s more per PPO epoch at the maze config when it sits inside a
+    ``lax.scan`` or ``lax.cond`` body, which is where every training loop puts it; the matmul
+    form runs at the same speed everywhere (docs/benchmarks.md, "Where the time goes").
+    """
+
+    features: int
+    kernel_size: tuple[int, int] = (3, 3)
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kh, kw = self.kernel_size
+        c_in = x.shape[-1]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh, kw, c_in, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        h, w = x.shape[-3] - kh + 1, x.shape[-2] - kw + 1
+        patches = jnp.stack(
+            [x[..., i : i + h, j : j + w, :] for i in range(kh) for j in range(kw)], axis=-2
+        )  # [..., h, w, kh*kw, C_in], patch order matching the kernel's row-major layout
+        k = kernel.reshape(kh * kw, c_in, self.features)
+        return jnp.einsum("...pc,pco->...o", patches, k) + bias
+
+
 class MazeEncoder(nn.Module):
     """Conv over the egocentric view plus a learned embedding of the direction (maze peers)."""
 
     @nn.compact
     def __call__(self, obs: Any) -> jax.Array:
-        img = nn.Conv(16, kernel_size=(3, 3), padding="VALID")(obs.image)
+        img = PatchConv(16, name="Conv_0")(obs.image)
         img = nn.relu(img.reshape(*img.shape[:-3], -1))
         direction = nn.Dense(5)(jax.nn.one_hot(obs.agent_dir, 4))
         return jnp.concatenate([img, direction], axis=-1)
@@ -127,7 +154,7 @@ class GridEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, obs: Any) -> jax.Array:
-        img = nn.Conv(16, kernel_size=(3, 3), padding="VALID")(obs.image)
+        img = PatchConv(16, name="Conv_0")(obs.image)
         img = nn.relu(img.reshape(*img.shape[:-3], -1))
         return jnp.concatenate([img, obs.aux], axis=-1)
 
