@@ -24,7 +24,7 @@ minimax its published ``maze/accel`` command (``python -m minimax.config.make_cm
         (buffer filled), like ours.
 
     .venv/bin/python benchmarks/bench_train_throughput.py [--only ours|minimax] [--chunks 3]
-        [--chunk-steps 10] [--minimax-updates 8] [--quick] [--match-minimax]
+        [--chunk-steps 10] [--minimax-updates 16] [--quick] [--match-minimax] [--cell NAME]
 """
 
 from __future__ import annotations
@@ -95,10 +95,12 @@ MINIMAX_REQUIRED = {
 # ---------------------------------------------------------------------------------------------
 
 
-def our_config(match_minimax: bool):
+def our_config(match_minimax: bool, cell: str | None = None):
     from openended.config import TrainConfig
 
     cfg = TrainConfig(algo="accel", num_envs=NUM_ENVS, num_steps=NUM_STEPS, hidden_size=256)
+    if cell is not None:
+        cfg = dataclasses.replace(cfg, lstm_cell=cell)
     if match_minimax:
         # minimax's published maze ACCEL choices where ours differ (throughput cross-check).
         cfg = dataclasses.replace(
@@ -117,14 +119,16 @@ def our_config(match_minimax: bool):
     return cfg
 
 
-def run_ours(chunks: int, chunk_steps: int, match_minimax: bool, seed: int = 0) -> dict:
+def run_ours(
+    chunks: int, chunk_steps: int, match_minimax: bool, seed: int = 0, cell: str | None = None
+) -> dict:
     import jax
     import numpy as np
 
     from openended.config import config_to_dict
     from openended.ued.train import BRANCH_NAMES, UEDTrainer
 
-    cfg = our_config(match_minimax)
+    cfg = our_config(match_minimax, cell)
     tr = UEDTrainer(cfg)
     state = tr.init(jax.random.PRNGKey(seed))
 
@@ -381,8 +385,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--minimax-updates",
         type=int,
-        default=8,
-        help="minimax n_total_updates (PPO updates; ~5.5 s each here)",
+        default=16,
+        help="minimax n_total_updates (PPO updates; ~5 s each here; ~half fall after the fill)",
     )
     p.add_argument(
         "--quick", action="store_true", help="smoke test: 1 chunk of 4 steps, minimax 3 updates"
@@ -391,6 +395,9 @@ def main(argv: list[str] | None = None) -> int:
         "--match-minimax",
         action="store_true",
         help="run ours with minimax's generator, edits, score and PPO settings",
+    )
+    p.add_argument(
+        "--cell", default=None, help="our LSTM cell (config.lstm_cell; default: the config's)"
     )
     p.add_argument("--keep-logs", action="store_true", help="keep minimax's /tmp log folder")
     p.add_argument("--minimax-timeout", type=float, default=1800)
@@ -415,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
     ours = minimax = None
     loads = {"start": load_avg()}
     if args.only in (None, "ours"):
-        ours = run_ours(args.chunks, args.chunk_steps, args.match_minimax)
+        ours = run_ours(args.chunks, args.chunk_steps, args.match_minimax, cell=args.cell)
         loads["after_ours"] = load_avg()
     if args.only in (None, "minimax"):
         minimax = run_minimax(args.minimax_updates, args.keep_logs, args.minimax_timeout)
