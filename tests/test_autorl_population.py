@@ -80,8 +80,8 @@ def test_categorical_optimizer_switches_inside_jit_without_recompiling(runner):
 
 def test_checkpoint_round_trip_and_bad_names(runner, tmp_path):
     states, sched = runner.init(jax.random.key(3))
-    save_population(tmp_path / "pop.pkl", states, sched, 2)
-    restored, sched2, nxt = load_population(tmp_path / "pop.pkl", states)
+    save_population(tmp_path / "pop.npz", states, sched, 2)
+    restored, sched2, nxt = load_population(tmp_path / "pop.npz", states)
     assert nxt == 2 and _leaves_equal(
         jax.tree.map(np.asarray, restored.train_state.params),
         jax.tree.map(np.asarray, states.train_state.params),

@@ -3,7 +3,6 @@
 import dataclasses
 import importlib.util
 import json
-import pickle
 
 import jax
 import jax.numpy as jnp
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 from flax.training.train_state import TrainState
 
+from openended import runs
 from openended.envs import walker as W
 from openended.rl.ppo import PPOConfig, make_optimizer
 from openended.rl.ppo_gaussian import GaussianActorCritic, act, update
@@ -149,8 +149,8 @@ def test_interrupted_walker_run_resumes_from_its_checkpoint(tmp_path, monkeypatc
     # The checkpoint holds exactly the uninterrupted run's state after update 2.
     def restored(run):
         tr = WalkerUED(cfg)
-        with open(run / "checkpoints" / "walker-0000002.pkl", "rb") as f:
-            tr.load_state_dict(pickle.load(f)["trainer"])
+        blob = runs.load_host_state(run / "checkpoints" / "walker-0000002.npz")
+        tr.load_state_dict(blob["trainer"])
         return tr
 
     a, b = restored(full), restored(cut)

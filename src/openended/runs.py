@@ -2,13 +2,17 @@
 
 Every file is written atomically (a temporary file in the same folder, then ``os.replace``), so
 a run killed at any moment leaves either the old file or the new one, never half of one.
-Checkpoints are flax msgpack (no pickle).
+Checkpoints are flax msgpack for pytrees, and for host-side state (Python schedulers, level
+buffers with Python objects, random generators) an ``.npz`` of arrays plus a JSON tree
+(:func:`save_host_state`); never pickle, so loading a checkpoint cannot run code.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import importlib.metadata
+import io
 import json
 import os
 import platform
@@ -17,6 +21,7 @@ from typing import Any
 
 import flax.serialization
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from openended.atomic import atomic_write_bytes, atomic_write_text
@@ -150,6 +155,102 @@ def load_checkpoint(path: Path, template: Any) -> Any:
     if mismatched:
         raise RunDirError(f"checkpoint {path} has arrays of other shapes: {mismatched[:5]}")
     return restored
+
+
+# -- host-side state: arrays in an npz, structure in JSON, no pickle ---------------------------
+
+_INT64 = (-(2**63), 2**63 - 1)
+
+
+def _encode(x: Any, arrays: list[np.ndarray]) -> Any:
+    def arr(a: np.ndarray, **tag: Any) -> dict[str, Any]:
+        arrays.append(np.asarray(a))
+        return {"__array__": len(arrays) - 1, **tag}
+
+    if x is None or isinstance(x, (bool, str, float)):
+        return x
+    if isinstance(x, int):  # numpy's PCG64 state holds 128-bit integers
+        return x if _INT64[0] <= x <= _INT64[1] else {"__bigint__": str(x)}
+    if isinstance(x, jax.Array):
+        if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return arr(jax.random.key_data(x), key=str(jax.random.key_impl(x)))
+        return arr(np.asarray(x), jax=True)
+    if isinstance(x, (np.ndarray, np.generic)):
+        return arr(x, scalar=isinstance(x, np.generic))
+    if isinstance(x, tuple) and hasattr(x, "_fields"):  # NamedTuple
+        fields = {f: _encode(getattr(x, f), arrays) for f in x._fields}
+        return {"__obj__": _type_name(type(x)), "fields": fields}
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        fields = {f.name: _encode(getattr(x, f.name), arrays) for f in dataclasses.fields(x)}
+        return {"__obj__": _type_name(type(x)), "fields": fields}
+    if isinstance(x, tuple):
+        return {"__tuple__": [_encode(v, arrays) for v in x]}
+    if isinstance(x, list):
+        return [_encode(v, arrays) for v in x]
+    if isinstance(x, dict):
+        return {"__dict__": [[_encode(k, arrays), _encode(v, arrays)] for k, v in x.items()]}
+    raise TypeError(
+        f"cannot checkpoint a {type(x).__name__}: allowed None, bool, int, float, str, arrays, "
+        "lists, tuples, dicts, NamedTuples and dataclasses"
+    )
+
+
+def _type_name(t: type) -> str:
+    return f"{t.__module__}:{t.__qualname__}"
+
+
+def _decode(x: Any, arrays: Any, types: dict[str, type]) -> Any:
+    if isinstance(x, list):
+        return [_decode(v, arrays, types) for v in x]
+    if not isinstance(x, dict):
+        return x
+    if "__array__" in x:
+        a = arrays[f"a{x['__array__']}"]
+        if "key" in x:
+            return jax.random.wrap_key_data(jnp.asarray(a), impl=x["key"])
+        if x.get("jax"):
+            return jnp.asarray(a)
+        return a[()] if x.get("scalar") else a
+    if "__bigint__" in x:
+        return int(x["__bigint__"])
+    if "__tuple__" in x:
+        return tuple(_decode(v, arrays, types) for v in x["__tuple__"])
+    if "__dict__" in x:
+        return {_decode(k, arrays, types): _decode(v, arrays, types) for k, v in x["__dict__"]}
+    if "__obj__" in x:
+        cls = types.get(x["__obj__"])
+        if cls is None:
+            raise RunDirError(
+                f"checkpoint holds a {x['__obj__']}, which this loader does not accept "
+                f"(allowed: {sorted(types) or 'none'})"
+            )
+        return cls(**{k: _decode(v, arrays, types) for k, v in x["fields"].items()})
+    raise RunDirError(f"checkpoint has an unknown entry {sorted(x)[:5]}")
+
+
+def save_host_state(path: str | os.PathLike, obj: Any) -> Path:
+    """Write nested host state (dicts, lists, tuples, arrays, scalars, big ints, NamedTuples,
+    dataclasses) atomically as one ``.npz``: the arrays plus a JSON description of the tree."""
+    arrays: list[np.ndarray] = []
+    tree = json.dumps(_encode(obj, arrays))
+    buf = io.BytesIO()
+    np.savez(buf, __tree__=np.array(tree), **{f"a{i}": a for i, a in enumerate(arrays)})
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def load_host_state(path: str | os.PathLike, types: tuple[type, ...] = ()) -> Any:
+    """Read :func:`save_host_state`. Only the classes in ``types`` are rebuilt; any other class
+    named in the file is an error (a checkpoint is data, never code)."""
+    allowed = {_type_name(t): t for t in types}
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+        tree = json.loads(str(arrays.pop("__tree__")))
+    except Exception as e:
+        raise RunDirError(
+            f"checkpoint {path} cannot be read: {e}. It may be truncated or not a checkpoint"
+        ) from e
+    return _decode(tree, arrays, allowed)
 
 
 # -- metrics -------------------------------------------------------------------------------

@@ -2,7 +2,7 @@
 
 The run directory holds ``config.json`` (full config, seed, versions), ``metrics.jsonl`` (one
 line per ready step: every agent's score, hyperparameters, parent and whether it explored),
-``checkpoints/population.pkl`` (all agents and the scheduler state, rewritten atomically after
+``checkpoints/population.npz`` (all agents and the scheduler state, rewritten atomically after
 every round), ``report.md`` and ``plots/``. A resumed run continues from the checkpoint and
 reproduces the uninterrupted run exactly (the round keys are ``fold_in(key, round)``).
 """
@@ -188,7 +188,7 @@ def tune(cfg: TuneConfig, out: str | Path, resume: bool = False, progress: bool 
     k_init, k_loop = jax.random.split(key)
     states, sched_state = runner.init(k_init)
     start = 0
-    ckpt = run_dir / "checkpoints" / "population.pkl"
+    ckpt = run_dir / "checkpoints" / "population.npz"
     log = MetricsLog(run_dir)
     if resume and ckpt.exists():
         states, sched_state, start = load_population(ckpt, states)

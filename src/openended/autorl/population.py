@@ -11,7 +11,6 @@ categorical ones included, never recompiles.
 from __future__ import annotations
 
 import math
-import pickle
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,7 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from openended.atomic import atomic_write_bytes
+from openended import runs
+from openended.autorl import bandits as bd
+from openended.autorl import gp
 from openended.autorl.schedulers import Decision, Scheduler, SchedulerState
 
 
@@ -195,27 +196,27 @@ def _is_key(a: Any) -> bool:
 
 
 def save_population(path: Path, states: Any, sched_state: SchedulerState, next_round: int) -> None:
-    """Agents (as numpy, keys as their raw data) and the scheduler state, written atomically."""
+    """Agents (their leaves) and the scheduler state, written atomically as data (no pickle)."""
     # Only the leaves: the structure (with functions such as apply_fn) comes from the template.
-    host = [
-        ("key", np.asarray(jax.random.key_data(a))) if _is_key(a) else np.asarray(a)
-        for a in jax.tree.leaves(states)
-    ]
+    host = [a if _is_key(a) else np.asarray(a) for a in jax.tree.leaves(states)]
     blob = {"states": host, "scheduler": sched_state, "next_round": next_round}
-    atomic_write_bytes(path, pickle.dumps(blob))
+    runs.save_host_state(path, blob)
+
+
+# The classes a population checkpoint may contain; nothing else is rebuilt on load.
+_CHECKPOINT_TYPES = (SchedulerState, bd.Exp3State, gp.KernelParams)
 
 
 def load_population(path: Path, template: Any) -> tuple[Any, SchedulerState, int]:
     """Restore into ``template`` (agents built from the same config); mismatches are errors."""
-    with open(path, "rb") as f:
-        blob = pickle.load(f)
+    blob = runs.load_host_state(path, _CHECKPOINT_TYPES)
     leaves_t, treedef = jax.tree.flatten(template)
     leaves = blob["states"]
     if len(leaves) != len(leaves_t):
         raise ValueError(f"checkpoint {path} does not match this run's configuration")
     out = []
     for a, t in zip(leaves, leaves_t):
-        a = jax.random.wrap_key_data(jnp.asarray(a[1])) if isinstance(a, tuple) else jnp.asarray(a)
+        a = a if _is_key(a) else jnp.asarray(a)
         if a.shape != t.shape or a.dtype != t.dtype:
             raise ValueError(
                 f"checkpoint {path} does not match this run's configuration "

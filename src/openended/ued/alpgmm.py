@@ -117,6 +117,29 @@ class ALPGMM:
                 self._fit()
                 self._since_fit = 0
 
+    def state_dict(self) -> dict:
+        """Everything :meth:`sample` and :meth:`update` read, as plain data (for checkpoints)."""
+        return {
+            "rng": self.rng.bit_generator.state,
+            "params": np.asarray(self.params, np.float64).reshape(-1, self.dim),
+            "returns": np.asarray(self.returns, np.float64),
+            "alps": np.asarray(self.alps, np.float64),
+            "since_fit": self._since_fit,
+            "gmm": None
+            if self.gmm is None
+            else {"means": self.gmm.means_, "covariances": self.gmm.covariances_},
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.rng.bit_generator.state = d["rng"]
+        self.params = list(np.asarray(d["params"], np.float64))
+        self.returns = [float(r) for r in d["returns"]]
+        self.alps = [float(a) for a in d["alps"]]
+        self._since_fit = int(d["since_fit"])
+        # Sampling reads only the fitted means and covariances; the next fit replaces them.
+        g = d["gmm"]
+        self.gmm = None if g is None else _Mixture(g["means"], g["covariances"])
+
     def _fit(self) -> None:
         from sklearn.mixture import GaussianMixture
 
@@ -133,3 +156,11 @@ class ALPGMM:
             if aic < best_aic:
                 best, best_aic = gmm, aic
         self.gmm = best
+
+
+@dataclass(frozen=True)
+class _Mixture:
+    """The parts of a fitted ``GaussianMixture`` that :meth:`ALPGMM.sample` uses."""
+
+    means_: np.ndarray
+    covariances_: np.ndarray

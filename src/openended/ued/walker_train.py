@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import pickle
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +34,6 @@ import numpy as np
 from flax.training.train_state import TrainState
 
 from openended import runs
-from openended.atomic import atomic_write_bytes
 from openended.envs import walker as W
 from openended.rl.gae import gae
 from openended.rl.ppo import PPOConfig, make_optimizer
@@ -306,7 +304,7 @@ class WalkerUED:
             "key": np.asarray(self.key),
             "rng": self.rng.bit_generator.state,
             "norm": (self.norm.mean, self.norm.var, self.norm.count),
-            "teacher": self.teacher,
+            "teacher": None if self.teacher is None else self.teacher.state_dict(),
             "slots": [(s.level.to_vector(), s.buffer_slot) for s in self.slots],
             "env_steps": self.env_steps,
         }
@@ -327,7 +325,10 @@ class WalkerUED:
         self.key = jnp.asarray(d["key"])
         self.rng.bit_generator.state = d["rng"]
         self.norm.mean, self.norm.var, self.norm.count = d["norm"]
-        self.teacher = d["teacher"]
+        if (d["teacher"] is None) != (self.teacher is None):
+            raise ValueError("checkpoint does not match this walker config (ALP-GMM teacher)")
+        if self.teacher is not None:
+            self.teacher.load_state_dict(d["teacher"])
         self.env_steps = int(d["env_steps"])
         self.episodes = []
         for i, (vec, slot) in enumerate(d["slots"]):
@@ -386,18 +387,18 @@ class WalkerUED:
 W_END = 200 - 10  # gymnasium's success line: (TERRAIN_LENGTH - TERRAIN_GRASS) terrain steps
 
 
-CHECKPOINT = "walker-{:07d}.pkl"
+CHECKPOINT = "walker-{:07d}.npz"
 
 
 def _walker_checkpoints(run_dir: Path) -> list[Path]:
-    return sorted((run_dir / "checkpoints").glob("walker-*.pkl"))
+    return sorted((run_dir / "checkpoints").glob("walker-*.npz"))
 
 
 def _save_walker(run_dir: Path, tr: WalkerUED, it: int, elapsed: float, keep: int = 2) -> None:
     blob = {"iteration": it, "time_s": elapsed, "trainer": tr.state_dict()}
     path = run_dir / "checkpoints" / CHECKPOINT.format(it)
     path.parent.mkdir(exist_ok=True)
-    atomic_write_bytes(path, pickle.dumps(blob))
+    runs.save_host_state(path, blob)
     for old in _walker_checkpoints(run_dir)[:-keep]:
         old.unlink()
 
@@ -437,9 +438,14 @@ def train_walker(
         if (run_dir / "eval.json").exists():
             raise runs.RunDirError(f"{run_dir} is a finished run (eval.json exists)")
         ckpts = _walker_checkpoints(run_dir)
+        if not ckpts and list((run_dir / "checkpoints").glob("walker-*.pkl")):
+            raise runs.RunDirError(
+                f"{run_dir} has only pickle checkpoints (walker-*.pkl, written before "
+                "2026-12-14), which are not loaded because unpickling can run code; "
+                "start the run again"
+            )
         if ckpts:
-            with open(ckpts[-1], "rb") as f:
-                blob = pickle.load(f)
+            blob = runs.load_host_state(ckpts[-1])
             tr.load_state_dict(blob["trainer"])
             it, elapsed = int(blob["iteration"]), float(blob["time_s"])
         log.truncate_after(it)
