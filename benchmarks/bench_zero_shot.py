@@ -52,6 +52,13 @@ def main(
     ap.add_argument("--eval-episodes", type=int, default=50)
     ap.add_argument("--progress", action="store_true")
     ap.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=5,
+        help="checkpoint every N logged chunks of 10 steps (lower for slow methods run in "
+        "time-limited sittings)",
+    )
+    ap.add_argument(
         "--report-only",
         action="store_true",
         help="train nothing; compare the runs that are complete so far",
@@ -75,7 +82,7 @@ def main(
                 total_steps=args.total_steps,
                 eval_episodes=args.eval_episodes,
                 log_every=10,
-                checkpoint_every=5,
+                checkpoint_every=args.checkpoint_every,
             )
             resume = (run / "config.json").exists()
             print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
