@@ -4,10 +4,13 @@ For each method and seed: `--iterations` population updates (5 agents, 16 antith
 sigma 0.1, lr 0.05, 20 embedding states). Reported per method over seeds: the fraction of runs
 whose best agent reached the goal at some iteration, the fraction whose final population holds
 an agent at the goal, the final best reward, and the final population diversity det K.
-Resumable: each (method, seed) is one JSON file under benchmarks/results/dvd_es/, skipped if
-present.
+For every pair of methods, the difference in those escape fractions is tested with Fisher's
+exact test (two-sided, and one-sided in the pair's order, e.g. DvD-ES > ES, the direction the DvD
+paper predicts) and given a 95% Newcombe (hybrid Wilson score) interval; each method's fraction
+gets a 95% Wilson interval. Resumable: each (method, seed) is one JSON file under
+benchmarks/results/dvd_es/, skipped if present, so more seeds can be added in pieces.
 
-    flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_dvd_es.py --seeds 8
+    flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_dvd_es.py --seeds 20
 """
 
 from __future__ import annotations
@@ -20,11 +23,13 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import scipy.stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS_DIR, machine_info  # noqa: E402
 from openended.atomic import atomic_write_text  # noqa: E402
 from openended.diversity import dvd_es as de  # noqa: E402
+from openended.evaluate.stats import binomial_ci  # noqa: E402
 
 OUT = RESULTS_DIR / "dvd_es"
 
@@ -73,7 +78,42 @@ def summarise(rows: list[dict]) -> dict:
             "final_pos_spread": mean_se([x["final_pos_spread"] for x in r]),
             "seconds_per_run": float(np.mean([x["seconds"] for x in r])),
         }
+        for key in ("reached_ever", "reached_final"):
+            k = sum(bool(x[key]) for x in r)
+            out[method][f"{key}_count"] = k
+            out[method][f"{key}_wilson95"] = binomial_ci(k / len(r), len(r))
+    methods = [m for m in de.METHODS if m in out]
+    out["tests"] = {
+        f"{a}_vs_{b}": {
+            key: compare_proportions(
+                out[a][f"{key}_count"], out[a]["runs"], out[b][f"{key}_count"], out[b]["runs"]
+            )
+            for key in ("reached_ever", "reached_final")
+        }
+        for i, a in enumerate(methods)
+        for b in methods[i + 1 :]
+    }
     return out
+
+
+def compare_proportions(k1: int, n1: int, k2: int, n2: int) -> dict:
+    """p1 - p2 with Fisher's exact test and a 95% Newcombe (hybrid score) interval.
+
+    Newcombe's method 10 (Stat. Med. 1998) combines the two Wilson intervals; unlike the Wald
+    interval it stays inside [-1, 1] and keeps its coverage at small n and at 0 or 1."""
+    table = [[k1, n1 - k1], [k2, n2 - k2]]
+    p1, p2 = k1 / n1, k2 / n2
+    (l1, u1), (l2, u2) = binomial_ci(p1, n1), binomial_ci(p2, n2)
+    d = p1 - p2
+    lo = d - np.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2)
+    hi = d + np.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+    return {
+        "counts": [k1, n1, k2, n2],
+        "difference": d,
+        "newcombe95": [float(lo), float(hi)],
+        "fisher_p_two_sided": float(scipy.stats.fisher_exact(table)[1]),
+        "fisher_p_greater": float(scipy.stats.fisher_exact(table, alternative="greater")[1]),
+    }
 
 
 def main() -> None:
@@ -96,7 +136,11 @@ def main() -> None:
                 f"div {row['final_diversity']:.3f} ({row['seconds']:.1f}s)",
                 flush=True,
             )
-    rows = [json.loads(p.read_text()) for p in sorted(OUT.glob(f"*-i{args.iterations}.json"))]
+    rows = [
+        json.loads(p.read_text())
+        for method in args.methods
+        for p in sorted(OUT.glob(f"{method}-s*-i{args.iterations}.json"))
+    ]
     rows = [r for r in rows if r["seed"] < args.seeds]
     summary = summarise(rows)
     atomic_write_text(
@@ -108,11 +152,23 @@ def main() -> None:
         f"{'best reward':>14s} {'det K':>14s}"
     )
     for method, s in summary.items():
+        if method == "tests":
+            continue
         f = lambda v: f"{v[0]:.2f} ± {v[1]:.2f}"
         print(
             f"{method:6s} {s['runs']:4d} {f(s['reached_ever']):>14s} {f(s['reached_final']):>14s} "
             f"{f(s['final_reward_max']):>14s} {f(s['final_diversity']):>14s}"
         )
+    print("\nescape fraction differences (Fisher's exact test, 95% Newcombe interval):")
+    for pair, t in summary["tests"].items():
+        for key, c in t.items():
+            k1, n1, k2, n2 = c["counts"]
+            lo, hi = c["newcombe95"]
+            print(
+                f"  {pair:10s} {key:13s} {k1}/{n1} vs {k2}/{n2}: diff {c['difference']:+.2f} "
+                f"[{lo:+.2f}, {hi:+.2f}], p two-sided {c['fisher_p_two_sided']:.3f}, "
+                f"one-sided {c['fisher_p_greater']:.3f}"
+            )
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ and pictures under plots/."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -229,27 +230,60 @@ class RidgeRiderCommand:
             degenerate_tol=0.05,
         )
     )
+    checkpoint_every: int = 50
+    """Rides between checkpoints of the search state (one more is written at the end)."""
+    resume: bool = False
+    """Continue the run in --out from its last checkpoint; the config must be the saved one
+    (only --checkpoint-every may change)."""
+
+
+# Not part of a run's identity: may differ between the original run and its --resume.
+_RESUME_FREE = ("out", "resume", "checkpoint_every")
 
 
 def _quartic(theta):
     return (theta[0] ** 2 - 1) ** 2 + (theta[1] ** 2 - 1) ** 2
 
 
+def _rr_config(cmd: RidgeRiderCommand) -> dict:
+    mine = {k: v for k, v in dataclasses.asdict(cmd).items() if k not in ("config", "resume")}
+    return {**mine, "out": str(cmd.out), "ridge_rider": dataclasses.asdict(cmd.config)}
+
+
+def _check_rr_resume(run_dir: Path, cmd: RidgeRiderCommand) -> None:
+    saved = runs.read_json(run_dir / "config.json")["config"]
+    given = _rr_config(cmd)
+    for k in _RESUME_FREE:
+        saved.pop(k, None), given.pop(k, None)
+    diff = runs.config_diff(saved, json.loads(json.dumps(given)))
+    if diff:
+        raise runs.RunDirError(
+            f"--resume: the config differs from the one in {run_dir}: {'; '.join(diff)}; "
+            "resume with the same flags (only --checkpoint-every may change)"
+        )
+    if (run_dir / "summary.json").exists():
+        raise runs.RunDirError(f"{run_dir} is a finished run (summary.json exists)")
+
+
+def _save_rr_checkpoint(run_dir: Path, state: rr.SearchState) -> None:
+    rr.save_search_state(runs.checkpoint_path(run_dir, len(state.rides)), state)
+    for old in runs.list_checkpoints(run_dir)[:-2]:
+        old.unlink()
+
+
 def ridge_rider_main(argv: list[str]) -> int:
     cmd = tyro.cli(RidgeRiderCommand, args=argv, prog="openended ridge-rider")
     if cmd.problem == "tree" and not 1 <= cmd.depth <= 12:
         raise ValueError(f"--depth must be in 1..12 for the exact Hessian, got {cmd.depth}")
-    run_dir = runs.prepare_run_dir(cmd.out, resume=False)
+    if cmd.checkpoint_every < 1:
+        raise ValueError(f"--checkpoint-every must be >= 1, got {cmd.checkpoint_every}")
+    run_dir = runs.prepare_run_dir(cmd.out, cmd.resume)
     cfg = cmd.config
     seed = cfg.seed  # seeds the tree's rewards and the random ridges
-    runs.write_config(
-        run_dir,
-        {
-            **{k: v for k, v in dataclasses.asdict(cmd).items() if k != "config"},
-            "ridge_rider": dataclasses.asdict(cfg),
-        },
-        seed,
-    )
+    if cmd.resume:
+        _check_rr_resume(run_dir, cmd)
+    else:
+        runs.write_config(run_dir, _rr_config(cmd), seed)
     log = runs.MetricsLog(run_dir)
     rewards = None
     if cmd.problem == "tree":
@@ -270,6 +304,20 @@ def ridge_rider_main(argv: list[str]) -> int:
             alpha_max=min(cfg.alpha_max, 0.5),
             alpha_min=min(cfg.alpha_min, 1e-4),
         )
+    state = None
+    if cmd.resume:
+        ckpt = runs.latest_checkpoint(run_dir)
+        if ckpt is None:
+            print(f"{run_dir} has no checkpoint yet: starting the search from the beginning")
+            log.truncate_after(-1)
+        else:
+            try:
+                state = rr.load_search_state(ckpt)
+            except rr.SearchStateError as e:
+                raise runs.RunDirError(str(e)) from e
+            # metrics rows are keyed by ride id: drop the rides done after the checkpoint
+            log.truncate_after(len(state.rides) - 1)
+            print(f"resuming {run_dir} after ride {len(state.rides)} ({state.iterations} its)")
 
     def on_ride(r: rr.Ride) -> None:
         row = {
@@ -293,7 +341,16 @@ def ridge_rider_main(argv: list[str]) -> int:
             raise ValueError(f"ride {r.ride_id} reached a non-finite loss; stopping")
         log.append(row)
 
-    res = rr.ridge_rider(loss, start, cfg, on_ride=on_ride, args=args)
+    def after_ride(st: rr.SearchState) -> None:
+        if len(st.rides) % cmd.checkpoint_every == 0:
+            _save_rr_checkpoint(run_dir, st)
+
+    if state is None:
+        state = rr.init_search(loss, start, cfg, args)
+    res = rr.ridge_rider(
+        loss, start, cfg, on_ride=on_ride, args=args, state=state, after_ride=after_ride
+    )
+    _save_rr_checkpoint(run_dir, state)
     summary = {
         "rides": len(res.rides),
         "iterations": res.iterations,

@@ -27,14 +27,20 @@ import collections
 import dataclasses
 import functools
 import heapq
+import json
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, NamedTuple
 
+import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+
+from openended.atomic import atomic_write_bytes
 
 ARCHIVES = ("bfs", "dfs", "best")
 RIDGE_KINDS = ("hessian", "random")
@@ -414,30 +420,168 @@ def _ride_body(loss_fn: Callable[[jax.Array], jax.Array], cfg: RidgeRiderConfig,
 
 
 # -- the search (Algorithm 7) ---------------------------------------------------------------
+#
+# The host side of the search is explicit state (`SearchState`: archive, rides so far,
+# iteration count, RNG), advanced one ride at a time by `ride_next`. `ridge_rider` runs it to
+# the end; passing a saved state back in continues a search exactly where it stopped, so a
+# checkpointed run (between rides) gives the same rides as an uninterrupted one.
 
 
 class _Archive:
-    """ChooseFromArchive: FIFO (BFS), LIFO (DFS) or lowest loss first (best-first)."""
+    """ChooseFromArchive: FIFO (BFS), LIFO (DFS) or lowest loss first (best-first).
 
-    def __init__(self, kind: str):
+    Entries are (loss, insertion number, item); the insertion number breaks loss ties in
+    best-first in push order and lets the exact container order be saved and restored."""
+
+    def __init__(self, kind: str, entries: list | None = None, pushed: int = 0):
         self.kind = kind
-        self._q: Any = [] if kind == "best" else collections.deque()
-        self._n = 0
+        entries = list(entries or [])
+        self._q: Any = entries if kind == "best" else collections.deque(entries)
+        self._n = pushed
 
     def push(self, loss: float, item: Any) -> None:
+        entry = (loss, self._n, item)
         if self.kind == "best":
-            heapq.heappush(self._q, (loss, self._n, item))
+            heapq.heappush(self._q, entry)
         else:
-            self._q.append(item)
+            self._q.append(entry)
         self._n += 1
 
     def pop(self) -> Any:
         if self.kind == "best":
             return heapq.heappop(self._q)[2]
-        return self._q.popleft() if self.kind == "bfs" else self._q.pop()
+        return (self._q.popleft() if self.kind == "bfs" else self._q.pop())[2]
+
+    def entries(self) -> list:
+        """The entries in container order (a heap's list order for best-first)."""
+        return list(self._q)
+
+    @property
+    def pushed(self) -> int:
+        return self._n
 
     def __len__(self) -> int:
         return len(self._q)
+
+
+@dataclass
+class SearchState:
+    """Everything Algorithm 7 carries from one ride to the next (host-side, checkpointable
+    with `save_search_state`). Archive items are (ridge, eigenvalue, fingerprint, parent):
+    a ridge starts at its parent ride's end point, or at `theta_start` when parent is None."""
+
+    config: RidgeRiderConfig
+    """The config with `hessian` resolved; a resumed search must use the same one."""
+    theta_start: np.ndarray
+    start_loss: float
+    archive: _Archive
+    rides: list[Ride]
+    iterations: int
+    rng: np.random.Generator
+
+    def finished(self) -> bool:
+        return not len(self.archive) or self.iterations >= self.config.budget
+
+    def result(self) -> RidgeRiderResult:
+        return RidgeRiderResult(list(self.rides), self.iterations, len(self.archive))
+
+
+class _Problem(NamedTuple):
+    """The jitted pieces of one search, with the loss' extra arguments bound."""
+
+    ride: Callable
+    ridges_at: Callable[[jax.Array, np.random.Generator], list]
+    polish: Callable[[jax.Array], jax.Array]
+    loss: Callable[[jax.Array], jax.Array]
+
+
+def _problem(loss_fn: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int, args: tuple):
+    # budget, seed and archive never enter the compiled code: one compilation for all values.
+    ride_c, hess_c, grad_c, loss_c, polish_c = _compiled(
+        loss_fn, replace(cfg, budget=1, seed=0, archive="bfs"), dim
+    )
+
+    def ridges_at(theta, rng):
+        if cfg.ridges == "random":
+            out = _random_ridges(rng, dim, cfg.n_ridges)
+        elif cfg.hessian == "lanczos":
+            v0 = jnp.asarray(rng.normal(size=(dim, cfg.n_ridges)), jnp.float32)
+            w, v = (np.asarray(x) for x in hess_c(theta, v0, *args))
+            out = ritz_ridges(w, v, cfg.n_ridges, cfg.neg_tol)
+        else:
+            out = get_ridges(hess_c(theta, *args), cfg.n_ridges, cfg.neg_tol)
+        if cfg.descent_only:
+            # The step is theta - alpha * e, which descends to first order iff <g, e> >= 0.
+            g = np.asarray(grad_c(theta, *args))
+            out = [r for r in out if float(g @ r[2]) >= -cfg.descent_tol]
+        # Rides run in float32; casting here keeps every archived ridge in one dtype.
+        return [(rank, sign, np.asarray(e, np.float32), lam) for rank, sign, e, lam in out]
+
+    return _Problem(
+        ride=lambda th, e, lam, budget: ride_c(th, e, lam, budget, args),
+        ridges_at=ridges_at,
+        polish=lambda th: polish_c(th, args),
+        loss=lambda th: loss_c(th, *args),
+    )
+
+
+def init_search(
+    loss_fn: Callable[..., jax.Array],
+    theta_start: jax.Array,
+    cfg: RidgeRiderConfig = RidgeRiderConfig(),
+    args: tuple = (),
+) -> SearchState:
+    """GetRidges at `theta_start` (the MIS): the state before the first ride."""
+    theta_start = jnp.asarray(theta_start, jnp.float32)
+    dim = theta_start.shape[0]
+    cfg = replace(cfg, hessian=resolve_hessian(cfg, dim))
+    prob = _problem(loss_fn, cfg, dim, args)
+    rng = np.random.default_rng(cfg.seed)
+    start_loss = float(prob.loss(theta_start))
+    archive = _Archive(cfg.archive)
+    for rank, sign, e, lam in prob.ridges_at(theta_start, rng):
+        archive.push(start_loss, (e, lam, ((rank, sign),), None))
+    return SearchState(cfg, np.asarray(theta_start), start_loss, archive, [], 1, rng)
+
+
+def ride_next(loss_fn: Callable[..., jax.Array], state: SearchState, args: tuple = ()) -> Ride:
+    """Pop one ridge, ride it, archive its children; `state` is advanced in place."""
+    cfg = state.config
+    prob = _problem(loss_fn, cfg, state.theta_start.shape[0], args)
+    e, lam, fp, parent = state.archive.pop()
+    theta = state.theta_start if parent is None else state.rides[parent].theta_end
+    left = cfg.budget - state.iterations
+    out = prob.ride(theta, jnp.asarray(e, jnp.float32), jnp.float32(lam), left)
+    theta_end, _, lam_end, loss0, loss_end, iters, steps, path, reason = out
+    state.iterations += int(iters)
+    theta_sol = theta_end
+    if cfg.polish_steps:
+        theta_sol = prob.polish(theta_end)
+        state.iterations += cfg.polish_steps
+    children = []
+    if state.iterations < cfg.budget:
+        children = prob.ridges_at(theta_end, state.rng)
+        state.iterations += 1
+    ride = Ride(
+        ride_id=len(state.rides),
+        parent=parent,
+        fingerprint=fp,
+        start_loss=float(loss0),
+        end_loss=float(loss_end),
+        eigenvalue=float(lam_end),
+        steps=int(steps),
+        iterations=int(iters),
+        reason=END_REASONS.get(int(reason), "?"),
+        theta_end=np.asarray(theta_end),
+        theta_solution=np.asarray(theta_sol),
+        is_minimum=cfg.ridges == "hessian" and not children and state.iterations < cfg.budget,
+        path=np.asarray(path[: int(steps)]) if cfg.record_paths else None,
+    )
+    state.rides.append(ride)
+    if len(fp) < cfg.max_depth:
+        for rank, sign, e_c, lam_c in children:
+            state.archive.push(ride.end_loss, (e_c, lam_c, (*fp, (rank, sign)), ride.ride_id))
+    return ride
 
 
 def ridge_rider(
@@ -446,84 +590,176 @@ def ridge_rider(
     cfg: RidgeRiderConfig = RidgeRiderConfig(),
     on_ride: Callable[[Ride], None] | None = None,
     args: tuple = (),
+    state: SearchState | None = None,
+    after_ride: Callable[[SearchState], None] | None = None,
 ) -> RidgeRiderResult:
     """Run Algorithm 7 from `theta_start` (the MIS) until the archive is empty or the budget
     is spent. `loss_fn(theta, *args)` maps a flat parameter vector to a scalar loss; pass data
-    through `args` (not a closure) to reuse compilations across problems of one shape."""
-    theta_start = jnp.asarray(theta_start, jnp.float32)
-    dim = theta_start.shape[0]
-    cfg = replace(cfg, hessian=resolve_hessian(cfg, dim))
-    # budget and seed never enter the compiled code: one compilation for every value.
-    ride_c, hess_c, grad_c, loss_c, polish_c = _compiled(
-        loss_fn, replace(cfg, budget=1, seed=0), dim
-    )
-    ride_fn = lambda th, e, lam, budget: ride_c(th, e, lam, budget, args)
-    hess_fn = lambda th: hess_c(th, *args)
-    grad_fn = lambda th: grad_c(th, *args)
-    polish = lambda th: polish_c(th, args)
-    rng = np.random.default_rng(cfg.seed)
+    through `args` (not a closure) to reuse compilations across problems of one shape.
 
-    def ridges_at(theta):
-        if cfg.ridges == "random":
-            out = _random_ridges(rng, dim, cfg.n_ridges)
-        elif cfg.hessian == "lanczos":
-            v0 = jnp.asarray(rng.normal(size=(dim, cfg.n_ridges)), jnp.float32)
-            w, v = (np.asarray(x) for x in hess_c(theta, v0, *args))
-            out = ritz_ridges(w, v, cfg.n_ridges, cfg.neg_tol)
-        else:
-            out = get_ridges(hess_fn(theta), cfg.n_ridges, cfg.neg_tol)
-        if cfg.descent_only:
-            # The step is theta - alpha * e, which descends to first order iff <g, e> >= 0.
-            g = np.asarray(grad_fn(theta))
-            out = [r for r in out if float(g @ r[2]) >= -cfg.descent_tol]
-        return out
-
-    result = RidgeRiderResult()
-    archive = _Archive(cfg.archive)
-    start_loss = float(loss_c(theta_start, *args))
-    for rank, sign, e, lam in ridges_at(theta_start):
-        archive.push(start_loss, (theta_start, e, lam, ((rank, sign),), None))
-    result.iterations = 1
-
-    while len(archive) and result.iterations < cfg.budget:
-        theta, e, lam, fp, parent = archive.pop()
-        left = cfg.budget - result.iterations
-        out = ride_fn(theta, jnp.asarray(e, jnp.float32), jnp.float32(lam), left)
-        theta_end, _, lam_end, loss0, loss_end, iters, steps, path, reason = out
-        result.iterations += int(iters)
-        theta_sol = theta_end
-        if cfg.polish_steps:
-            theta_sol = polish(theta_end)
-            result.iterations += cfg.polish_steps
-        children = []
-        if result.iterations < cfg.budget:
-            children = ridges_at(theta_end)
-            result.iterations += 1
-        ride = Ride(
-            ride_id=len(result.rides),
-            parent=parent,
-            fingerprint=fp,
-            start_loss=float(loss0),
-            end_loss=float(loss_end),
-            eigenvalue=float(lam_end),
-            steps=int(steps),
-            iterations=int(iters),
-            reason=END_REASONS.get(int(reason), "?"),
-            theta_end=np.asarray(theta_end),
-            theta_solution=np.asarray(theta_sol),
-            is_minimum=cfg.ridges == "hessian" and not children and result.iterations < cfg.budget,
-            path=np.asarray(path[: int(steps)]) if cfg.record_paths else None,
-        )
-        result.rides.append(ride)
+    `state`: continue a search from a saved `SearchState` (same loss, args, theta_start and
+    config, which are checked) instead of starting afresh. `on_ride(ride)` sees each new ride;
+    `after_ride(state)` sees the state once that ride's children are archived, the point at
+    which a checkpoint is consistent.
+    """
+    if state is None:
+        state = init_search(loss_fn, theta_start, cfg, args)
+    else:
+        _check_resumable(loss_fn, theta_start, cfg, args, state)
+    while not state.finished():
+        ride = ride_next(loss_fn, state, args)
         if on_ride is not None:
             on_ride(ride)
-        if len(fp) < cfg.max_depth:
-            for rank, sign, e_c, lam_c in children:
-                archive.push(
-                    ride.end_loss, (theta_end, e_c, lam_c, (*fp, (rank, sign)), ride.ride_id)
-                )
-    result.archive_left = len(archive)
-    return result
+        if after_ride is not None:
+            after_ride(state)
+    return state.result()
+
+
+def _check_resumable(loss_fn, theta_start, cfg, args, state: SearchState) -> None:
+    theta_start = np.asarray(theta_start, np.float32)
+    cfg = replace(cfg, hessian=resolve_hessian(cfg, theta_start.shape[0]))
+    if cfg != state.config:
+        diffs = [
+            f"{k}: saved {v!r}, given {getattr(cfg, k)!r}"
+            for k, v in dataclasses.asdict(state.config).items()
+            if getattr(cfg, k) != v
+        ]
+        raise ValueError(f"cannot resume a Ridge Rider search with another config: {diffs}")
+    if theta_start.shape != state.theta_start.shape or not np.array_equal(
+        theta_start, state.theta_start
+    ):
+        raise ValueError("cannot resume a Ridge Rider search from another theta_start")
+    dim = theta_start.shape[0]
+    loss = float(_problem(loss_fn, cfg, dim, args).loss(jnp.asarray(theta_start)))
+    if loss != state.start_loss:
+        raise ValueError(
+            f"cannot resume: the loss at theta_start is {loss}, the saved search had "
+            f"{state.start_loss} (another loss function or other loss arguments?)"
+        )
+
+
+# -- saving and restoring a search (flax msgpack: arrays plus one JSON header, no pickle) ----
+
+_STATE_FORMAT = 1
+
+
+def search_state_to_bytes(state: SearchState) -> bytes:
+    dim = state.theta_start.shape[0]
+    rows = lambda xs: np.stack(xs) if xs else np.zeros((0, dim), np.float32)
+    entries = state.archive.entries()
+    rides = state.rides
+    meta = {
+        "format": _STATE_FORMAT,
+        "config": dataclasses.asdict(state.config),
+        "start_loss": state.start_loss,
+        "iterations": state.iterations,
+        "rng": state.rng.bit_generator.state,
+        "archive_kind": state.archive.kind,
+        "archive_pushed": state.archive.pushed,
+        "archive": [[n, item[2], item[3]] for _, n, item in entries],
+        "rides": [
+            [r.parent, r.fingerprint, r.steps, r.iterations, r.reason, r.is_minimum] for r in rides
+        ],
+    }
+    blob = {
+        "meta": json.dumps(meta),
+        "theta_start": state.theta_start,
+        "archive_loss": np.asarray([x[0] for x in entries], np.float64),
+        "archive_lam": np.asarray([x[2][1] for x in entries], np.float64),
+        "archive_e": rows([x[2][0] for x in entries]),
+        "ride_losses": np.asarray(
+            [(r.start_loss, r.end_loss, r.eigenvalue) for r in rides], np.float64
+        ).reshape(-1, 3),
+        "ride_theta_end": rows([r.theta_end for r in rides]),
+        # without polishing a ride's solution is its end point: not stored twice
+        "ride_theta_solution": rows(
+            [r.theta_solution for r in rides] if state.config.polish_steps else []
+        ),
+        # paths (recorded for 2-D pictures only) are concatenated; `steps` splits them again
+        "ride_paths": np.concatenate(
+            [rows([]), *(r.path for r in rides if r.path is not None)]
+        ).astype(np.float32),
+    }
+    return flax.serialization.msgpack_serialize(blob)
+
+
+def search_state_from_bytes(data: bytes) -> SearchState:
+    blob = flax.serialization.msgpack_restore(data)
+    meta = json.loads(blob["meta"])
+    if meta.get("format") != _STATE_FORMAT:
+        raise ValueError(f"unknown Ridge Rider state format {meta.get('format')!r}")
+    cfg = RidgeRiderConfig(**meta["config"])
+    rng = np.random.default_rng()
+    rng.bit_generator.state = meta["rng"]
+    entries = [
+        (float(loss), n, (np.asarray(e), float(lam), _fingerprint(fp), parent))
+        for loss, lam, e, (n, fp, parent) in zip(
+            blob["archive_loss"],
+            blob["archive_lam"],
+            blob["archive_e"],
+            meta["archive"],
+            strict=True,
+        )
+    ]
+    rides, offset = [], 0
+    for i, (parent, fp, steps, iters, reason, is_min) in enumerate(meta["rides"]):
+        path = None
+        if cfg.record_paths:
+            path = np.asarray(blob["ride_paths"][offset : offset + steps])
+            offset += steps
+        start_loss, end_loss, eig = (float(x) for x in blob["ride_losses"][i])
+        rides.append(
+            Ride(
+                ride_id=i,
+                parent=parent,
+                fingerprint=_fingerprint(fp),
+                start_loss=start_loss,
+                end_loss=end_loss,
+                eigenvalue=eig,
+                steps=steps,
+                iterations=iters,
+                reason=reason,
+                theta_end=np.asarray(blob["ride_theta_end"][i]),
+                theta_solution=np.asarray(
+                    blob["ride_theta_solution"][i]
+                    if cfg.polish_steps
+                    else blob["ride_theta_end"][i]
+                ),
+                is_minimum=is_min,
+                path=path,
+            )
+        )
+    archive = _Archive(meta["archive_kind"], entries, meta["archive_pushed"])
+    theta_start = np.asarray(blob["theta_start"])
+    return SearchState(
+        cfg, theta_start, meta["start_loss"], archive, rides, meta["iterations"], rng
+    )
+
+
+def _fingerprint(fp: list) -> tuple[tuple[int, int], ...]:
+    return tuple((int(rank), int(sign)) for rank, sign in fp)
+
+
+class SearchStateError(RuntimeError):
+    """A saved search state cannot be read (missing, truncated, or not a Ridge Rider state)."""
+
+
+def save_search_state(path: str | os.PathLike, state: SearchState) -> Path:
+    """Write the state atomically: a search killed while saving keeps the previous file."""
+    return atomic_write_bytes(path, search_state_to_bytes(state))
+
+
+def load_search_state(path: str | os.PathLike) -> SearchState:
+    path = Path(path)
+    if not path.is_file():
+        raise SearchStateError(f"Ridge Rider checkpoint {path} does not exist")
+    try:
+        return search_state_from_bytes(path.read_bytes())
+    except Exception as e:  # msgpack, JSON or structure errors: name the file and why
+        raise SearchStateError(
+            f"Ridge Rider checkpoint {path} cannot be read ({type(e).__name__}: {e}); "
+            "it may be truncated or not come from `ridge_rider`"
+        ) from e
 
 
 # -- the maximally invariant saddle --------------------------------------------------------

@@ -1,0 +1,169 @@
+"""Ridge Rider resume: a search continued from a saved state (library and `openended
+ridge-rider --resume`) gives exactly the rides of an uninterrupted one; a changed config, a
+corrupt or a missing checkpoint is refused with a clear error."""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from openended import runs
+from openended.cli import main
+from openended.diversity import ridge_rider as rr
+from openended.diversity import tree_mdp as tm
+
+DEPTH = 5
+CFG = rr.RidgeRiderConfig(
+    alpha_max=8.0,
+    alpha_min=1e-2,
+    improve_tol=1e-4,
+    descent_only=False,
+    delta_break=0.5,
+    degenerate_tol=0.05,
+    hessian="exact",
+    budget=400,
+)
+
+
+class Killed(RuntimeError):
+    """Stands in for the process being killed mid-run."""
+
+
+@pytest.fixture(scope="module")
+def tree():
+    rewards = tm.random_tree(np.random.default_rng(3), DEPTH)
+    mis = rr.find_mis(tm.tree_loss(rewards), tm.policy_entropy, jnp.zeros(tm.n_nodes(DEPTH)), 2.0)
+    return (jnp.asarray(rewards),), mis
+
+
+def _assert_same_rides(a: list[rr.Ride], b: list[rr.Ride]) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert (x.ride_id, x.parent, x.fingerprint, x.steps, x.iterations, x.reason) == (
+            y.ride_id,
+            y.parent,
+            y.fingerprint,
+            y.steps,
+            y.iterations,
+            y.reason,
+        )
+        assert (x.start_loss, x.end_loss, x.is_minimum) == (y.start_loss, y.end_loss, y.is_minimum)
+        np.testing.assert_array_equal(x.eigenvalue, y.eigenvalue)  # NaN for random ridges
+        np.testing.assert_array_equal(x.theta_end, y.theta_end)
+        np.testing.assert_array_equal(x.theta_solution, y.theta_solution)
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [CFG, rr.replace(CFG, archive="best", ridges="random", polish_steps=5, budget=150)],
+    ids=["bfs-hessian", "best-random-polish"],
+)
+def test_resumed_search_equals_uninterrupted(tree, cfg):
+    args, mis = tree
+    full = rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=args)
+    assert len(full.rides) > 8 and full.iterations >= cfg.budget  # the budget ends it
+
+    saved = {}
+
+    def kill_after_ride_6(state):
+        if len(state.rides) == 2:
+            saved["blob"] = rr.search_state_to_bytes(state)
+        if len(state.rides) == 6:
+            raise Killed
+
+    with pytest.raises(Killed):
+        rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=args, after_ride=kill_after_ride_6)
+    state = rr.search_state_from_bytes(saved["blob"])
+    assert len(state.rides) == 2
+    # Serialisation is lossless: the restored state writes the same bytes.
+    assert rr.search_state_to_bytes(state) == saved["blob"]
+    seen = []
+    resumed = rr.ridge_rider(
+        tm.tree_loss_fn, mis, cfg, args=args, state=state, on_ride=lambda r: seen.append(r)
+    )
+    assert [r.ride_id for r in seen] == list(range(2, len(full.rides)))
+    _assert_same_rides(resumed.rides, full.rides)
+    assert (resumed.iterations, resumed.archive_left) == (full.iterations, full.archive_left)
+    leaves = lambda res: [int(tm.reached_leaf(jnp.asarray(s), DEPTH)) for s in res.solutions]
+    assert leaves(resumed) == leaves(full)
+
+
+def test_resume_refuses_another_config_or_problem(tree):
+    args, mis = tree
+    state = rr.init_search(tm.tree_loss_fn, mis, CFG, args)
+    with pytest.raises(ValueError, match="delta_break: saved 0.5, given 0.9"):
+        rr.ridge_rider(
+            tm.tree_loss_fn, mis, rr.replace(CFG, delta_break=0.9), args=args, state=state
+        )
+    with pytest.raises(ValueError, match="loss at theta_start"):
+        rr.ridge_rider(tm.tree_loss_fn, mis, CFG, args=(args[0] * 2,), state=state)
+    with pytest.raises(ValueError, match="another theta_start"):
+        rr.ridge_rider(tm.tree_loss_fn, mis + 1e-3, CFG, args=args, state=state)
+
+
+def test_missing_or_corrupt_state_file(tmp_path):
+    with pytest.raises(rr.SearchStateError, match="nope.msgpack does not exist"):
+        rr.load_search_state(tmp_path / "nope.msgpack")
+    bad = tmp_path / "bad.msgpack"
+    bad.write_bytes(b"\x93not a msgpack state")
+    with pytest.raises(rr.SearchStateError, match="bad.msgpack cannot be read"):
+        rr.load_search_state(bad)
+
+
+CLI = ["ridge-rider", "--problem", "tree", "--depth", "4", "--budget", "300", "--hessian", "exact"]
+
+
+def test_cli_resume_after_kill_matches_uninterrupted(tmp_path, monkeypatch, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main([*CLI, "--out", str(b)]) == 0
+    rows_b = runs.MetricsLog(b).read()
+    assert len(rows_b) > 8
+
+    append = runs.MetricsLog.append
+    calls = []
+
+    def dies_after_seven_rows(self, row):
+        append(self, row)
+        calls.append(row)
+        if len(calls) == 7:
+            raise Killed
+
+    monkeypatch.setattr(runs.MetricsLog, "append", dies_after_seven_rows)
+    with pytest.raises(Killed):
+        main([*CLI, "--out", str(a), "--checkpoint-every", "3"])
+    monkeypatch.undo()
+    # Killed after ride 7 with checkpoints at rides 3 and 6: ride 7's row is past the checkpoint.
+    assert [p.name for p in runs.list_checkpoints(a)] == [
+        "ckpt_000000003.msgpack",
+        "ckpt_000000006.msgpack",
+    ]
+    assert len(runs.MetricsLog(a).read()) == 7 and not (a / "summary.json").exists()
+
+    # A changed config is refused, naming what changed; --checkpoint-every may change.
+    assert main([*CLI, "--out", str(a), "--resume", "--delta-break", "0.9"]) == 2
+    assert "ridge_rider.delta_break: saved 0.5, given 0.9" in capsys.readouterr().err
+
+    assert main([*CLI, "--out", str(a), "--resume", "--checkpoint-every", "5"]) == 0
+    assert runs.MetricsLog(a).read() == rows_b  # no duplicated or missing rows
+    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    assert sa == sb and sa["positive_leaves_found"] >= 1
+    # The final checkpoint holds the whole search.
+    final = rr.load_search_state(runs.latest_checkpoint(a))
+    assert len(final.rides) == len(rows_b)
+    assert [r.fingerprint for r in final.rides] == [
+        tuple(map(tuple, r["fingerprint"])) for r in rows_b
+    ]
+    assert main([*CLI, "--out", str(a), "--resume"]) == 2
+    assert "finished run" in capsys.readouterr().err
+
+
+def test_cli_resume_with_a_corrupt_checkpoint_is_an_error(tmp_path, capsys):
+    out = tmp_path / "c"
+    assert main([*CLI, "--out", str(out), "--budget", "60"]) == 0
+    (out / "summary.json").unlink()  # pretend it was interrupted
+    ckpt = runs.latest_checkpoint(out)
+    ckpt.write_bytes(ckpt.read_bytes()[:100])  # truncated on disk
+    assert main([*CLI, "--out", str(out), "--budget", "60", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert ckpt.name in err and "cannot be read" in err
