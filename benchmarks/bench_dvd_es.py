@@ -90,10 +90,17 @@ def summarise(rows: list[dict]) -> dict:
             )
             for key in ("reached_ever", "reached_final")
         }
+        | {"final_diversity_mannwhitney_p": diversity_test(rows, a, b)}
         for i, a in enumerate(methods)
         for b in methods[i + 1 :]
     }
     return out
+
+
+def diversity_test(rows: list[dict], a: str, b: str) -> float:
+    """Two-sided Mann-Whitney U p-value for the final det K of methods a and b."""
+    x, y = ([r["final_diversity"] for r in rows if r["method"] == m] for m in (a, b))
+    return float(scipy.stats.mannwhitneyu(x, y, alternative="two-sided").pvalue)
 
 
 def compare_proportions(k1: int, n1: int, k2: int, n2: int) -> dict:
@@ -161,7 +168,9 @@ def main() -> None:
         )
     print("\nescape fraction differences (Fisher's exact test, 95% Newcombe interval):")
     for pair, t in summary["tests"].items():
-        for key, c in t.items():
+        print(f"  {pair:10s} final det K: Mann-Whitney p {t['final_diversity_mannwhitney_p']:.4f}")
+        for key in ("reached_ever", "reached_final"):
+            c = t[key]
             k1, n1, k2, n2 = c["counts"]
             lo, hi = c["newcombe95"]
             print(
