@@ -4,6 +4,7 @@ corrupt or a missing checkpoint is refused with a clear error."""
 
 import json
 
+import flax.serialization
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from openended import runs
 from openended.cli import main
 from openended.diversity import ridge_rider as rr
+from openended.diversity import ridge_rider_io as rr_io
 from openended.diversity import tree_mdp as tm
 
 DEPTH = 5
@@ -68,16 +70,16 @@ def test_resumed_search_equals_uninterrupted(tree, cfg):
 
     def kill_after_ride_6(state):
         if len(state.rides) == 2:
-            saved["blob"] = rr.search_state_to_bytes(state)
+            saved["blob"] = rr_io.state_to_bytes(state)
         if len(state.rides) == 6:
             raise Killed
 
     with pytest.raises(Killed):
         rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=args, after_ride=kill_after_ride_6)
-    state = rr.search_state_from_bytes(saved["blob"])
+    state = rr_io.state_from_bytes(saved["blob"])
     assert len(state.rides) == 2
     # Serialisation is lossless: the restored state writes the same bytes.
-    assert rr.search_state_to_bytes(state) == saved["blob"]
+    assert rr_io.state_to_bytes(state) == saved["blob"]
     seen = []
     resumed = rr.ridge_rider(
         tm.tree_loss_fn, mis, cfg, args=args, state=state, on_ride=lambda r: seen.append(r)
@@ -87,6 +89,46 @@ def test_resumed_search_equals_uninterrupted(tree, cfg):
     assert (resumed.iterations, resumed.archive_left) == (full.iterations, full.archive_left)
     leaves = lambda res: [int(tm.reached_leaf(jnp.asarray(s), DEPTH)) for s in res.solutions]
     assert leaves(resumed) == leaves(full)
+
+
+def test_incremental_checkpoints_write_each_ridge_once_and_restore_exactly(tree, tmp_path):
+    args, mis = tree
+    cfg = rr.replace(CFG, budget=250)
+    ckpts = rr_io.Checkpoints(tmp_path / "ck", keep=2)
+    snapshots, kill_at = {}, [8]
+
+    def save_every_3(state):
+        if len(state.rides) % 3 == 0:
+            ckpts.save(state)
+            snapshots[len(state.rides)] = rr_io.state_to_bytes(state)
+        if len(state.rides) in kill_at:
+            kill_at.clear()
+            raise Killed
+
+    with pytest.raises(Killed):
+        rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=args, after_ride=save_every_3)
+    assert [p.name for p in ckpts.list()] == ["ckpt_000000003.msgpack", "ckpt_000000006.msgpack"]
+    # A fresh process: restore from the newest index and keep checkpointing into the same place.
+    ckpts = rr_io.Checkpoints(tmp_path / "ck", keep=2)
+    state = ckpts.load()
+    assert rr_io.state_to_bytes(state) == snapshots[6]  # the same state as a full snapshot
+    res = rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=args, state=state, after_ride=save_every_3)
+    final = ckpts.save(state)
+    _assert_same_rides(res.rides, rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=args).rides)
+    assert rr_io.state_to_bytes(rr_io.Checkpoints(tmp_path / "ck").load(final)) == (
+        rr_io.state_to_bytes(state)
+    )
+    # Every ride and every archived ridge is in exactly one chunk.
+    chunks = sorted((tmp_path / "ck" / "chunks").glob("rides_*.msgpack"))
+    blobs = [flax.serialization.msgpack_restore(c.read_bytes()) for c in chunks]
+    assert sum(len(b["theta_end"]) for b in blobs) == len(res.rides)
+    pushes = np.concatenate([b["push_ids"] for b in blobs])
+    assert len(pushes) == len(set(pushes.tolist())) and len(state.archive) <= len(pushes)
+    assert len(pushes) < state.archive.pushed  # popped-before-saving ridges are never written
+    # A missing chunk is named.
+    chunks[1].unlink()
+    with pytest.raises(rr_io.SearchStateError, match=f"{chunks[1].name} does not exist"):
+        rr_io.Checkpoints(tmp_path / "ck").load()
 
 
 def test_resume_refuses_another_config_or_problem(tree):
@@ -103,12 +145,12 @@ def test_resume_refuses_another_config_or_problem(tree):
 
 
 def test_missing_or_corrupt_state_file(tmp_path):
-    with pytest.raises(rr.SearchStateError, match="nope.msgpack does not exist"):
-        rr.load_search_state(tmp_path / "nope.msgpack")
+    with pytest.raises(rr_io.SearchStateError, match="nope.msgpack does not exist"):
+        rr_io.load_state(tmp_path / "nope.msgpack")
     bad = tmp_path / "bad.msgpack"
     bad.write_bytes(b"\x93not a msgpack state")
-    with pytest.raises(rr.SearchStateError, match="bad.msgpack cannot be read"):
-        rr.load_search_state(bad)
+    with pytest.raises(rr_io.SearchStateError, match="bad.msgpack cannot be read"):
+        rr_io.load_state(bad)
 
 
 CLI = ["ridge-rider", "--problem", "tree", "--depth", "4", "--budget", "300", "--hessian", "exact"]
@@ -149,7 +191,7 @@ def test_cli_resume_after_kill_matches_uninterrupted(tmp_path, monkeypatch, caps
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
     assert sa == sb and sa["positive_leaves_found"] >= 1
     # The final checkpoint holds the whole search.
-    final = rr.load_search_state(runs.latest_checkpoint(a))
+    final = rr_io.Checkpoints(a / "checkpoints").load()
     assert len(final.rides) == len(rows_b)
     assert [r.fingerprint for r in final.rides] == [
         tuple(map(tuple, r["fingerprint"])) for r in rows_b

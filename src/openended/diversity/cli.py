@@ -22,6 +22,7 @@ from openended.diversity import dvd_es as de
 from openended.diversity import dvd_td3 as dt
 from openended.diversity import plots
 from openended.diversity import ridge_rider as rr
+from openended.diversity import ridge_rider_io as rr_io
 from openended.diversity import tree_mdp as tm
 
 
@@ -265,12 +266,6 @@ def _check_rr_resume(run_dir: Path, cmd: RidgeRiderCommand) -> None:
         raise runs.RunDirError(f"{run_dir} is a finished run (summary.json exists)")
 
 
-def _save_rr_checkpoint(run_dir: Path, state: rr.SearchState) -> None:
-    rr.save_search_state(runs.checkpoint_path(run_dir, len(state.rides)), state)
-    for old in runs.list_checkpoints(run_dir)[:-2]:
-        old.unlink()
-
-
 def ridge_rider_main(argv: list[str]) -> int:
     cmd = tyro.cli(RidgeRiderCommand, args=argv, prog="openended ridge-rider")
     if cmd.problem == "tree" and not 1 <= cmd.depth <= 12:
@@ -305,15 +300,16 @@ def ridge_rider_main(argv: list[str]) -> int:
             alpha_min=min(cfg.alpha_min, 1e-4),
         )
     state = None
+    ckpts = rr_io.Checkpoints(run_dir / runs.CHECKPOINT_DIR)
     if cmd.resume:
-        ckpt = runs.latest_checkpoint(run_dir)
+        ckpt = ckpts.latest()
         if ckpt is None:
             print(f"{run_dir} has no checkpoint yet: starting the search from the beginning")
             log.truncate_after(-1)
         else:
             try:
-                state = rr.load_search_state(ckpt)
-            except rr.SearchStateError as e:
+                state = ckpts.load(ckpt)
+            except rr_io.SearchStateError as e:
                 raise runs.RunDirError(str(e)) from e
             # metrics rows are keyed by ride id: drop the rides done after the checkpoint
             log.truncate_after(len(state.rides) - 1)
@@ -343,14 +339,14 @@ def ridge_rider_main(argv: list[str]) -> int:
 
     def after_ride(st: rr.SearchState) -> None:
         if len(st.rides) % cmd.checkpoint_every == 0:
-            _save_rr_checkpoint(run_dir, st)
+            ckpts.save(st)
 
     if state is None:
         state = rr.init_search(loss, start, cfg, args)
     res = rr.ridge_rider(
         loss, start, cfg, on_ride=on_ride, args=args, state=state, after_ride=after_ride
     )
-    _save_rr_checkpoint(run_dir, state)
+    ckpts.save(state)
     summary = {
         "rides": len(res.rides),
         "iterations": res.iterations,

@@ -27,20 +27,14 @@ import collections
 import dataclasses
 import functools
 import heapq
-import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, NamedTuple
 
-import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-
-from openended.atomic import atomic_write_bytes
 
 ARCHIVES = ("bfs", "dfs", "best")
 RIDGE_KINDS = ("hessian", "random")
@@ -467,7 +461,7 @@ class _Archive:
 @dataclass
 class SearchState:
     """Everything Algorithm 7 carries from one ride to the next (host-side, checkpointable
-    with `save_search_state`). Archive items are (ridge, eigenvalue, fingerprint, parent):
+    with `ridge_rider_io`). Archive items are (ridge, eigenvalue, fingerprint, parent):
     a ridge starts at its parent ride's end point, or at `theta_start` when parent is None."""
 
     config: RidgeRiderConfig
@@ -636,130 +630,6 @@ def _check_resumable(loss_fn, theta_start, cfg, args, state: SearchState) -> Non
             f"cannot resume: the loss at theta_start is {loss}, the saved search had "
             f"{state.start_loss} (another loss function or other loss arguments?)"
         )
-
-
-# -- saving and restoring a search (flax msgpack: arrays plus one JSON header, no pickle) ----
-
-_STATE_FORMAT = 1
-
-
-def search_state_to_bytes(state: SearchState) -> bytes:
-    dim = state.theta_start.shape[0]
-    rows = lambda xs: np.stack(xs) if xs else np.zeros((0, dim), np.float32)
-    entries = state.archive.entries()
-    rides = state.rides
-    meta = {
-        "format": _STATE_FORMAT,
-        "config": dataclasses.asdict(state.config),
-        "start_loss": state.start_loss,
-        "iterations": state.iterations,
-        "rng": state.rng.bit_generator.state,
-        "archive_kind": state.archive.kind,
-        "archive_pushed": state.archive.pushed,
-        "archive": [[n, item[2], item[3]] for _, n, item in entries],
-        "rides": [
-            [r.parent, r.fingerprint, r.steps, r.iterations, r.reason, r.is_minimum] for r in rides
-        ],
-    }
-    blob = {
-        "meta": json.dumps(meta),
-        "theta_start": state.theta_start,
-        "archive_loss": np.asarray([x[0] for x in entries], np.float64),
-        "archive_lam": np.asarray([x[2][1] for x in entries], np.float64),
-        "archive_e": rows([x[2][0] for x in entries]),
-        "ride_losses": np.asarray(
-            [(r.start_loss, r.end_loss, r.eigenvalue) for r in rides], np.float64
-        ).reshape(-1, 3),
-        "ride_theta_end": rows([r.theta_end for r in rides]),
-        # without polishing a ride's solution is its end point: not stored twice
-        "ride_theta_solution": rows(
-            [r.theta_solution for r in rides] if state.config.polish_steps else []
-        ),
-        # paths (recorded for 2-D pictures only) are concatenated; `steps` splits them again
-        "ride_paths": np.concatenate(
-            [rows([]), *(r.path for r in rides if r.path is not None)]
-        ).astype(np.float32),
-    }
-    return flax.serialization.msgpack_serialize(blob)
-
-
-def search_state_from_bytes(data: bytes) -> SearchState:
-    blob = flax.serialization.msgpack_restore(data)
-    meta = json.loads(blob["meta"])
-    if meta.get("format") != _STATE_FORMAT:
-        raise ValueError(f"unknown Ridge Rider state format {meta.get('format')!r}")
-    cfg = RidgeRiderConfig(**meta["config"])
-    rng = np.random.default_rng()
-    rng.bit_generator.state = meta["rng"]
-    entries = [
-        (float(loss), n, (np.asarray(e), float(lam), _fingerprint(fp), parent))
-        for loss, lam, e, (n, fp, parent) in zip(
-            blob["archive_loss"],
-            blob["archive_lam"],
-            blob["archive_e"],
-            meta["archive"],
-            strict=True,
-        )
-    ]
-    rides, offset = [], 0
-    for i, (parent, fp, steps, iters, reason, is_min) in enumerate(meta["rides"]):
-        path = None
-        if cfg.record_paths:
-            path = np.asarray(blob["ride_paths"][offset : offset + steps])
-            offset += steps
-        start_loss, end_loss, eig = (float(x) for x in blob["ride_losses"][i])
-        rides.append(
-            Ride(
-                ride_id=i,
-                parent=parent,
-                fingerprint=_fingerprint(fp),
-                start_loss=start_loss,
-                end_loss=end_loss,
-                eigenvalue=eig,
-                steps=steps,
-                iterations=iters,
-                reason=reason,
-                theta_end=np.asarray(blob["ride_theta_end"][i]),
-                theta_solution=np.asarray(
-                    blob["ride_theta_solution"][i]
-                    if cfg.polish_steps
-                    else blob["ride_theta_end"][i]
-                ),
-                is_minimum=is_min,
-                path=path,
-            )
-        )
-    archive = _Archive(meta["archive_kind"], entries, meta["archive_pushed"])
-    theta_start = np.asarray(blob["theta_start"])
-    return SearchState(
-        cfg, theta_start, meta["start_loss"], archive, rides, meta["iterations"], rng
-    )
-
-
-def _fingerprint(fp: list) -> tuple[tuple[int, int], ...]:
-    return tuple((int(rank), int(sign)) for rank, sign in fp)
-
-
-class SearchStateError(RuntimeError):
-    """A saved search state cannot be read (missing, truncated, or not a Ridge Rider state)."""
-
-
-def save_search_state(path: str | os.PathLike, state: SearchState) -> Path:
-    """Write the state atomically: a search killed while saving keeps the previous file."""
-    return atomic_write_bytes(path, search_state_to_bytes(state))
-
-
-def load_search_state(path: str | os.PathLike) -> SearchState:
-    path = Path(path)
-    if not path.is_file():
-        raise SearchStateError(f"Ridge Rider checkpoint {path} does not exist")
-    try:
-        return search_state_from_bytes(path.read_bytes())
-    except Exception as e:  # msgpack, JSON or structure errors: name the file and why
-        raise SearchStateError(
-            f"Ridge Rider checkpoint {path} cannot be read ({type(e).__name__}: {e}); "
-            "it may be truncated or not come from `ridge_rider`"
-        ) from e
 
 
 # -- the maximally invariant saddle --------------------------------------------------------
