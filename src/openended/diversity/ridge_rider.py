@@ -19,6 +19,9 @@ Lanczos, also finds repeated eigenvalues (symmetric subtrees make them). `hessia
 default) is exact up to `exact_max_dim` parameters and matrix-free above. `ridges="random"`
 replaces the eigenvectors with random unit vectors that are never updated: the thesis'
 ablation that shows following the Hessian matters.
+
+The search between rides is an explicit `SearchState` (`init_search`, `ride_next`); a saved one
+(`ridge_rider_io`) passed back to `ridge_rider(state=...)` resumes it exactly.
 """
 
 from __future__ import annotations
