@@ -255,7 +255,8 @@ def _check_rr_resume(run_dir: Path, cmd: RidgeRiderCommand) -> None:
     saved = runs.read_json(run_dir / "config.json")["config"]
     given = _rr_config(cmd)
     for k in _RESUME_FREE:
-        saved.pop(k, None), given.pop(k, None)
+        saved.pop(k, None)
+        given.pop(k, None)
     diff = runs.config_diff(saved, json.loads(json.dumps(given)))
     if diff:
         raise runs.RunDirError(
