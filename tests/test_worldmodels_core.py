@@ -49,6 +49,23 @@ def test_ensemble_fits_a_known_function(fitted):
     assert info["num_holdout"] == 400 and info["num_train"] == 1600
 
 
+def test_grad_step_cap_bounds_a_warm_started_fit(fitted):
+    model, info, cfg = fitted
+    # 1600 training rows / batch 256 = 6 minibatch steps per epoch (one compiled chunk)
+    assert info["grad_steps"] == 6 * info["epochs"] and info["epochs"] > 5
+    data = _known_system(2000, np.random.default_rng(3), noise=NOISE)
+    test = _known_system(500, np.random.default_rng(1))
+    capped = EnsembleConfig(**{**cfg.__dict__, "max_grad_steps": 10})
+    warm, winfo = train_ensemble(jax.random.key(1), *data, capped, init=model)
+    assert winfo["grad_steps"] == 12 and winfo["epochs"] == 2  # checked after whole chunks
+    cold, cinfo = train_ensemble(jax.random.key(1), *data, capped)
+    assert cinfo["grad_steps"] == 12
+    # the warm start keeps the earlier fit; the same 12 steps from scratch are far from it
+    assert model_rmse(warm, *test) < 0.03 < 3 * 0.03 < model_rmse(cold, *test)
+    with pytest.raises(ValueError, match="max_grad_steps=0"):
+        EnsembleConfig(max_grad_steps=0).validate()
+
+
 def test_uncertainty_grows_away_from_the_data(fitted):
     model, _, _ = fitted
     rng = np.random.default_rng(2)

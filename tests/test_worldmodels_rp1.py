@@ -118,6 +118,56 @@ def test_rp1_loop_bookkeeping_and_resume(tiny_cfg, tmp_path):
     assert np.load(tmp_path / "rp1_state.npz")["obs"].shape == (120, 3)
 
 
+def _without_timings(rows):
+    return [{k: v for k, v in r.items() if k not in ("seconds", "phase_seconds")} for r in rows]
+
+
+def test_rp1_resumed_run_is_bit_identical_to_an_uninterrupted_one(tiny_cfg, tmp_path):
+    import flax.serialization
+
+    from openended.envs.pendulum import Pendulum, make_params
+    from openended.runs import latest_checkpoint
+
+    env, params = Pendulum(), make_params(max_steps=20)
+    quiet = lambda s: None
+    # 20-step rounds (alpha = 1 stops after one episode): three rounds after the random data
+    cfg = RP1Config(**{**tiny_cfg.__dict__, "alpha": 1.0 + 1e-9})
+    full_dir, cut_dir, legacy = tmp_path / "full", tmp_path / "cut", tmp_path / "legacy"
+    for d in (full_dir, cut_dir, legacy):
+        d.mkdir()
+    full = run_rp1(cfg, env, params, run_dir=full_dir, log=quiet)
+    part = run_rp1(cfg, env, params, run_dir=cut_dir, log=quiet, max_seconds=0)
+    assert not part["finished"] and len(part["rounds"]) == 1  # interrupted after round 1
+    # a crash after the data file but before the state file of round 2 leaves extra rows
+    data = dict(np.load(cut_dir / "rp1_state.npz"))
+    junk = {k: np.concatenate([v, v[:7]]) for k, v in data.items()}
+    np.savez(cut_dir / "rp1_state.npz", **junk)
+    resumed = run_rp1(cfg, env, params, run_dir=cut_dir, log=quiet)
+    assert resumed["finished"]
+    assert _without_timings(resumed["rounds"]) == _without_timings(full["rounds"])
+    lines = lambda d: [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
+    assert _without_timings(lines(cut_dir)) == _without_timings(lines(full_dir))
+    # the final policy train state and ensemble, byte for byte, and the same real data
+    a, b = latest_checkpoint(full_dir), latest_checkpoint(cut_dir)
+    assert a.name == b.name == "ckpt_000000003.msgpack"
+    assert a.read_bytes() == b.read_bytes()
+    for k, v in np.load(full_dir / "rp1_state.npz").items():
+        np.testing.assert_array_equal(v, np.load(cut_dir / "rp1_state.npz")[k])
+    # the check can fail: without the saved ensemble (a run directory from before it was
+    # saved: policy.msgpack, no checkpoint) the resumed run refits from scratch and differs
+    run_rp1(cfg, env, params, run_dir=legacy, log=quiet, max_seconds=0)
+    ck = latest_checkpoint(legacy)
+    policy = flax.serialization.msgpack_restore(ck.read_bytes())["policy"]
+    (legacy / "policy.msgpack").write_bytes(flax.serialization.msgpack_serialize(policy))
+    ck.unlink()
+    msgs = []
+    old = run_rp1(cfg, env, params, run_dir=legacy, log=msgs.append)
+    assert any("refit from scratch" in m for m in msgs)
+    assert [r["real_steps"] for r in old["rounds"]] == [60, 80, 100]
+    assert _without_timings(old["rounds"][:1]) == _without_timings(full["rounds"][:1])
+    assert _without_timings(old["rounds"][1:]) != _without_timings(full["rounds"][1:])
+
+
 def test_rp1_config_errors(tiny_cfg):
     with pytest.raises(ValueError, match="method 'bayes' unknown"):
         RP1Config(method="bayes").validate()

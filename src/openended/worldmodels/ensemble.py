@@ -61,6 +61,12 @@ class EnsembleConfig:
     init_max_logvar: float = 0.5
     init_min_logvar: float = -10.0
     bootstrap: bool = True
+    max_grad_steps: int | None = None
+    """Cap on minibatch steps per member in one fit, checked after every compiled chunk of up
+    to 16 steps (so rounded up to whole chunks); the fit then ends with the usual holdout check
+    and best-snapshot rule. ``None``: no cap, the fit
+    runs until early stopping or ``max_epochs``. With a warm start (RP1's rounds) this bounds a
+    round's fit cost independently of the data size, as MBPO's ``max_grad_updates`` does."""
 
     def validate(self) -> None:
         checks = [
@@ -77,6 +83,11 @@ class EnsembleConfig:
             ("patience", self.patience >= 1, ">= 1"),
             ("improvement", self.improvement >= 0, ">= 0"),
             ("init_min_logvar", self.init_min_logvar < self.init_max_logvar, "< init_max_logvar"),
+            (
+                "max_grad_steps",
+                self.max_grad_steps is None or self.max_grad_steps >= 1,
+                "None or >= 1",
+            ),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -371,7 +382,8 @@ def train_ensemble(
     x_ho, y_ho = _pad(x_ho, _bucket(n_hold)), _pad(y_ho, _bucket(n_hold))
     best = np.asarray(holdout_fn(state.params, x_ho, y_ho, mask_ho))
     best_params = state.params
-    since, history = 0, []
+    since, history, steps = 0, [], 0
+    cap = cfg.max_grad_steps
     for ep in range(cfg.max_epochs):
         k_train, k_boot, k_perm = jax.random.split(k_train, 3)
         if cfg.bootstrap:
@@ -386,6 +398,9 @@ def train_ensemble(
         for c in range(0, n_batches, chunk):
             state, loss = epoch_fn(state, x_tr, y_tr, idx[c : c + chunk])
             losses.append(loss)
+            steps += chunk
+            if cap is not None and steps >= cap:
+                break
         train_loss = jnp.mean(jnp.stack(losses))
         mse = np.asarray(holdout_fn(state.params, x_ho, y_ho, mask_ho))
         if not np.isfinite(mse).all():
@@ -403,7 +418,7 @@ def train_ensemble(
         if log is not None:
             log(row)
         since = 0 if improved.any() else since + 1
-        if since >= cfg.patience:
+        if since >= cfg.patience or (cap is not None and steps >= cap):
             break
     elites = np.argsort(best)[: cfg.num_elites].astype(np.int32)
     model = EnsembleModel(
@@ -419,6 +434,7 @@ def train_ensemble(
     )
     info = {
         "epochs": len(history),
+        "grad_steps": steps,
         "holdout_mse": best.tolist(),
         "elites": elites.tolist(),
         "num_train": n_tr,
@@ -426,6 +442,23 @@ def train_ensemble(
         "history": history,
     }
     return model, info
+
+
+def ensemble_template(obs_dim: int, act_dim: int, cfg: EnsembleConfig) -> EnsembleModel:
+    """An :class:`EnsembleModel` of the right structure and shapes, to restore a saved one into."""
+    _, params = init_ensemble(jax.random.key(0), obs_dim, act_dim, cfg)
+    unit = lambda d: Normalizer(jnp.zeros(d), jnp.ones(d))
+    return EnsembleModel(
+        params=params,
+        in_norm=unit(obs_dim + act_dim),
+        out_norm=unit(1 + obs_dim),
+        elites=jnp.zeros(cfg.num_elites, jnp.int32),
+        holdout_mse=jnp.zeros(cfg.num_members),
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        hidden=tuple(cfg.hidden),
+        activation=cfg.activation,
+    )
 
 
 def model_rmse(model: EnsembleModel, obs, action, reward, next_obs) -> float:

@@ -20,7 +20,6 @@ from typing import Any
 
 import flax.serialization
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from openended.atomic import atomic_write_bytes
@@ -42,8 +41,7 @@ from openended.worldmodels.data import load_dataset
 from openended.worldmodels.ensemble import (
     EnsembleConfig,
     EnsembleModel,
-    Normalizer,
-    init_ensemble,
+    ensemble_template,
     train_ensemble,
 )
 from openended.worldmodels.evaluate import (
@@ -108,22 +106,6 @@ def _env(name: str):
 def _env_params(meta: dict[str, Any]):
     dyn = dict(meta.get("dynamics", {}))
     return make_params(**dyn)
-
-
-def ensemble_template(obs_dim: int, act_dim: int, cfg: EnsembleConfig) -> EnsembleModel:
-    _, params = init_ensemble(jax.random.key(0), obs_dim, act_dim, cfg)
-    z = lambda d: Normalizer(jnp.zeros(d), jnp.ones(d))
-    return EnsembleModel(
-        params=params,
-        in_norm=z(obs_dim + act_dim),
-        out_norm=z(1 + obs_dim),
-        elites=jnp.zeros(cfg.num_elites, jnp.int32),
-        holdout_mse=jnp.zeros(cfg.num_members),
-        obs_dim=obs_dim,
-        act_dim=act_dim,
-        hidden=tuple(cfg.hidden),
-        activation=cfg.activation,
-    )
 
 
 def save_model(path: Path, model: EnsembleModel) -> None:

@@ -43,6 +43,7 @@ from openended.rl.ppo import PPOConfig, Transition, compute_advantages, make_opt
 from openended.worldmodels.ensemble import (
     EnsembleConfig,
     EnsembleModel,
+    ensemble_template,
     model_rmse,
     model_step,
     train_ensemble,
@@ -399,9 +400,10 @@ def run_rp1(
     (``finished`` is then false; with ``run_dir`` the run resumes from there).
 
     With ``run_dir``, every round is appended to ``metrics.jsonl`` and the whole state (data,
-    policy, weights, history) is saved, so an interrupted run resumes at its last round.
+    policy, ensemble, exponential weights, history) is saved, so an interrupted run resumes at
+    its last round and ends exactly as an uninterrupted one would (every row but the timings).
     """
-    from openended.runs import MetricsLog, read_json, write_json
+    from openended.runs import MetricsLog, read_json
 
     cfg.validate()
     obs_dim, act_dim = env.obs_dim, env.act_dim
@@ -428,16 +430,16 @@ def run_rp1(
     model: EnsembleModel | None = None
     start_round = 0
     metrics = MetricsLog(run_dir) if run_dir is not None else None
-    state_file = run_dir / "rp1_state.npz" if run_dir is not None else None
-    if state_file is not None and state_file.exists():
-        saved = np.load(state_file, allow_pickle=False)
-        data = {k: saved[k] for k in ("obs", "action", "reward", "next_obs", "terminal")}
-        meta = read_json(run_dir / "rp1_state.json")
+    if run_dir is not None and (run_dir / STATE_JSON).exists():
+        meta = read_json(run_dir / STATE_JSON)
         logits, g_history, rounds = np.asarray(meta["logits"]), meta["g_history"], meta["rounds"]
         start_round = len(rounds)
-        policy_state = flax.serialization.from_bytes(
-            policy_state, (run_dir / "policy.msgpack").read_bytes()
-        )
+        policy_state, model, data = _restore(run_dir, start_round, rounds, policy_state, env, cfg)
+        if model is None:
+            log(
+                f"{run_dir} is from a version that did not save the ensemble: it is refit "
+                "from scratch, so this run will differ from an uninterrupted one"
+            )
         metrics.truncate_after(start_round)
         log(f"resuming after round {start_round} ({len(data['obs'])} real steps)")
 
@@ -448,6 +450,7 @@ def run_rp1(
     while len(data["obs"]) < cfg.real_steps:
         rkey = jax.random.fold_in(key, rnd)
         k_model, k_lam, k_ppo, k_col, k_eval = jax.random.split(rkey, 5)
+        clock = _Clock()
         # 1. train the ensemble on all data so far (warm start from the last round)
         model, minfo = train_ensemble(
             k_model,
@@ -458,6 +461,7 @@ def run_rp1(
             cfg.ensemble,
             init=model,
         )
+        clock.lap("model_fit", model.params)
         l_val = float(np.mean(np.asarray(minfo["holdout_mse"])[minfo["elites"]]))
         # 2. choose lambda
         probs = ew_probs(logits, cfg.epsilon)
@@ -469,12 +473,14 @@ def run_rp1(
         # 3. train the exploration policy inside the model, from real initial states
         starts = jnp.asarray(_episode_starts(data), jnp.float32)
         policy_state, pm = train_policy(k_ppo, policy_state, model, starts, jnp.float32(lam))
+        clock.lap("policy", pm)
         # 4. collect real data with it (early stopping for RP1)
         budget = min(cfg.max_samples, cfg.real_steps - len(data["obs"]))
         noise = cfg.greedy_noise if cfg.method == "greedy" else 0.0
         new, residuals, stopped = _collect_round(
             k_col, collect, policy_state.params, noise, data, budget, cfg
         )
+        clock.lap("collect")
         # 5. feedback: the old model's error on the new data, normalised (eq. D.1)
         g = model_rmse(model, new["obs"], new["action"], new["reward"], new["next_obs"])
         g_hat = normalised_feedback(g_history, g, l_val)
@@ -482,7 +488,9 @@ def run_rp1(
         if cfg.method == "rp1":
             logits = ew_update(logits, arm, g_hat, float(probs[arm]), cfg.eta)
         data = {k: np.concatenate([data[k], new[k]]) for k in data}
+        clock.lap("feedback")
         ret = _evaluate(k_eval, collect, policy_state.params, cfg.eval_episodes)
+        clock.lap("eval")
         row = {
             "iteration": rnd + 1,
             "real_steps": int(len(data["obs"])),
@@ -496,9 +504,11 @@ def run_rp1(
             "feedback": g_hat,
             "l_val": l_val,
             "ensemble_epochs": minfo["epochs"],
+            "ensemble_grad_steps": minfo["grad_steps"],
             "eval_return": ret,
             "model_return": float(pm["model/return"]),
             "seconds": time.perf_counter() - t0,
+            "phase_seconds": clock.laps,
         }
         if not all(math.isfinite(float(v)) for v in (g, ret, pm["loss/total"])):
             raise FloatingPointError(f"round {rnd + 1}: non-finite values {row}")
@@ -509,15 +519,7 @@ def run_rp1(
         )
         if run_dir is not None:
             metrics.append(row)
-            buf = _npz_bytes(data)
-            atomic_write_bytes(state_file, buf)
-            atomic_write_bytes(
-                run_dir / "policy.msgpack", flax.serialization.to_bytes(policy_state)
-            )
-            write_json(
-                run_dir / "rp1_state.json",
-                {"logits": logits.tolist(), "g_history": g_history, "rounds": rounds},
-            )
+            _save(run_dir, rnd + 1, data, policy_state, model, logits, g_history, rounds)
         rnd += 1
         if max_seconds is not None and time.perf_counter() - t_start > max_seconds:
             break
@@ -541,6 +543,72 @@ def best_at(rounds: list[dict], steps: int) -> float:
 
 def _cfg_json(cfg: RP1Config) -> dict[str, Any]:
     return asdict(cfg)
+
+
+# -- checkpoints ------------------------------------------------------------------------------
+# A round's state is three files, written in this order so that a crash anywhere leaves a
+# consistent state behind: the real data (append-only, so a longer file is cut back to the
+# committed round's length), the round's checkpoint (policy train state and the ensemble, which
+# the next round warm-starts from; the last 3 are kept), and last STATE_JSON (exponential
+# weights, feedback history, the per-round rows), whose round count commits the round.
+# The ensemble's optimizer state is not saved because train_ensemble starts a fresh one every
+# fit; the next round's keys are fold_in(seed key, round), so nothing else carries over.
+
+STATE_JSON = "rp1_state.json"
+DATA_NPZ = "rp1_state.npz"
+FIELDS = ("obs", "action", "reward", "next_obs", "terminal")
+
+
+def _save(run_dir, rnd, data, policy_state, model, logits, g_history, rounds) -> None:
+    from openended.runs import save_checkpoint, write_json
+
+    atomic_write_bytes(run_dir / DATA_NPZ, _npz_bytes(data))
+    save_checkpoint(run_dir, rnd, {"policy": policy_state, "ensemble": model})
+    write_json(
+        run_dir / STATE_JSON,
+        {"logits": logits.tolist(), "g_history": g_history, "rounds": rounds},
+    )
+
+
+def _restore(run_dir: Path, rnd: int, rounds: list[dict], policy_template, env, cfg: RP1Config):
+    """``(policy_state, ensemble or None, data)`` as they were after round ``rnd``."""
+    from openended.runs import RunDirError, checkpoint_path, load_checkpoint
+
+    saved = np.load(run_dir / DATA_NPZ, allow_pickle=False)
+    n = rounds[-1]["real_steps"]
+    if len(saved["obs"]) < n:
+        raise RunDirError(
+            f"{run_dir / DATA_NPZ} holds {len(saved['obs'])} transitions but round {rnd} "
+            f"ended at {n}; the run directory is damaged"
+        )
+    data = {k: saved[k][:n] for k in FIELDS}
+    ckpt = checkpoint_path(run_dir, rnd)
+    if ckpt.exists():
+        template = {
+            "policy": policy_template,
+            "ensemble": ensemble_template(env.obs_dim, env.act_dim, cfg.ensemble),
+        }
+        state = load_checkpoint(ckpt, template)
+        return state["policy"], state["ensemble"], data
+    legacy = run_dir / "policy.msgpack"  # run directories written before ensembles were saved
+    if legacy.exists():
+        return flax.serialization.from_bytes(policy_template, legacy.read_bytes()), None, data
+    raise RunDirError(f"{run_dir} has no checkpoint for round {rnd} ({ckpt} is missing)")
+
+
+class _Clock:
+    """Seconds per phase of a round; ``lap`` waits for the given arrays (async dispatch)."""
+
+    def __init__(self) -> None:
+        self.t = time.perf_counter()
+        self.laps: dict[str, float] = {}
+
+    def lap(self, name: str, wait: Any = None) -> None:
+        if wait is not None:
+            jax.block_until_ready(wait)
+        now = time.perf_counter()
+        self.laps[name] = now - self.t
+        self.t = now
 
 
 def _npz_bytes(data: dict[str, np.ndarray]) -> bytes:
@@ -597,7 +665,7 @@ def rp1_cli(argv: list[str]) -> int:
     import tyro
 
     from openended.envs.pendulum import Pendulum, make_params, pendulum_termination
-    from openended.runs import prepare_run_dir, read_json, write_config, write_json
+    from openended.runs import config_diff, prepare_run_dir, read_json, write_config, write_json
 
     @dataclass
     class RP1Command:
@@ -622,9 +690,11 @@ def rp1_cli(argv: list[str]) -> int:
         saved.setdefault("task", "pendulum")  # runs from before MuJoCo support
         saved.setdefault("episode_steps", None)
         saved["real_steps"] = given["real_steps"]
-        if json_norm(saved) != json_norm(given):
+        # options added later (None by default) compare equal to their absence
+        diff = config_diff(json_norm(saved), json_norm(given))
+        if diff:
             raise ValueError(
-                "--resume with a config that differs from the saved one; "
+                f"--resume with a config that differs from the saved one: {'; '.join(diff)}; "
                 "only --config.real-steps may change"
             )
     else:
