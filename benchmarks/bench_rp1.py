@@ -13,6 +13,10 @@ Resumable (each run saves its state every round and finished runs are skipped);
     flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_rp1.py \
         --task halfcheetah --budgets 10000 --max-minutes 9      # repeat until done
 
+``--max-grad-steps N`` caps the ensemble's gradient steps per round (warm-started), which keeps
+a round's fit cost flat as the data grows; 2000 leaves every round up to 10^4 real steps
+unchanged (they take at most 1600) and is what makes 10^5 runs affordable on a CPU.
+
 MuJoCo tasks (gymnasium, ``openended[mujoco]``) run real episodes of ``--episode-steps`` steps
 (100 for HalfCheetah as in the thesis' RP1 setup, which also trains the policy on 100-step
 imagined episodes), so returns are on the thesis' table 6.1 scale.
@@ -21,6 +25,7 @@ imagined episodes), so returns are on the thesis' table 6.1 scale.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -44,11 +49,16 @@ RESULTS = REPO / "benchmarks" / "results"
 
 
 def out_dir(args) -> Path:
-    return RESULTS / ("rp1" if args.task == "pendulum" else f"rp1_{args.task}")
+    name = "rp1" if args.task == "pendulum" else f"rp1_{args.task}"
+    if args.max_grad_steps is not None:
+        name += f"_steps{args.max_grad_steps}"
+    return RESULTS / name
 
 
 def config(args, method: str, seed: int) -> RP1Config:
+    ensemble = dataclasses.replace(RP1Config().ensemble, max_grad_steps=args.max_grad_steps)
     return RP1Config(
+        ensemble=ensemble,
         method=method,
         seed=seed,
         real_steps=max(args.budgets),
@@ -208,6 +218,12 @@ def main() -> None:
     ap.add_argument("--max-samples", type=int, default=1000)
     ap.add_argument("--model-envs", type=int, default=64)
     ap.add_argument("--model-horizon", type=int, default=100)
+    ap.add_argument(
+        "--max-grad-steps",
+        type=int,
+        default=None,
+        help="cap on ensemble gradient steps per round (results go to <task>_steps<N>/)",
+    )
     ap.add_argument("--max-minutes", type=float, default=9.0)
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
