@@ -99,6 +99,18 @@ def test_mopo_and_augwm_runs_share_a_model_and_resume(dataset, tmp_path, capsys)
     )
     lines = (mopo / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["iteration"] for x in lines] == [1, 2, 3]
+    # ... and ends exactly where an uninterrupted 3-epoch run of the same seed ends
+    straight = tmp_path / "straight"
+    args = ["mopo", "--out", str(straight), "--dataset", str(dataset), *TINY]
+    assert main([*args, "--offline.epochs", "3"]) == 0
+    ckpt = lambda d: (d / "checkpoints" / "ckpt_000000003.msgpack").read_bytes()
+    assert ckpt(straight) == ckpt(mopo)
+    assert (straight / "eval.json").read_text() == (mopo / "eval.json").read_text()
+    drop = lambda d: [
+        {k: v for k, v in json.loads(x).items() if k != "seconds"}
+        for x in (d / "metrics.jsonl").read_text().splitlines()
+    ]
+    assert drop(straight) == drop(mopo)
     aug = tmp_path / "aug"
     assert (
         main(
