@@ -5,7 +5,10 @@ schedulers the way a Ray user would: ``tune.Tuner`` with a checkpointing functio
 trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``synch=False``).
 
 - ``ray``: ``ray.tune.schedulers.PB2`` (Ray's own class, unchanged);
-- ``ours``: ``openended.autorl.ray_tune.make_ray_scheduler("pb2", ...)``;
+- ``ours``: ``openended.autorl.ray_tune.make_ray_scheduler("pb2", ...)`` (its default
+  ``query_context="last-start"``);
+- ``ours-clone-score``: the same with ``query_context="clone-score"``, the adapter before
+  2026-12-14 (the GP queried at the clone's current score, beyond all data; see ray_tune.py);
 - ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining``, for reference.
 
 Same objective as ``bench_pb2_toy.py`` (accuracy grows fastest when lr tracks an optimum that
@@ -34,7 +37,7 @@ import numpy as np
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune.json"
 LO, HI = 1e-4, 2e-2
 POP, INTERVAL, STEPS = 4, 5, 200
-METHODS = ("ray", "ours", "ray-pbt")
+METHODS = ("ray", "ours", "ours-clone-score", "ray-pbt")
 
 
 def toy_trainable(config: dict) -> None:
@@ -92,6 +95,7 @@ def scheduler(method: str, seed: int):
         population=POP,
         num_rounds=STEPS // INTERVAL,
         seed=seed,
+        query_context="clone-score" if method == "ours-clone-score" else "last-start",
         **common,
     )
 
@@ -141,20 +145,28 @@ def summarize(res: dict) -> None:
     for m, v in by.items():
         if v:
             lo, hi = bootstrap_ci(np.asarray(v))
-            print(f"  {m:8s} n={len(v)}  mean {np.mean(v):6.1f} [{lo:6.1f}, {hi:6.1f}]")
-    common = sorted(
-        set(r["seed"] for r in res.values() if r["method"] == "ray")
-        & set(r["seed"] for r in res.values() if r["method"] == "ours")
-    )
-    if common:
-        ours = np.mean([res[f"ours-{s}"]["best_final"] for s in common])
-        ray = np.mean([res[f"ray-{s}"]["best_final"] for s in common])
-        print(f"  ratio ours / ray over {len(common)} paired seeds: {ours / ray:.3f}")
+            print(f"  {m:17s} n={len(v)}  mean {np.mean(v):6.1f} [{lo:6.1f}, {hi:6.1f}]")
+    for m in ("ours", "ours-clone-score"):
+        common = sorted(
+            set(r["seed"] for r in res.values() if r["method"] == "ray")
+            & set(r["seed"] for r in res.values() if r["method"] == m)
+        )
+        if not common:
+            continue
+        a = np.array([res[f"{m}-{s}"]["best_final"] for s in common])
+        b = np.array([res[f"ray-{s}"]["best_final"] for s in common])
+        lo, hi = bootstrap_ci(a - b)
+        print(
+            f"  {m} / ray over {len(common)} paired seeds: ratio {a.mean() / b.mean():.3f}, "
+            f"paired diff {np.mean(a - b):+.1f} [{lo:+.1f}, {hi:+.1f}], higher on "
+            f"{int((a > b).sum())}/{len(common)}"
+        )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0, help="run seeds first-seed..seeds-1")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--summary", action="store_true")
     args = ap.parse_args()
@@ -171,7 +183,7 @@ def main() -> int:
             runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
         )
         with tempfile.TemporaryDirectory() as storage:
-            for seed in range(args.seeds):
+            for seed in range(args.first_seed, args.seeds):
                 for m in args.methods:
                     if f"{m}-{seed}" in res:
                         continue

@@ -113,3 +113,62 @@ def test_ray_scheduler_state_without_categoricals():
     st = sched._state(1.0, 2)
     assert st.data_u.shape == (2, 1) and st.data_c.shape == (2, 0)
     assert st.data_t.tolist() == [1.0, 2.0]
+
+
+class _Trial:
+    """The few attributes of a Tune trial that PBT's bookkeeping reads (no Tune run needed)."""
+
+    def __init__(self, tid: str, lr: float):
+        self.trial_id = self.experiment_tag = tid
+        self.config = {"lr": lr}
+        self.evaluated_params: dict = {}
+        ckpt = type("C", (), {"checkpoint_config": type("K", (), {"num_to_keep": None})()})()
+        self.run_metadata = type("M", (), {"checkpoint_manager": ckpt})()
+
+
+@pytest.mark.parametrize("query_context", ["last-start", "clone-score"])
+def test_ray_scheduler_rows_and_query_from_a_known_result_sequence(query_context, monkeypatch):
+    # Two trials, ready every 5 iterations; A is exploited from B at iteration 10. Rows are
+    # (unit x, categories, start score, round, improvement); a trial's first interval has no
+    # start score and gives no row; after the exploit A's interval starts from B's score.
+    sched = make_ray_scheduler(
+        "pb2", {"lr": (0.0, 1.0)}, metric="score", query_context=query_context
+    )
+    seen = []
+
+    def record(st, key, parents, cats, pending=None):
+        seen.append(st)
+        return st, np.array([[0.5]])
+
+    monkeypatch.setattr(sched.core, "_gp_continuous", record)
+    ctrl = type("Ctrl", (), {"search_alg": None})()
+    a, b = _Trial("A", 0.2), _Trial("B", 0.8)
+    for t in (a, b):
+        sched.on_trial_add(ctrl, t)
+
+    def report(trial, it, score):
+        sched._save_trial_state(sched._trial_state[trial], it, {"score": score}, trial)
+
+    report(a, 5, 1.0)
+    report(b, 5, 3.0)
+    report(a, 10, 2.0)
+    report(b, 10, 6.0)
+    config, _ = sched._get_new_config(a, b)
+    assert config["lr"] == 0.5
+    (st,) = seen
+    assert st.round == 2  # B's last ready step, iteration 10, is round 2: the query is round 3
+    np.testing.assert_allclose(st.data_u[:, 0], [0.2, 0.8])
+    np.testing.assert_allclose(st.data_ctx, [1.0, 3.0])
+    np.testing.assert_allclose(st.data_t, [2.0, 2.0])
+    np.testing.assert_allclose(st.data_y, [1.0, 3.0])
+    # last-start: B's last row started at 3.0, inside the data; clone-score: B's 6.0, beyond it.
+    assert st.scores.tolist() == ([3.0] if query_context == "last-start" else [6.0])
+    a.config = config  # Tune's exploit: A continues from B's checkpoint with the new config
+    report(a, 15, 8.0)
+    u, c, start, t, y = sched._rows[-1]
+    assert (u.tolist(), c.shape, start, t, y) == ([0.5], (0,), 6.0, 3.0, 2.0)
+
+
+def test_ray_scheduler_rejects_unknown_query_context():
+    with pytest.raises(ValueError, match="query_context='now'"):
+        make_ray_scheduler("pb2", SPACE, metric="score", query_context="now")

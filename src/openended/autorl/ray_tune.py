@@ -36,6 +36,7 @@ from openended.autorl.schedulers import Scheduler, SchedulerConfig, SchedulerSta
 from openended.autorl.space import Categorical, Continuous, SearchSpace
 
 RAY_METHODS = ("pbt", "pb2", "pb2-mult", "pb2-mix")
+QUERY_CONTEXTS = ("last-start", "clone-score")
 
 
 def _ray_domain(p: Continuous | Categorical) -> Any:
@@ -58,8 +59,15 @@ def make_ray_scheduler(
     num_rounds: int = 50,
     seed: int = 0,
     synch: bool = False,
+    query_context: str = "clone-score",
 ) -> Any:
-    """A ``ray.tune.schedulers.PopulationBasedTraining`` whose explore step is ours."""
+    """A ``ray.tune.schedulers.PopulationBasedTraining`` whose explore step is ours.
+
+    ``query_context`` is the score the GP is asked about when choosing a clone's new
+    hyperparameters: ``"last-start"`` (default) the score at the start of the clone's last
+    recorded interval, a context that lies inside the data; ``"clone-score"`` the clone's current
+    score, which is the best score so far and so always beyond every recorded context (the GP
+    extrapolates and UCB is drawn to the bounds; see the module docstring)."""
     try:
         from ray.tune.schedulers import PopulationBasedTraining
     except ImportError as e:  # pragma: no cover - depends on the environment
@@ -70,6 +78,8 @@ def make_ray_scheduler(
         raise ValueError(f"mode={mode!r} must be 'max' or 'min'")
     if perturbation_interval <= 0:
         raise ValueError(f"perturbation_interval={perturbation_interval} must be > 0")
+    if query_context not in QUERY_CONTEXTS:
+        raise ValueError(f"query_context={query_context!r}; expected one of {QUERY_CONTEXTS}")
     sp = space if isinstance(space, SearchSpace) else SearchSpace.from_dict(space)
     core = Scheduler(
         sp,
@@ -96,6 +106,7 @@ def make_ray_scheduler(
             self._key = jax.random.key(seed)
             self._calls = 0
             self._last: dict[str, float] = {}  # trial id -> score at the start of its interval
+            self._row_start: dict[str, float] = {}  # trial id -> start score of its last row
             self._rows: list[tuple[np.ndarray, np.ndarray, float, float, float]] = []
             self._exp3 = bd.exp3_init(core.exp3_cfg) if core.exp3_cfg else None
             self._pending_arm: dict[str, dict[str, Any]] = {}
@@ -128,6 +139,7 @@ def make_ray_scheduler(
                 self._rows.append((sp.to_unit(hp)[0], sp.categories(hp)[0], start, t, y))
                 self._rows = self._rows[-core.cfg.max_data :]
                 self._recent_y = (self._recent_y + [y])[-4 * population :]
+                self._row_start[tid] = start
             pend = self._pending_arm.pop(tid, None)
             if pend is not None and self._exp3 is not None and math.isfinite(y):
                 lo, hi = min(self._recent_y), max(self._recent_y)
@@ -149,14 +161,15 @@ def make_ray_scheduler(
 
         # -- explore ----------------------------------------------------------------------
 
-        def _state(self, clone_score: float, round_: int) -> SchedulerState:
+        def _state(self, query: float, round_: int) -> SchedulerState:
+            """The GP's data and round, with ``query`` as the explorer's context."""
             rows = self._rows
             d, m = sp.dim, len(sp.categorical)
             return SchedulerState(
                 round=round_,
                 hparams={},
-                scores=np.array([clone_score]),
-                start_scores=np.array([clone_score]),
+                scores=np.array([query]),
+                start_scores=np.array([query]),
                 # reshape(n, ...) not (-1, ...): a space without categoricals has m = 0.
                 data_u=np.array([r[0] for r in rows]).reshape(len(rows), d),
                 data_ctx=np.array([r[2] for r in rows]),
@@ -171,6 +184,9 @@ def make_ray_scheduler(
             self._calls += 1
             k_cat, k_cont = jax.random.split(key)
             clone_score = self._trial_state[trial_to_clone].last_score
+            query = clone_score
+            if query_context == "last-start":
+                query = self._row_start.get(trial_to_clone.trial_id, clone_score)
             parent_hp = self._hp(trial_to_clone.config)
             round_ = int(self._trial_state[trial_to_clone].last_train_time // perturbation_interval)
             if method == "pbt":
@@ -195,7 +211,7 @@ def make_ray_scheduler(
                     cats = np.zeros((1, 0), np.int32)
                 unit = np.zeros((1, 0))
                 if sp.dim:
-                    st = self._state(clone_score, round_)
+                    st = self._state(query, round_)
                     st, unit = self._explore_batch(st, k_cont, cats, round_)
                     self._warm = st.gp_warm
                 new = sp.combine(unit, cats)
