@@ -13,10 +13,16 @@ asynchronously, so a PB2 batch is the set of explore calls in the same round: la
 the earlier ones as pending points, exactly as in the in-JAX runner. The seed fixes our
 randomness; the order in which Ray delivers results can still vary between runs.
 
-Measured (``benchmarks/bench_pb2_tune.py``, docs/benchmarks.md): through ``tune.Tuner`` on Ray's
-``pbt_function`` toy this scheduler ends below Ray's own ``PB2`` (0.82x over 5 seeds, lower on
-4), although the same numerics beat Ray's in a synchronous loop (1.19x over 10 seeds): how it
-is fed inside Tune's asynchronous PBT still has a weakness, not yet found.
+Query context: the GP's inputs include each interval's starting score, and a clone's new
+interval starts from the clone's current score. But the clone is a top trial, so its current
+score is the highest ever seen and lies beyond every recorded starting score: queried there
+(``query_context="clone-score"``, this adapter before 2026-12-14) the GP extrapolates along
+the score axis, its standard deviation is near the prior's everywhere and UCB is drawn to the
+box's corners: lr exactly at a bound in 28% of explores in a simulated Tune run
+(``benchmarks/pb2_tune_sim.py``, 12 seeds) against 5% for Ray's PB2, which queries at the starting
+score of the clone's last interval (its ``R_before``). ``query_context="last-start"`` (the
+default) does that: the query lies inside the data. The data rows themselves were already
+those Ray builds (a clone's first interval starts from the clone's score, in both).
 
 Requires ``pip install 'openended[ray]'``.
 """
@@ -59,7 +65,7 @@ def make_ray_scheduler(
     num_rounds: int = 50,
     seed: int = 0,
     synch: bool = False,
-    query_context: str = "clone-score",
+    query_context: str = "last-start",
 ) -> Any:
     """A ``ray.tune.schedulers.PopulationBasedTraining`` whose explore step is ours.
 
@@ -67,7 +73,8 @@ def make_ray_scheduler(
     hyperparameters: ``"last-start"`` (default) the score at the start of the clone's last
     recorded interval, a context that lies inside the data; ``"clone-score"`` the clone's current
     score, which is the best score so far and so always beyond every recorded context (the GP
-    extrapolates and UCB is drawn to the bounds; see the module docstring)."""
+    extrapolates and UCB is drawn to the bounds; see the module docstring). Our in-JAX
+    :class:`~openended.autorl.schedulers.Scheduler` still queries at the clone's score."""
     try:
         from ray.tune.schedulers import PopulationBasedTraining
     except ImportError as e:  # pragma: no cover - depends on the environment
