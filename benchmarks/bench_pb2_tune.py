@@ -14,10 +14,11 @@ trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``s
 Same objective as ``bench_pb2_toy.py`` (accuracy grows fastest when lr tracks an optimum that
 moves with the accuracy; noise), 4 trials, ready every 5 iterations, quantile 25%, 200
 iterations, lr in [1e-4, 2e-2], the same 4 initial learning rates per seed for every method
-(a grid drawn from the seed). The objective's noise is seeded per trial and iteration, but Ray
-delivers results asynchronously, so a seed does not fix a run exactly. Score: the best trial's
-final accuracy. Results go to ``benchmarks/results/pb2_tune.json``; finished (method, seed)
-pairs are skipped, so the command can be rerun to add seeds.
+(a grid drawn from the seed). The objective's noise is seeded by (seed, lr, iteration), so two
+trials at the same lr and iteration draw the same noise; Ray delivers results asynchronously,
+so a seed does not fix a run exactly. Score: the best trial's final accuracy. Results go to
+``benchmarks/results/pb2_tune.json``; finished (method, seed) pairs are skipped, so the
+command can be rerun to add seeds (``--first-seed`` runs a slice of them).
 
     flock /tmp/oe-heavy.lock env PYTHONPATH=src .venv/bin/python benchmarks/bench_pb2_tune.py \
         --seeds 5
