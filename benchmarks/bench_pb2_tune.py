@@ -6,9 +6,9 @@ trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``s
 
 - ``ray``: ``ray.tune.schedulers.PB2`` (Ray's own class, unchanged);
 - ``ours``: ``openended.autorl.ray_tune.make_ray_scheduler("pb2", ...)`` (its default
-  ``query_context="last-start"``);
-- ``ours-clone-score``: the same with ``query_context="clone-score"``, the adapter before
-  2026-12-14 (the GP queried at the clone's current score, beyond all data; see ray_tune.py);
+  ``query_context="clone-score"``: the GP is asked at the clone's current score);
+- ``ours-last-start``: the same with ``query_context="last-start"`` (asked at the start score
+  of the clone's last interval, as Ray's PB2 does; see ray_tune.py);
 - ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining``, for reference.
 
 Same objective as ``bench_pb2_toy.py`` (accuracy grows fastest when lr tracks an optimum that
@@ -38,7 +38,7 @@ import numpy as np
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune.json"
 LO, HI = 1e-4, 2e-2
 POP, INTERVAL, STEPS = 4, 5, 200
-METHODS = ("ray", "ours", "ours-clone-score", "ray-pbt")
+METHODS = ("ray", "ours", "ours-last-start", "ray-pbt")
 
 
 def toy_trainable(config: dict) -> None:
@@ -96,7 +96,7 @@ def scheduler(method: str, seed: int):
         population=POP,
         num_rounds=STEPS // INTERVAL,
         seed=seed,
-        query_context="clone-score" if method == "ours-clone-score" else "last-start",
+        query_context="last-start" if method == "ours-last-start" else "clone-score",
         **common,
     )
 
@@ -147,7 +147,7 @@ def summarize(res: dict) -> None:
         if v:
             lo, hi = bootstrap_ci(np.asarray(v))
             print(f"  {m:17s} n={len(v)}  mean {np.mean(v):6.1f} [{lo:6.1f}, {hi:6.1f}]")
-    for m in ("ours", "ours-clone-score"):
+    for m in ("ours", "ours-last-start"):
         common = sorted(
             set(r["seed"] for r in res.values() if r["method"] == "ray")
             & set(r["seed"] for r in res.values() if r["method"] == m)

@@ -14,15 +14,15 @@ the earlier ones as pending points, exactly as in the in-JAX runner. The seed fi
 randomness; the order in which Ray delivers results can still vary between runs.
 
 Query context: the GP's inputs include each interval's starting score, and a clone's new
-interval starts from the clone's current score. But the clone is a top trial, so its current
-score is the highest ever seen and lies beyond every recorded starting score: queried there
-(``query_context="clone-score"``, this adapter before 2026-12-14) the GP extrapolates along
-the score axis, its standard deviation is near the prior's everywhere and UCB is drawn to the
-box's corners: lr exactly at a bound in 28% of explores in a simulated Tune run
-(``benchmarks/pb2_tune_sim.py``, 12 seeds) against 5% for Ray's PB2, which queries at the starting
-score of the clone's last interval (its ``R_before``). ``query_context="last-start"`` (the
-default) does that: the query lies inside the data. The data rows themselves were already
-those Ray builds (a clone's first interval starts from the clone's score, in both).
+interval starts from the clone's current score, which is where ``query_context="clone-score"``
+(the default) asks the GP. The clone is a top trial, so that score lies beyond every recorded
+starting score and the GP extrapolates; Ray's PB2 instead asks at the starting score of the
+clone's last interval (its ``R_before``), inside the data: ``query_context="last-start"``.
+Measured (``benchmarks/bench_pb2_tune.py``, ``benchmarks/pb2_tune_sim.py``, docs/benchmarks.md):
+through ``tune.Tuner`` the default ends below Ray's ``PB2`` (0.82x over 5 seeds); in a
+simulation of Tune's asynchronous PBT it sets lr exactly to a bound in 28% of explores (Ray
+5%); "last-start" did not change that (27%, 129.3 vs 126.2 over 12 simulated seeds) and
+scored 150.0 and 176.2 on two real Tune seeds (Ray 205.0, 176.1), so it is not the default.
 
 Requires ``pip install 'openended[ray]'``.
 """
@@ -65,16 +65,15 @@ def make_ray_scheduler(
     num_rounds: int = 50,
     seed: int = 0,
     synch: bool = False,
-    query_context: str = "last-start",
+    query_context: str = "clone-score",
 ) -> Any:
     """A ``ray.tune.schedulers.PopulationBasedTraining`` whose explore step is ours.
 
     ``query_context`` is the score the GP is asked about when choosing a clone's new
-    hyperparameters: ``"last-start"`` (default) the score at the start of the clone's last
-    recorded interval, a context that lies inside the data; ``"clone-score"`` the clone's current
-    score, which is the best score so far and so always beyond every recorded context (the GP
-    extrapolates and UCB is drawn to the bounds; see the module docstring). Our in-JAX
-    :class:`~openended.autorl.schedulers.Scheduler` still queries at the clone's score."""
+    hyperparameters: ``"last-start"`` the score at the start of the clone's last
+    recorded interval (inside the data, as Ray's PB2 does); ``"clone-score"`` (default) the
+    clone's current score, the score the new interval really starts from, which is the best so
+    far and so beyond every recorded context (the GP extrapolates; see the module docstring)."""
     try:
         from ray.tune.schedulers import PopulationBasedTraining
     except ImportError as e:  # pragma: no cover - depends on the environment
