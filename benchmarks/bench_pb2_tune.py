@@ -5,16 +5,20 @@ schedulers the way a Ray user would: ``tune.Tuner`` with a checkpointing functio
 trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``synch=False``).
 
 - ``ray``: ``ray.tune.schedulers.PB2`` (Ray's own class, unchanged);
-- ``ours``: ``openended.autorl.ray_tune.make_ray_scheduler("pb2", ...)``;
+- ``ours``: ``openended.autorl.ray_tune.make_ray_scheduler("pb2", ...)`` (its default
+  ``query_context="clone-score"``: the GP is asked at the clone's current score);
+- ``ours-last-start``: the same with ``query_context="last-start"`` (asked at the start score
+  of the clone's last interval, as Ray's PB2 does; see ray_tune.py);
 - ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining``, for reference.
 
 Same objective as ``bench_pb2_toy.py`` (accuracy grows fastest when lr tracks an optimum that
 moves with the accuracy; noise), 4 trials, ready every 5 iterations, quantile 25%, 200
 iterations, lr in [1e-4, 2e-2], the same 4 initial learning rates per seed for every method
-(a grid drawn from the seed). The objective's noise is seeded per trial and iteration, but Ray
-delivers results asynchronously, so a seed does not fix a run exactly. Score: the best trial's
-final accuracy. Results go to ``benchmarks/results/pb2_tune.json``; finished (method, seed)
-pairs are skipped, so the command can be rerun to add seeds.
+(a grid drawn from the seed). The objective's noise is seeded by (seed, lr, iteration), so two
+trials at the same lr and iteration draw the same noise; Ray delivers results asynchronously,
+so a seed does not fix a run exactly. Score: the best trial's final accuracy. Results go to
+``benchmarks/results/pb2_tune.json``; finished (method, seed) pairs are skipped, so the
+command can be rerun to add seeds (``--first-seed`` runs a slice of them).
 
     flock /tmp/oe-heavy.lock env PYTHONPATH=src .venv/bin/python benchmarks/bench_pb2_tune.py \
         --seeds 5
@@ -34,7 +38,7 @@ import numpy as np
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune.json"
 LO, HI = 1e-4, 2e-2
 POP, INTERVAL, STEPS = 4, 5, 200
-METHODS = ("ray", "ours", "ray-pbt")
+METHODS = ("ray", "ours", "ours-last-start", "ray-pbt")
 
 
 def toy_trainable(config: dict) -> None:
@@ -92,6 +96,7 @@ def scheduler(method: str, seed: int):
         population=POP,
         num_rounds=STEPS // INTERVAL,
         seed=seed,
+        query_context="last-start" if method == "ours-last-start" else "clone-score",
         **common,
     )
 
@@ -141,20 +146,28 @@ def summarize(res: dict) -> None:
     for m, v in by.items():
         if v:
             lo, hi = bootstrap_ci(np.asarray(v))
-            print(f"  {m:8s} n={len(v)}  mean {np.mean(v):6.1f} [{lo:6.1f}, {hi:6.1f}]")
-    common = sorted(
-        set(r["seed"] for r in res.values() if r["method"] == "ray")
-        & set(r["seed"] for r in res.values() if r["method"] == "ours")
-    )
-    if common:
-        ours = np.mean([res[f"ours-{s}"]["best_final"] for s in common])
-        ray = np.mean([res[f"ray-{s}"]["best_final"] for s in common])
-        print(f"  ratio ours / ray over {len(common)} paired seeds: {ours / ray:.3f}")
+            print(f"  {m:17s} n={len(v)}  mean {np.mean(v):6.1f} [{lo:6.1f}, {hi:6.1f}]")
+    for m in ("ours", "ours-last-start"):
+        common = sorted(
+            set(r["seed"] for r in res.values() if r["method"] == "ray")
+            & set(r["seed"] for r in res.values() if r["method"] == m)
+        )
+        if not common:
+            continue
+        a = np.array([res[f"{m}-{s}"]["best_final"] for s in common])
+        b = np.array([res[f"ray-{s}"]["best_final"] for s in common])
+        lo, hi = bootstrap_ci(a - b)
+        print(
+            f"  {m} / ray over {len(common)} paired seeds: ratio {a.mean() / b.mean():.3f}, "
+            f"paired diff {np.mean(a - b):+.1f} [{lo:+.1f}, {hi:+.1f}], higher on "
+            f"{int((a > b).sum())}/{len(common)}"
+        )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0, help="run seeds first-seed..seeds-1")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--summary", action="store_true")
     args = ap.parse_args()
@@ -171,7 +184,7 @@ def main() -> int:
             runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
         )
         with tempfile.TemporaryDirectory() as storage:
-            for seed in range(args.seeds):
+            for seed in range(args.first_seed, args.seeds):
                 for m in args.methods:
                     if f"{m}-{seed}" in res:
                         continue

@@ -13,10 +13,16 @@ asynchronously, so a PB2 batch is the set of explore calls in the same round: la
 the earlier ones as pending points, exactly as in the in-JAX runner. The seed fixes our
 randomness; the order in which Ray delivers results can still vary between runs.
 
-Measured (``benchmarks/bench_pb2_tune.py``, docs/benchmarks.md): through ``tune.Tuner`` on Ray's
-``pbt_function`` toy this scheduler ends below Ray's own ``PB2`` (0.82x over 5 seeds, lower on
-4), although the same numerics beat Ray's in a synchronous loop (1.19x over 10 seeds): how it
-is fed inside Tune's asynchronous PBT still has a weakness, not yet found.
+Query context: the GP's inputs include each interval's starting score, and a clone's new
+interval starts from the clone's current score, which is where ``query_context="clone-score"``
+(the default) asks the GP. The clone is a top trial, so that score lies beyond every recorded
+starting score and the GP extrapolates; Ray's PB2 instead asks at the starting score of the
+clone's last interval (its ``R_before``), inside the data: ``query_context="last-start"``.
+Measured (``benchmarks/bench_pb2_tune.py``, ``benchmarks/pb2_tune_sim.py``, docs/benchmarks.md):
+through ``tune.Tuner`` the default ends below Ray's ``PB2`` (0.82x over 5 seeds); in a
+simulation of Tune's asynchronous PBT it sets lr exactly to a bound in 28% of explores (Ray
+5%); "last-start" did not change that (27%, 129.3 vs 126.2 over 12 simulated seeds) and
+scored 150.0 and 176.2 on two real Tune seeds (Ray 205.0, 176.1), so it is not the default.
 
 Requires ``pip install 'openended[ray]'``.
 """
@@ -36,6 +42,7 @@ from openended.autorl.schedulers import Scheduler, SchedulerConfig, SchedulerSta
 from openended.autorl.space import Categorical, Continuous, SearchSpace
 
 RAY_METHODS = ("pbt", "pb2", "pb2-mult", "pb2-mix")
+QUERY_CONTEXTS = ("last-start", "clone-score")
 
 
 def _ray_domain(p: Continuous | Categorical) -> Any:
@@ -58,8 +65,15 @@ def make_ray_scheduler(
     num_rounds: int = 50,
     seed: int = 0,
     synch: bool = False,
+    query_context: str = "clone-score",
 ) -> Any:
-    """A ``ray.tune.schedulers.PopulationBasedTraining`` whose explore step is ours."""
+    """A ``ray.tune.schedulers.PopulationBasedTraining`` whose explore step is ours.
+
+    ``query_context`` is the score the GP is asked about when choosing a clone's new
+    hyperparameters: ``"last-start"`` the score at the start of the clone's last
+    recorded interval (inside the data, as Ray's PB2 does); ``"clone-score"`` (default) the
+    clone's current score, the score the new interval really starts from, which is the best so
+    far and so beyond every recorded context (the GP extrapolates; see the module docstring)."""
     try:
         from ray.tune.schedulers import PopulationBasedTraining
     except ImportError as e:  # pragma: no cover - depends on the environment
@@ -70,6 +84,8 @@ def make_ray_scheduler(
         raise ValueError(f"mode={mode!r} must be 'max' or 'min'")
     if perturbation_interval <= 0:
         raise ValueError(f"perturbation_interval={perturbation_interval} must be > 0")
+    if query_context not in QUERY_CONTEXTS:
+        raise ValueError(f"query_context={query_context!r}; expected one of {QUERY_CONTEXTS}")
     sp = space if isinstance(space, SearchSpace) else SearchSpace.from_dict(space)
     core = Scheduler(
         sp,
@@ -96,6 +112,7 @@ def make_ray_scheduler(
             self._key = jax.random.key(seed)
             self._calls = 0
             self._last: dict[str, float] = {}  # trial id -> score at the start of its interval
+            self._row_start: dict[str, float] = {}  # trial id -> start score of its last row
             self._rows: list[tuple[np.ndarray, np.ndarray, float, float, float]] = []
             self._exp3 = bd.exp3_init(core.exp3_cfg) if core.exp3_cfg else None
             self._pending_arm: dict[str, dict[str, Any]] = {}
@@ -128,6 +145,7 @@ def make_ray_scheduler(
                 self._rows.append((sp.to_unit(hp)[0], sp.categories(hp)[0], start, t, y))
                 self._rows = self._rows[-core.cfg.max_data :]
                 self._recent_y = (self._recent_y + [y])[-4 * population :]
+                self._row_start[tid] = start
             pend = self._pending_arm.pop(tid, None)
             if pend is not None and self._exp3 is not None and math.isfinite(y):
                 lo, hi = min(self._recent_y), max(self._recent_y)
@@ -149,14 +167,15 @@ def make_ray_scheduler(
 
         # -- explore ----------------------------------------------------------------------
 
-        def _state(self, clone_score: float, round_: int) -> SchedulerState:
+        def _state(self, query: float, round_: int) -> SchedulerState:
+            """The GP's data and round, with ``query`` as the explorer's context."""
             rows = self._rows
             d, m = sp.dim, len(sp.categorical)
             return SchedulerState(
                 round=round_,
                 hparams={},
-                scores=np.array([clone_score]),
-                start_scores=np.array([clone_score]),
+                scores=np.array([query]),
+                start_scores=np.array([query]),
                 # reshape(n, ...) not (-1, ...): a space without categoricals has m = 0.
                 data_u=np.array([r[0] for r in rows]).reshape(len(rows), d),
                 data_ctx=np.array([r[2] for r in rows]),
@@ -171,6 +190,9 @@ def make_ray_scheduler(
             self._calls += 1
             k_cat, k_cont = jax.random.split(key)
             clone_score = self._trial_state[trial_to_clone].last_score
+            query = clone_score
+            if query_context == "last-start":
+                query = self._row_start.get(trial_to_clone.trial_id, clone_score)
             parent_hp = self._hp(trial_to_clone.config)
             round_ = int(self._trial_state[trial_to_clone].last_train_time // perturbation_interval)
             if method == "pbt":
@@ -195,7 +217,7 @@ def make_ray_scheduler(
                     cats = np.zeros((1, 0), np.int32)
                 unit = np.zeros((1, 0))
                 if sp.dim:
-                    st = self._state(clone_score, round_)
+                    st = self._state(query, round_)
                     st, unit = self._explore_batch(st, k_cont, cats, round_)
                     self._warm = st.gp_warm
                 new = sp.combine(unit, cats)
