@@ -98,6 +98,35 @@ def config_diff(saved: dict[str, Any], given: dict[str, Any], prefix: str = "") 
     return out
 
 
+def refuse_changed_config(
+    run_dir: Path, given: dict[str, Any], may_change: tuple[str, ...] = (), hint: str = ""
+) -> None:
+    """Refuse a ``--resume`` whose config is not the one saved in ``run_dir/config.json``.
+
+    ``given`` is compared as JSON (tuples and lists alike); the dotted keys in ``may_change``
+    (for example ``"offline.epochs"``, to extend a run) are left out of the comparison. The
+    error names every difference, so the user sees which flag to restore.
+    """
+    saved = read_json(Path(run_dir) / "config.json")["config"]
+    given = json.loads(json.dumps(given, default=_json_default))
+
+    def drop(d: dict[str, Any], dotted: str) -> None:
+        *parents, last = dotted.split(".")
+        for k in parents:
+            d = d.get(k) if isinstance(d.get(k), dict) else {}
+        d.pop(last, None)
+
+    for key in may_change:
+        drop(saved, key)
+        drop(given, key)
+    diff = config_diff(saved, given)
+    if diff:
+        raise RunDirError(
+            f"--resume: the config differs from the one saved in {run_dir}: {'; '.join(diff)}"
+            + (f"; {hint}" if hint else "")
+        )
+
+
 def write_config(run_dir: Path, config: dict[str, Any], seed: int) -> None:
     write_json(
         run_dir / "config.json",

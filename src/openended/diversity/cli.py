@@ -6,7 +6,6 @@ and pictures under plots/."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -252,17 +251,12 @@ def _rr_config(cmd: RidgeRiderCommand) -> dict:
 
 
 def _check_rr_resume(run_dir: Path, cmd: RidgeRiderCommand) -> None:
-    saved = runs.read_json(run_dir / "config.json")["config"]
-    given = _rr_config(cmd)
-    for k in _RESUME_FREE:
-        saved.pop(k, None)
-        given.pop(k, None)
-    diff = runs.config_diff(saved, json.loads(json.dumps(given)))
-    if diff:
-        raise runs.RunDirError(
-            f"--resume: the config differs from the one in {run_dir}: {'; '.join(diff)}; "
-            "resume with the same flags (only --checkpoint-every may change)"
-        )
+    runs.refuse_changed_config(
+        run_dir,
+        _rr_config(cmd),
+        may_change=_RESUME_FREE,
+        hint="resume with the same flags (only --checkpoint-every may change)",
+    )
     if (run_dir / "summary.json").exists():
         raise runs.RunDirError(f"{run_dir} is a finished run (summary.json exists)")
 

@@ -22,7 +22,6 @@ reaching the end, or at ``max_episode_steps``; time-outs are treated as terminal
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -427,14 +426,9 @@ def train_walker(
     log = runs.MetricsLog(run_dir)
     it, elapsed = 0, 0.0
     if resume:
-        saved = runs.read_json(run_dir / "config.json")["config"]
-        mine = json.loads(json.dumps(dataclasses.asdict(cfg), default=runs._json_default))
-        diff = runs.config_diff(saved, mine)
-        if diff:
-            raise runs.RunDirError(
-                f"--resume: the config differs from the one in {run_dir}: {'; '.join(diff)}; "
-                "resume with the same config"
-            )
+        runs.refuse_changed_config(
+            run_dir, dataclasses.asdict(cfg), hint="resume with the same config"
+        )
         if (run_dir / "eval.json").exists():
             raise runs.RunDirError(f"{run_dir} is a finished run (eval.json exists)")
         ckpts = _walker_checkpoints(run_dir)

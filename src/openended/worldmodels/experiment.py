@@ -28,11 +28,10 @@ from openended.rl.sac import SACConfig
 from openended.runs import (
     MetricsLog,
     RunDirError,
-    config_diff,
     latest_checkpoint,
     load_checkpoint,
     prepare_run_dir,
-    read_json,
+    refuse_changed_config,
     save_checkpoint,
     write_config,
     write_json,
@@ -164,15 +163,12 @@ def train_offline(
     run_dir = prepare_run_dir(out, resume)
     if resume:
         # Only the number of epochs may change on resume (to extend a run).
-        saved = read_json(run_dir / "config.json")["config"]
-        given = _config_dict(cfg)
-        saved["offline"]["epochs"] = given["offline"]["epochs"]
-        diff = config_diff(saved, given)
-        if diff:
-            raise RunDirError(
-                f"--resume with a config that differs from the saved one: {'; '.join(diff)}; "
-                "only --offline.epochs may change"
-            )
+        refuse_changed_config(
+            run_dir,
+            _config_dict(cfg),
+            may_change=("offline.epochs",),
+            hint="only --offline.epochs may change",
+        )
     else:
         write_config(run_dir, _config_dict(cfg), cfg.seed)
     data, meta = load_dataset(cfg.dataset)
