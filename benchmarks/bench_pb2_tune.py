@@ -67,7 +67,9 @@ def toy_trainable(config: dict) -> None:
             tune.report(metrics)
 
 
-def scheduler(method: str, seed: int):
+def scheduler(method: str, seed: int, log_config: bool = True, **kw):
+    """The scheduler of one method (``kw`` goes to ours; ``log_config=False`` stops Ray's PBT
+    family writing a config log per trial, which ``pb2_tune_sim.py``'s fake trials lack)."""
     from ray.tune.schedulers import PopulationBasedTraining
     from ray.tune.schedulers.pb2 import PB2
 
@@ -78,6 +80,7 @@ def scheduler(method: str, seed: int):
             time_attr="training_iteration",
             hyperparam_bounds={"lr": [LO, HI]},
             quantile_fraction=0.25,
+            log_config=log_config,
             **common,
         )
     if method == "ray-pbt":
@@ -86,19 +89,23 @@ def scheduler(method: str, seed: int):
             time_attr="training_iteration",
             hyperparam_mutations={"lr": [LO, HI]},
             quantile_fraction=0.25,
+            log_config=log_config,
             **common,
         )
     from openended.autorl.ray_tune import make_ray_scheduler
 
-    return make_ray_scheduler(
+    sch = make_ray_scheduler(
         "pb2",
         {"lr": (LO, HI)},
         population=POP,
         num_rounds=STEPS // INTERVAL,
         seed=seed,
         query_context="last-start" if method == "ours-last-start" else "clone-score",
+        **kw,
         **common,
     )
+    sch._log_config = log_config
+    return sch
 
 
 def one_run(method: str, seed: int, storage: str) -> dict:

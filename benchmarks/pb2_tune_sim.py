@@ -30,6 +30,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+import bench_pb2_tune
 from bench_pb2_toy import optimal_lr, step
 
 LO, HI = 1e-4, 2e-2
@@ -91,42 +92,7 @@ class FakeController:
 
 
 def scheduler(method: str, seed: int, **kw):
-    from ray.tune.schedulers import PopulationBasedTraining
-    from ray.tune.schedulers.pb2 import PB2
-
-    common = dict(metric="mean_accuracy", mode="max", perturbation_interval=INTERVAL)
-    if method == "ray":
-        np.random.seed(seed)  # noqa: NPY002 - Ray's PB2 draws from numpy's global generator
-        return PB2(
-            time_attr="training_iteration",
-            hyperparam_bounds={"lr": [LO, HI]},
-            quantile_fraction=0.25,
-            log_config=False,
-            **common,
-        )
-    if method == "ray-pbt":
-        np.random.seed(seed)  # noqa: NPY002
-        return PopulationBasedTraining(
-            time_attr="training_iteration",
-            hyperparam_mutations={"lr": [LO, HI]},
-            quantile_fraction=0.25,
-            log_config=False,
-            **common,
-        )
-    from openended.autorl.ray_tune import make_ray_scheduler
-
-    sch = make_ray_scheduler(
-        "pb2",
-        {"lr": (LO, HI)},
-        population=POP,
-        num_rounds=STEPS // INTERVAL,
-        seed=seed,
-        query_context="last-start" if method == "ours-last-start" else "clone-score",
-        **kw,
-        **common,
-    )
-    sch._log_config = False
-    return sch
+    return bench_pb2_tune.scheduler(method, seed, log_config=False, **kw)
 
 
 def expected_gain(acc: float, lr: float) -> float:
