@@ -10,6 +10,8 @@ trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``s
 - ``ours-last-start``: the same with ``query_context="last-start"`` (asked at the start score
   of the clone's last interval, as Ray's PB2 does; see ray_tune.py);
 - ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining``, for reference.
+- ``ray-std``: Ray's ``PB2`` with one change, its UCB adding kappa times the posterior standard
+  deviation instead of the variance (the GUIDE.md defect), to measure what that defect does.
 
 Same objective as ``bench_pb2_toy.py`` (accuracy grows fastest when lr tracks an optimum that
 moves with the accuracy; noise), 4 trials, ready every 5 iterations, quantile 25%, 200
@@ -38,7 +40,7 @@ import numpy as np
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune.json"
 LO, HI = 1e-4, 2e-2
 POP, INTERVAL, STEPS = 4, 5, 200
-METHODS = ("ray", "ours", "ours-last-start", "ray-pbt")
+METHODS = ("ray", "ours", "ours-last-start", "ray-pbt", "ray-std")
 
 
 def toy_trainable(config: dict) -> None:
@@ -67,6 +69,43 @@ def toy_trainable(config: dict) -> None:
             tune.report(metrics)
 
 
+def _ucb_std(m, m1, x, fixed, kappa=None):  # noqa: ANN001, ANN202
+    """Ray's ``pb2_utils.UCB`` with the standard deviation where it adds the variance."""
+    beta_t = 0.2 + max(0, np.log(0.4 * m.X_train_.shape[0]))
+    kappa = np.sqrt(beta_t) if kappa is None else kappa
+    xtest = np.concatenate((fixed.reshape(-1, 1), np.array(x).reshape(-1, 1))).T
+    try:
+        mean = m.predict(xtest)[0]
+    except ValueError:
+        mean = -9999
+    try:
+        _, std = m1.predict(xtest, return_std=True)
+        sd = std[0]
+    except ValueError:
+        sd = 0
+    return mean + kappa * sd
+
+
+def _std_pb2():  # noqa: ANN202
+    """``PB2`` whose explore step runs with ``_ucb_std`` (patched only during the call)."""
+    import ray.tune.schedulers.pb2 as pb2
+
+    class StdPB2(pb2.PB2):
+        def _get_new_config(self, trial, trial_to_clone):  # noqa: ANN001, ANN202
+            orig = pb2.UCB
+            pb2.UCB = _ucb_std
+            try:
+                return super()._get_new_config(trial, trial_to_clone)
+            finally:
+                pb2.UCB = orig
+
+    return StdPB2
+
+
+def _StdPB2(**kw):  # noqa: ANN003, ANN202, N802
+    return _std_pb2()(**kw)
+
+
 def scheduler(method: str, seed: int, log_config: bool = True, **kw):
     """The scheduler of one method (``kw`` goes to ours; ``log_config=False`` stops Ray's PBT
     family writing a config log per trial, which ``pb2_tune_sim.py``'s fake trials lack)."""
@@ -77,6 +116,15 @@ def scheduler(method: str, seed: int, log_config: bool = True, **kw):
     if method == "ray":
         np.random.seed(seed)  # noqa: NPY002 - Ray's PB2 draws from numpy's global generator
         return PB2(
+            time_attr="training_iteration",
+            hyperparam_bounds={"lr": [LO, HI]},
+            quantile_fraction=0.25,
+            log_config=log_config,
+            **common,
+        )
+    if method == "ray-std":
+        np.random.seed(seed)  # noqa: NPY002
+        return _StdPB2(
             time_attr="training_iteration",
             hyperparam_bounds={"lr": [LO, HI]},
             quantile_fraction=0.25,

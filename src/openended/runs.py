@@ -191,6 +191,11 @@ def load_checkpoint(path: Path, template: Any) -> Any:
 _INT64 = (-(2**63), 2**63 - 1)
 
 
+def is_prng_key(x: Any) -> bool:
+    """A typed JAX PRNG key array (saved as its key data, not as a plain array)."""
+    return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
 def _encode(x: Any, arrays: list[np.ndarray]) -> Any:
     def arr(a: np.ndarray, **tag: Any) -> dict[str, Any]:
         arrays.append(np.asarray(a))
@@ -201,7 +206,7 @@ def _encode(x: Any, arrays: list[np.ndarray]) -> Any:
     if isinstance(x, int):  # numpy's PCG64 state holds 128-bit integers
         return x if _INT64[0] <= x <= _INT64[1] else {"__bigint__": str(x)}
     if isinstance(x, jax.Array):
-        if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+        if is_prng_key(x):
             return arr(jax.random.key_data(x), key=str(jax.random.key_impl(x)))
         return arr(np.asarray(x), jax=True)
     if isinstance(x, (np.ndarray, np.generic)):

@@ -191,14 +191,10 @@ class PopulationRunner:
 # -- checkpoints of a population run ---------------------------------------------------------
 
 
-def _is_key(a: Any) -> bool:
-    return isinstance(a, jax.Array) and jnp.issubdtype(a.dtype, jax.dtypes.prng_key)
-
-
 def save_population(path: Path, states: Any, sched_state: SchedulerState, next_round: int) -> None:
     """Agents (their leaves) and the scheduler state, written atomically as data (no pickle)."""
     # Only the leaves: the structure (with functions such as apply_fn) comes from the template.
-    host = [a if _is_key(a) else np.asarray(a) for a in jax.tree.leaves(states)]
+    host = [a if runs.is_prng_key(a) else np.asarray(a) for a in jax.tree.leaves(states)]
     blob = {"states": host, "scheduler": sched_state, "next_round": next_round}
     runs.save_host_state(path, blob)
 
@@ -216,7 +212,7 @@ def load_population(path: Path, template: Any) -> tuple[Any, SchedulerState, int
         raise ValueError(f"checkpoint {path} does not match this run's configuration")
     out = []
     for a, t in zip(leaves, leaves_t):
-        a = a if _is_key(a) else jnp.asarray(a)
+        a = a if runs.is_prng_key(a) else jnp.asarray(a)
         if a.shape != t.shape or a.dtype != t.dtype:
             raise ValueError(
                 f"checkpoint {path} does not match this run's configuration "
