@@ -102,10 +102,6 @@ def _std_pb2():  # noqa: ANN202
     return StdPB2
 
 
-def _StdPB2(**kw):  # noqa: ANN003, ANN202, N802
-    return _std_pb2()(**kw)
-
-
 def scheduler(method: str, seed: int, log_config: bool = True, **kw):
     """The scheduler of one method (``kw`` goes to ours; ``log_config=False`` stops Ray's PBT
     family writing a config log per trial, which ``pb2_tune_sim.py``'s fake trials lack)."""
@@ -113,18 +109,10 @@ def scheduler(method: str, seed: int, log_config: bool = True, **kw):
     from ray.tune.schedulers.pb2 import PB2
 
     common = dict(metric="mean_accuracy", mode="max", perturbation_interval=INTERVAL)
-    if method == "ray":
+    if method in ("ray", "ray-std"):
         np.random.seed(seed)  # noqa: NPY002 - Ray's PB2 draws from numpy's global generator
-        return PB2(
-            time_attr="training_iteration",
-            hyperparam_bounds={"lr": [LO, HI]},
-            quantile_fraction=0.25,
-            log_config=log_config,
-            **common,
-        )
-    if method == "ray-std":
-        np.random.seed(seed)  # noqa: NPY002
-        return _StdPB2(
+        cls = PB2 if method == "ray" else _std_pb2()
+        return cls(
             time_attr="training_iteration",
             hyperparam_bounds={"lr": [LO, HI]},
             quantile_fraction=0.25,

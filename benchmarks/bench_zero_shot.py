@@ -59,6 +59,11 @@ def main(
         "time-limited sittings)",
     )
     ap.add_argument(
+        "--comparison",
+        default="comparison",
+        help="folder under --root for the comparison report (one per budget or algorithm set)",
+    )
+    ap.add_argument(
         "--report-only",
         action="store_true",
         help="train nothing; compare the runs that are complete so far",
@@ -96,8 +101,8 @@ def main(
     if not groups:
         print("no complete runs yet")
         return 0
-    out = write_comparison_report(groups, args.root / "comparison")
-    summary = json.loads((args.root / "comparison" / "comparison.json").read_text())
+    out = write_comparison_report(groups, args.root / args.comparison)
+    summary = json.loads((args.root / args.comparison / "comparison.json").read_text())
     print(f"comparison: {out}")
     print(json.dumps(summary.get("aggregate", summary), indent=1)[:4000])
     return 0
