@@ -12,6 +12,11 @@ trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``s
 - ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining``, for reference.
 - ``ray-std``: Ray's ``PB2`` with one change, its UCB adding kappa times the posterior standard
   deviation instead of the variance (the GUIDE.md defect), to measure what that defect does.
+- ``ray-noise``: Ray's ``PB2`` with one change, a learned observation-noise variance
+  (scikit-learn's ``WhiteKernel`` added to its kernel) where Ray fits a noise-free GP
+  (``alpha=1e-10``), as ours does.
+- ``ours-lownoise``: ours with the GP's noise variance bounded to [1e-6, 1e-4] (``gp_noise``),
+  so it nearly interpolates the data as Ray's does.
 
 Same objective as ``bench_pb2_toy.py`` (accuracy grows fastest when lr tracks an optimum that
 moves with the accuracy; noise), 4 trials, ready every 5 iterations, quantile 25%, 200
@@ -40,7 +45,7 @@ import numpy as np
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune.json"
 LO, HI = 1e-4, 2e-2
 POP, INTERVAL, STEPS = 4, 5, 200
-METHODS = ("ray", "ours", "ours-last-start", "ray-pbt", "ray-std")
+METHODS = ("ray", "ours", "ours-last-start", "ray-pbt", "ray-std", "ray-noise", "ours-lownoise")
 
 
 def toy_trainable(config: dict) -> None:
@@ -86,20 +91,28 @@ def _ucb_std(m, m1, x, fixed, kappa=None):  # noqa: ANN001, ANN202
     return mean + kappa * sd
 
 
-def _std_pb2():  # noqa: ANN202
-    """``PB2`` whose explore step runs with ``_ucb_std`` (patched only during the call)."""
+def _noisy_kernel(**kw):  # noqa: ANN003, ANN202
+    """Ray's kernel plus a learned noise variance (Ray's own fits none)."""
+    from ray.tune.schedulers.pb2_utils import TV_SquaredExp
+    from sklearn.gaussian_process.kernels import WhiteKernel
+
+    return TV_SquaredExp(**kw) + WhiteKernel(noise_level=0.1, noise_level_bounds=(1e-3, 2.0))
+
+
+def _patched_pb2(name: str, value):  # noqa: ANN001, ANN202
+    """``PB2`` whose explore step runs with ``pb2.<name>`` replaced (only during the call)."""
     import ray.tune.schedulers.pb2 as pb2
 
-    class StdPB2(pb2.PB2):
+    class PatchedPB2(pb2.PB2):
         def _get_new_config(self, trial, trial_to_clone):  # noqa: ANN001, ANN202
-            orig = pb2.UCB
-            pb2.UCB = _ucb_std
+            orig = getattr(pb2, name)
+            setattr(pb2, name, value)
             try:
                 return super()._get_new_config(trial, trial_to_clone)
             finally:
-                pb2.UCB = orig
+                setattr(pb2, name, orig)
 
-    return StdPB2
+    return PatchedPB2
 
 
 def scheduler(method: str, seed: int, log_config: bool = True, **kw):
@@ -109,9 +122,13 @@ def scheduler(method: str, seed: int, log_config: bool = True, **kw):
     from ray.tune.schedulers.pb2 import PB2
 
     common = dict(metric="mean_accuracy", mode="max", perturbation_interval=INTERVAL)
-    if method in ("ray", "ray-std"):
+    if method in ("ray", "ray-std", "ray-noise"):
         np.random.seed(seed)  # noqa: NPY002 - Ray's PB2 draws from numpy's global generator
-        cls = PB2 if method == "ray" else _std_pb2()
+        cls = {
+            "ray": lambda: PB2,
+            "ray-std": lambda: _patched_pb2("UCB", _ucb_std),
+            "ray-noise": lambda: _patched_pb2("TV_SquaredExp", _noisy_kernel),
+        }[method]()
         return cls(
             time_attr="training_iteration",
             hyperparam_bounds={"lr": [LO, HI]},
@@ -137,6 +154,7 @@ def scheduler(method: str, seed: int, log_config: bool = True, **kw):
         num_rounds=STEPS // INTERVAL,
         seed=seed,
         query_context="last-start" if method == "ours-last-start" else "clone-score",
+        **({"gp_noise": (1e-6, 1e-4)} if method == "ours-lownoise" else {}),
         **kw,
         **common,
     )

@@ -66,6 +66,7 @@ def make_ray_scheduler(
     seed: int = 0,
     synch: bool = False,
     query_context: str = "clone-score",
+    **config: Any,
 ) -> Any:
     """A ``ray.tune.schedulers.PopulationBasedTraining`` whose explore step is ours.
 
@@ -73,7 +74,8 @@ def make_ray_scheduler(
     hyperparameters: ``"last-start"`` the score at the start of the clone's last
     recorded interval (inside the data, as Ray's PB2 does); ``"clone-score"`` (default) the
     clone's current score, the score the new interval really starts from, which is the best so
-    far and so beyond every recorded context (the GP extrapolates; see the module docstring)."""
+    far and so beyond every recorded context (the GP extrapolates; see the module docstring).
+    Other keyword arguments are ``SchedulerConfig`` fields (for example ``gp_noise``)."""
     try:
         from ray.tune.schedulers import PopulationBasedTraining
     except ImportError as e:  # pragma: no cover - depends on the environment
@@ -90,7 +92,11 @@ def make_ray_scheduler(
     core = Scheduler(
         sp,
         SchedulerConfig(
-            method=method, population=population, quantile=quantile, num_rounds=num_rounds
+            method=method,
+            population=population,
+            quantile=quantile,
+            num_rounds=num_rounds,
+            **config,
         ),
     )
 

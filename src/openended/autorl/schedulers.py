@@ -67,6 +67,9 @@ class SchedulerConfig:
     """Give the GP each interval's starting score as an input (the clone's context)."""
     gp_starts: int = 4
     gp_steps: int = 60
+    gp_noise: tuple[float, float] = (1e-3, 2.0)
+    """Bounds of the GP's learned noise variance (``y`` standardised). A high floor models a
+    noisy objective; a floor near 0 lets the GP interpolate the data, as Ray's PB2 does."""
     ucb_candidates: int = 256
     asha_eta: int = 3
     asha_min_rounds: int = 1
@@ -84,6 +87,8 @@ class SchedulerConfig:
             raise ValueError(f"resample_prob={self.resample_prob} must lie in [0, 1]")
         if len(self.perturb) != 2 or min(self.perturb) <= 0:
             raise ValueError(f"perturb={self.perturb} must be two positive factors")
+        if len(self.gp_noise) != 2 or not 0 < self.gp_noise[0] < self.gp_noise[1]:
+            raise ValueError(f"gp_noise={self.gp_noise} must be (low, high) with 0 < low < high")
         if self.max_data < 4:
             raise ValueError(f"max_data={self.max_data} must be >= 4")
         if self.asha_eta < 2 or self.asha_min_rounds < 1:
@@ -386,6 +391,7 @@ class Scheduler:
                 warm=warm.get(wkey),
                 n_starts=cfg.gp_starts,
                 steps=cfg.gp_steps,
+                bounds=gp.GPBounds(noise_var=tuple(cfg.gp_noise)),
             )
             warm[wkey] = params
             pend = None
