@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from openended.atomic import atomic_write_text
-from openended.evaluate.stats import aggregate_scores
+from openended.evaluate.stats import aggregate_scores, probability_of_improvement
 from openended.ued.walker_train import WALKER_ALGOS, WalkerConfig, train_walker
 
 
@@ -68,6 +68,9 @@ def main() -> int:
         raw[algo] = np.asarray(rows)
     scores = {a: np.clip((r + 100.0) / 400.0, 0.0, 1.0) for a, r in raw.items()}
     agg = aggregate_scores(scores)
+    names = list(scores)
+    pairs = [(x, y) for i, x in enumerate(names) for y in names[i + 1 :]]
+    poi = probability_of_improvement(scores, pairs)
     out = {
         "levels": levels,
         "budget_env_steps": args.total_steps,
@@ -75,6 +78,7 @@ def main() -> int:
         "normalisation": "(return + 100) / 400, clipped to [0, 1]",
         "returns": {a: r.tolist() for a, r in raw.items()},
         "aggregate": agg,
+        "probability_of_improvement": [{"x": x, "y": y, **poi[(x, y)]} for x, y in pairs],
     }
     atomic_write_text(args.root / "comparison.json", json.dumps(out, indent=1))
     lines = [
@@ -89,6 +93,10 @@ def main() -> int:
             for m in ("iqm", "mean", "optimality_gap")
         ]
         lines.append(f"| {a} | " + " | ".join(cells) + " |")
+    lines += ["", "| X | Y | P(X > Y) | 95% CI |", "|---|---|---|---|"]
+    for x, y in pairs:
+        e = poi[(x, y)]
+        lines.append(f"| {x} | {y} | {e['point']:.3f} | [{e['ci'][0]:.3f}, {e['ci'][1]:.3f}] |")
     lines += [
         "",
         "Mean return per level (over seeds):",
