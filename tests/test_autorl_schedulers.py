@@ -30,6 +30,8 @@ def test_bad_spaces_get_clear_errors():
         SchedulerConfig(quantile=0.7).validate()
     with pytest.raises(ValueError, match="unknown method"):
         SchedulerConfig(method="pbt2").validate()
+    with pytest.raises(ValueError, match=r"gp_noise=\(0.0, 1.0\) must be \(low, high\)"):
+        SchedulerConfig(gp_noise=(0.0, 1.0)).validate()
 
 
 def test_log_scale_round_trip_and_sampling():
@@ -91,12 +93,18 @@ def test_population_of_two_and_bad_score_count():
         sch.tell(st, np.zeros(3))
 
 
-def _simulate(method, space, gain, rounds=12, pop=4, seed=0):
+def _simulate(method, space, gain, rounds=12, pop=4, seed=0, **cfg):
     """Scores grow by gain(u, cats) each interval; clones inherit their parent's score."""
     sch = Scheduler(
         space,
         SchedulerConfig(
-            method=method, population=pop, num_rounds=rounds, max_data=16, gp_starts=2, gp_steps=30
+            method=method,
+            population=pop,
+            num_rounds=rounds,
+            max_data=16,
+            gp_starts=2,
+            gp_steps=30,
+            **cfg,
         ),
     )
     st, hp = sch.init(jax.random.key(seed))
@@ -123,6 +131,16 @@ def test_pb2_moves_explorers_to_the_optimum():
     # UCB still probes the edges now and then (their std is high), but most choices exploit:
     # uniform choices would land within 0.1 of the optimum 20% of the time.
     assert np.mean(np.abs(late - 0.7) < 0.1) >= 0.6
+
+
+def test_gp_noise_bounds_reach_the_fit():
+    # The default floor models a noisy objective; a low cap makes the GP nearly interpolate.
+    space = SearchSpace([Continuous("x", 0.0, 1.0)])
+    gain = lambda u, c: 1.0 - 4.0 * (u[:, 0] - 0.7) ** 2  # noqa: E731
+    st, _ = _simulate("pb2", space, gain, rounds=4, gp_noise=(1e-6, 1e-4))
+    fitted = [float(p.noise_var) for p in st.gp_warm.values()]
+    # Below the default floor of 1e-3, so the cap, not the default bounds, was used.
+    assert fitted and all(1e-6 * 0.999 <= v <= 1e-4 * 1.001 for v in fitted)
 
 
 @pytest.mark.parametrize("method", ["pb2-mix", "pb2-mult", "pb2-indep"])
