@@ -173,3 +173,12 @@ def test_rp1_config_errors(tiny_cfg):
         RP1Config(method="bayes").validate()
     with pytest.raises(ValueError, match="lambdas"):
         RP1Config(lambdas=(0.0, 1.5)).validate()
+
+
+def test_resume_with_missing_data_file_names_it(tmp_path):
+    from openended.runs import RunDirError
+    from openended.worldmodels import rp1
+
+    (tmp_path / rp1.STATE_JSON).write_text("{}")
+    with pytest.raises(RunDirError, match=r"rp1_state\.npz is missing; the run directory"):
+        rp1._restore(tmp_path, 1, [{"real_steps": 10}], None, None, None)

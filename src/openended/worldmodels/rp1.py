@@ -574,6 +574,11 @@ def _restore(run_dir: Path, rnd: int, rounds: list[dict], policy_template, env, 
     """``(policy_state, ensemble or None, data)`` as they were after round ``rnd``."""
     from openended.runs import RunDirError, checkpoint_path, load_checkpoint
 
+    if not (run_dir / DATA_NPZ).exists():
+        raise RunDirError(
+            f"{run_dir / STATE_JSON} records round {rnd}, but its data file {run_dir / DATA_NPZ} "
+            "is missing; the run directory is incomplete (move it aside to start the run again)"
+        )
     saved = np.load(run_dir / DATA_NPZ, allow_pickle=False)
     n = rounds[-1]["real_steps"]
     if len(saved["obs"]) < n:
