@@ -124,11 +124,12 @@ def scheduler(method: str, seed: int, log_config: bool = True, **kw):
     common = dict(metric="mean_accuracy", mode="max", perturbation_interval=INTERVAL)
     if method in ("ray", "ray-std", "ray-noise"):
         np.random.seed(seed)  # noqa: NPY002 - Ray's PB2 draws from numpy's global generator
-        cls = {
-            "ray": lambda: PB2,
-            "ray-std": lambda: _patched_pb2("UCB", _ucb_std),
-            "ray-noise": lambda: _patched_pb2("TV_SquaredExp", _noisy_kernel),
-        }[method]()
+        if method == "ray-std":
+            cls = _patched_pb2("UCB", _ucb_std)
+        elif method == "ray-noise":
+            cls = _patched_pb2("TV_SquaredExp", _noisy_kernel)
+        else:
+            cls = PB2
         return cls(
             time_attr="training_iteration",
             hyperparam_bounds={"lr": [LO, HI]},

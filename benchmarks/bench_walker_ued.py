@@ -15,6 +15,7 @@ table. Writes ``ROOT/comparison.json`` and ``ROOT/comparison.md``.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import time
@@ -68,8 +69,7 @@ def main() -> int:
         raw[algo] = np.asarray(rows)
     scores = {a: np.clip((r + 100.0) / 400.0, 0.0, 1.0) for a, r in raw.items()}
     agg = aggregate_scores(scores)
-    names = list(scores)
-    pairs = [(x, y) for i, x in enumerate(names) for y in names[i + 1 :]]
+    pairs = list(itertools.combinations(scores, 2))  # every pair, as evaluate.report does
     poi = probability_of_improvement(scores, pairs)
     out = {
         "levels": levels,

@@ -11,8 +11,7 @@ actor restart + checkpoint restore), from the clone's checkpoint after an exploi
 decision is logged with the clone's accuracy, the chosen lr and the lr the toy rewards most at
 that accuracy (``bench_pb2_toy.optimal_lr``), so decision quality can be compared directly.
 
-Methods as in ``bench_pb2_tune.py``: ``ray``, ``ray-pbt``, ``ray-std``, ``ours``,
-``ours-last-start``.
+Methods: every one of ``bench_pb2_tune.METHODS`` (described in that file's docstring).
 
     PYTHONPATH=src .venv/bin/python benchmarks/pb2_tune_sim.py --seeds 10 --methods ray ours
 """
