@@ -137,15 +137,18 @@ def report(args) -> None:
     out = out_dir(args)
     table, rows = {}, []
     for budget in args.budgets:
-        vals = {}
+        # Only seeds that every method has taken to this budget, so that the columns hold the
+        # same seeds when the table is made while runs are still going.
+        reached: dict[str, dict[int, list]] = {m: {} for m in METHODS}
         for method in METHODS:
-            vals[method] = []
-            for p in sorted(out.glob(f"{method}_s*/result.json")):
+            for p in out.glob(f"{method}_s*/result.json"):
                 rounds = read_json(p)["rounds"]
                 if rounds and rounds[-1]["real_steps"] >= budget:  # the run reached the budget
-                    vals[method].append(best_at(rounds, budget))
-        if not all(vals.values()):
+                    reached[method][int(p.parent.name.rsplit("_s", 1)[1])] = rounds
+        seeds = sorted(set.intersection(*(set(r) for r in reached.values())))
+        if not seeds:
             continue
+        vals = {m: [best_at(reached[m][s], budget) for s in seeds] for m in METHODS}
 
         def welch(a: str, b: str) -> tuple[float, float]:
             if min(len(vals[a]), len(vals[b])) < 2:
@@ -155,6 +158,7 @@ def report(args) -> None:
 
         t1, t2 = welch("rp1", "greedy"), welch("rp1", "vr")
         table[budget] = {
+            "seeds": seeds,
             "best_return": vals,
             "median": {m: float(np.median(v)) for m, v in vals.items()},
             "mean_ci95": {m: _interval(v) for m, v in vals.items()},
@@ -166,8 +170,9 @@ def report(args) -> None:
         med, ci = table[budget]["median"], table[budget]["mean_ci95"]
         cell = lambda m: f"{med[m]:.1f} ({ci[m][0]:.1f} [{ci[m][1]:.1f}, {ci[m][2]:.1f}])"
         star = lambda t: f"{t[0]:.2f}{'*' if t[1] < 0.05 else ''} (p {t[1]:.2f})"
-        n = min(len(v) for v in vals.values())
-        rows.append([budget, n, cell("greedy"), cell("vr"), cell("rp1"), star(t1), star(t2)])
+        rows.append(
+            [budget, len(seeds), cell("greedy"), cell("vr"), cell("rp1"), star(t1), star(t2)]
+        )
     print_table(["real steps", "seeds", "Greedy", "V+R", "RP1", "T1", "T2"], rows)
     lam_rows = []
     for p in sorted(out.glob("rp1_s*/result.json")):
