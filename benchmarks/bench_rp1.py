@@ -136,19 +136,25 @@ def report(args) -> None:
 
     out = out_dir(args)
     table, rows = {}, []
+    finished: dict[str, dict[int, list]] = {m: {} for m in METHODS}  # method -> seed -> rounds
+    for method in METHODS:
+        for p in out.glob(f"{method}_s*/result.json"):
+            res = read_json(p)
+            finished[method][res["config"]["seed"]] = res["rounds"]
     for budget in args.budgets:
         # Only seeds that every method has taken to this budget, so that the columns hold the
         # same seeds when the table is made while runs are still going.
-        reached: dict[str, dict[int, list]] = {m: {} for m in METHODS}
-        for method in METHODS:
-            for p in out.glob(f"{method}_s*/result.json"):
-                rounds = read_json(p)["rounds"]
-                if rounds and rounds[-1]["real_steps"] >= budget:  # the run reached the budget
-                    reached[method][int(p.parent.name.rsplit("_s", 1)[1])] = rounds
-        seeds = sorted(set.intersection(*(set(r) for r in reached.values())))
+        seeds = sorted(
+            set.intersection(
+                *(
+                    {s for s, r in runs.items() if r and r[-1]["real_steps"] >= budget}
+                    for runs in finished.values()
+                )
+            )
+        )
         if not seeds:
             continue
-        vals = {m: [best_at(reached[m][s], budget) for s in seeds] for m in METHODS}
+        vals = {m: [best_at(finished[m][s], budget) for s in seeds] for m in METHODS}
 
         def welch(a: str, b: str) -> tuple[float, float]:
             if min(len(vals[a]), len(vals[b])) < 2:
