@@ -49,7 +49,7 @@ def main() -> None:
         max_depth=1,
         neg_tol=1e-4,
         degenerate_tol=0.05,
-        budget=4000,
+        iterations=4000,
     )
     t0 = time.time()
     res = rr.ridge_rider(loss, theta0, cfg, args=(data.x_train, data.y_train))

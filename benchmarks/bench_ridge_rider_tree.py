@@ -76,7 +76,7 @@ def run_tree(depth: int, tree: int, budget: int, rr_cfg: rr.RidgeRiderConfig = R
     out["hessian"] = rr.resolve_hessian(rr_cfg, n)
 
     t0 = time.time()
-    res = rr.ridge_rider(tm.tree_loss_fn, mis, rr.replace(rr_cfg, budget=budget), args=(r,))
+    res = rr.ridge_rider(tm.tree_loss_fn, mis, rr.replace(rr_cfg, iterations=budget), args=(r,))
     used = res.iterations
     found, total = tm.positive_leaves_found(res.solutions, rewards)
     out["rr"] = {"found": found, "iterations": used, "rides": len(res.rides), "s": time.time() - t0}
@@ -90,7 +90,7 @@ def run_tree(depth: int, tree: int, budget: int, rr_cfg: rr.RidgeRiderConfig = R
     out["gd_mis"] = {"found": found, "iterations": restarts * GD_STEPS}
 
     t0 = time.time()
-    cfg = rr.replace(rr_cfg, budget=used, ridges="random", seed=tree)
+    cfg = rr.replace(rr_cfg, iterations=used, ridges="random", seed=tree)
     res = rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=(r,))
     found, _ = tm.positive_leaves_found(res.solutions, rewards)
     out["random_mis"] = {"found": found, "iterations": res.iterations, "s": time.time() - t0}
@@ -122,10 +122,10 @@ def time_depth(depth: int, iters: int, rr_cfg: rr.RidgeRiderConfig) -> dict:
     out["mis_step_s"] = timed(jax.jit(jax.grad(mis_obj)), theta)
     cfg = rr.replace(rr_cfg, hessian="lanczos")
     t0 = time.time()
-    rr.ridge_rider(tm.tree_loss_fn, theta, rr.replace(cfg, budget=2), args=(r,))
+    rr.ridge_rider(tm.tree_loss_fn, theta, rr.replace(cfg, iterations=2), args=(r,))
     out["rr_compile_s"] = time.time() - t0
     t0 = time.time()
-    res = rr.ridge_rider(tm.tree_loss_fn, theta, rr.replace(cfg, budget=iters), args=(r,))
+    res = rr.ridge_rider(tm.tree_loss_fn, theta, rr.replace(cfg, iterations=iters), args=(r,))
     out["rr_iterations"] = res.iterations
     out["rr_s_per_iteration"] = (time.time() - t0) / res.iterations
     out["lanczos_iters"] = cfg.lanczos_iters

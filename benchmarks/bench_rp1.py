@@ -42,8 +42,8 @@ import numpy as np  # noqa: E402
 
 from openended.envs.mujoco import TASKS as MUJOCO_TASKS  # noqa: E402
 from openended.envs.pendulum import Pendulum, make_params, pendulum_termination  # noqa: E402
-from openended.runs import prepare_run_dir, read_json, write_config, write_json  # noqa: E402
-from openended.worldmodels.rp1 import METHODS, RP1Config, _cfg_json, best_at, run_rp1  # noqa: E402
+from openended.runs import read_json, write_json  # noqa: E402
+from openended.worldmodels.rp1 import METHODS, RP1Config, best_at, run_rp1  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results"
 
@@ -61,7 +61,8 @@ def config(args, method: str, seed: int) -> RP1Config:
         ensemble=ensemble,
         method=method,
         seed=seed,
-        real_steps=max(args.budgets),
+        total_steps=max(args.budgets),
+        task=args.task,
         init_samples=args.init_samples,
         max_samples=args.max_samples,
         alpha=args.alpha,
@@ -94,14 +95,6 @@ def train_all(args) -> None:
                 print(f"time budget of {args.max_minutes} min used; rerun to continue")
                 return
             cfg = config(args, method, seed)
-            resume = (d / "config.json").exists()
-            prepare_run_dir(d, resume)
-            if not resume:
-                write_config(
-                    d,
-                    {"rp1": _cfg_json(cfg), "task": args.task, "episode_steps": args.episode_steps},
-                    seed,
-                )
             print(f"== {method} seed {seed}")
             env, params, term, episode_steps = make_env(args, seed)
             res = run_rp1(

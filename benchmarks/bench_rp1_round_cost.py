@@ -60,7 +60,7 @@ def rounds_part(args, res: dict) -> None:
         return
     from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
 
-    cfg = RP1Config(real_steps=args.real_steps, max_samples=ROUND, alpha=0.0005)
+    cfg = RP1Config(total_steps=args.real_steps, max_samples=ROUND, alpha=0.0005)
     env = MujocoDynamicsEnv("halfcheetah", seed=0)
     out = run_rp1(cfg, env, None, termination_fn("halfcheetah"), episode_steps=100)
     res["rounds"] = [

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 
 import pytest
 
 import openended.autorl.experiment as ex
 from openended.autorl.cli import tune_main
 from openended.autorl.experiment import TuneConfig
+from openended.autorl.population import PopulationRunner
+from openended.driver import without_timings
 
 ARGS = [
     "--method",
@@ -55,33 +59,30 @@ def test_tune_writes_a_run_and_resume_reproduces_it(tmp_path, monkeypatch):
     with pytest.raises(Exception, match="refusing to overwrite"):
         ex.tune(TuneConfig(), full)
 
-    # Interrupt after two rounds, then resume: the log equals the uninterrupted run's.
+    # Ctrl-C during the second round, then resume: the log equals the uninterrupted run's.
     part = tmp_path / "part"
-    real_save = ex.save_population
-    calls = {"n": 0}
+    real_round = PopulationRunner.round
 
-    def flaky(*a, **k):
-        real_save(*a, **k)
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
+    def interrupted(self, *a, **k):
+        out = real_round(self, *a, **k)
+        if a[-1] == 1:  # round index 1: a real SIGINT, as a user pressing Ctrl-C
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
 
-    monkeypatch.setattr(ex, "save_population", flaky)
-    with pytest.raises(KeyboardInterrupt):
-        tune_main(["--out", str(part), *ARGS])
-    monkeypatch.setattr(ex, "save_population", real_save)
+    monkeypatch.setattr(PopulationRunner, "round", interrupted)
+    assert tune_main(["--out", str(part), *ARGS]) == 130
+    monkeypatch.setattr(PopulationRunner, "round", real_round)
     assert len(_rows(part)) == 2
     assert tune_main(["--out", str(part), "--resume"]) == 0
-    strip = lambda rs: [{k: v for k, v in r.items() if k != "seconds"} for r in rs]  # noqa: E731
-    assert strip(_rows(part)) == strip(rows)
+    assert without_timings(_rows(part)) == without_timings(rows)
 
 
 def test_bad_flags_get_clear_errors(tmp_path, capsys):
     assert tune_main(["--out", str(tmp_path / "a"), "--hparams", "momentum"]) == 2
-    assert "unknown hyperparameter 'momentum'" in capsys.readouterr().out
+    assert "unknown hyperparameter 'momentum'" in capsys.readouterr().err
     assert tune_main(["--out", str(tmp_path / "b"), "--bounds", "lr=1e-3:1e-5:log"]) == 2
-    assert "low=0.001 must be < high=1e-05" in capsys.readouterr().out
+    assert "low=0.001 must be < high=1e-05" in capsys.readouterr().err
     assert tune_main(["--out", str(tmp_path / "c"), "--bounds", "lr=0:1e-3:log"]) == 2
-    assert "log-scale bounds must be > 0" in capsys.readouterr().out
+    assert "log-scale bounds must be > 0" in capsys.readouterr().err
     assert tune_main(["--out", str(tmp_path / "d"), "--trainer", "accel"]) == 2
-    assert "--env maze" in capsys.readouterr().out
+    assert "--env maze" in capsys.readouterr().err

@@ -7,7 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from openended.autorl.population import PopulationRunner, load_population, save_population
+from openended import runs
+from openended.autorl.population import (
+    CHECKPOINT_TYPES,
+    PopulationRunner,
+    population_from_host,
+    population_to_host,
+)
 from openended.autorl.schedulers import Decision, Scheduler, SchedulerConfig
 from openended.autorl.space import SearchSpace
 from openended.autorl.trainers import GymnaxPPO, GymnaxPPOConfig
@@ -80,8 +86,9 @@ def test_categorical_optimizer_switches_inside_jit_without_recompiling(runner):
 
 def test_checkpoint_round_trip_and_bad_names(runner, tmp_path):
     states, sched = runner.init(jax.random.key(3))
-    save_population(tmp_path / "pop.npz", states, sched, 2)
-    restored, sched2, nxt = load_population(tmp_path / "pop.npz", states)
+    runs.save_checkpoint(tmp_path, 2, None, population_to_host(states, sched, 2), {})
+    _, _, host = runs.load_checkpoint(runs.latest_checkpoint(tmp_path), None, CHECKPOINT_TYPES)
+    restored, sched2, nxt = population_from_host(host, states)
     assert nxt == 2 and _leaves_equal(
         jax.tree.map(np.asarray, restored.train_state.params),
         jax.tree.map(np.asarray, states.train_state.params),

@@ -7,6 +7,7 @@ import pytest
 
 from openended import runs
 from openended.cli import main
+from openended.driver import without_timings
 
 TINY = ["--num-agents", "3", "--num-pairs", "2", "--hidden", "4", "--num-embed-states", "4"]
 
@@ -27,7 +28,7 @@ def test_dvd_run_dir_and_resume_match_uninterrupted(tmp_path):
     rows_a = runs.MetricsLog(a).read()
     rows_b = runs.MetricsLog(b).read()
     assert [r["iteration"] for r in rows_a] == [2, 4, 6]
-    assert rows_a == rows_b  # resumed == uninterrupted
+    assert without_timings(rows_a) == without_timings(rows_b)  # resumed == uninterrupted
     ea, eb = (json.loads((d / "eval.json").read_text()) for d in (a, b))
     np.testing.assert_array_equal(ea["final_positions"], eb["final_positions"])
     cfg = json.loads((a / "config.json").read_text())
@@ -44,7 +45,7 @@ def test_dvd_rejects_bad_config(tmp_path, capsys):
 def test_ridge_rider_quartic_run_dir(tmp_path):
     out = tmp_path / "rr"
     assert main(["ridge-rider", "--out", str(out), "--problem", "quartic"]) == 0
-    summary = json.loads((out / "summary.json").read_text())
+    summary = json.loads((out / "eval.json").read_text())
     # Each of the four minima is reached from both of its neighbouring saddles.
     assert summary["minima"] == 8 and summary["best_loss"] == pytest.approx(0.0, abs=1e-4)
     rides = runs.MetricsLog(out).read()
@@ -71,10 +72,10 @@ def test_dvd_td3_run_dir_and_resume(tmp_path):
         "500",
     ]
     assert (
-        main(["dvd", "td3", "--out", str(out), "--total-steps", "80", "--log-every", "40", *flags])
+        main(["dvd-td3", "--out", str(out), "--total-steps", "80", "--log-every", "40", *flags])
         == 0
     )
-    assert main(["dvd", "td3", "--out", str(out), "--total-steps", "120", "--resume"]) == 0
+    assert main(["dvd-td3", "--out", str(out), "--total-steps", "120", "--resume"]) == 0
     rows = runs.MetricsLog(out).read()
     assert [r["iteration"] for r in rows] == [40, 80, 120]
     assert np.isfinite(rows[-1]["critic_loss"]) and (out / "plots" / "trajectories.png").exists()

@@ -15,7 +15,7 @@ def quartic(theta):
     return (theta[0] ** 2 - 1) ** 2 + (theta[1] ** 2 - 1) ** 2
 
 
-CFG = rr.RidgeRiderConfig(alpha_max=0.5, alpha_min=1e-4, max_ride_steps=200, budget=5000)
+CFG = rr.RidgeRiderConfig(alpha_max=0.5, alpha_min=1e-4, max_ride_steps=200, iterations=5000)
 
 
 def _near(points, targets, tol):
@@ -39,7 +39,7 @@ def test_finds_all_saddles_and_minima_of_a_quartic(archive):
     # A child's fingerprint extends its parent's.
     for r in second:
         assert r.fingerprint[:-1] == res.rides[r.parent].fingerprint
-    assert res.archive_left == 0 and res.iterations < CFG.budget
+    assert res.archive_left == 0 and res.iterations < CFG.iterations
 
 
 def test_archive_orders():
@@ -49,7 +49,7 @@ def test_archive_orders():
         order[archive] = [len(r.fingerprint) for r in res.rides]
     assert order["bfs"] == sorted(order["bfs"])  # FIFO: level by level
     assert order["dfs"] != sorted(order["dfs"])  # LIFO: dives before finishing level 1
-    res = rr.ridge_rider(quartic, jnp.zeros(2), rr.replace(CFG, archive="best", budget=60))
+    res = rr.ridge_rider(quartic, jnp.zeros(2), rr.replace(CFG, archive="best", iterations=60))
     assert res.iterations <= 60 + 1
 
 
@@ -67,7 +67,7 @@ def test_fig_5_3_surface_rr_finds_global_minima_gd_does_not():
 
 
 def test_random_directions_ablation_runs_and_differs():
-    res = rr.ridge_rider(quartic, jnp.zeros(2), rr.replace(CFG, ridges="random", budget=300))
+    res = rr.ridge_rider(quartic, jnp.zeros(2), rr.replace(CFG, ridges="random", iterations=300))
     assert res.rides and not any(r.is_minimum for r in res.rides)
     assert all(np.isnan(r.eigenvalue) for r in res.rides)
 

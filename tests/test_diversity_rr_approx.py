@@ -35,7 +35,7 @@ def test_hvp_matches_hessian():
 def test_lanczos_ridge_rider_matches_exact_on_fig_5_3_surface():
     from openended.diversity.tree_mdp import surface_loss as f
 
-    base = rr.RidgeRiderConfig(alpha_max=0.5, alpha_min=1e-4, max_ride_steps=200, budget=5000)
+    base = rr.RidgeRiderConfig(alpha_max=0.5, alpha_min=1e-4, max_ride_steps=200, iterations=5000)
     exact = rr.ridge_rider(f, jnp.zeros(2), base)
     approx = rr.ridge_rider(
         f, jnp.zeros(2), rr.replace(base, hessian="lanczos", lanczos_iters=2, n_ridges=2)
@@ -88,7 +88,7 @@ def test_digits_rides_give_distinct_accurate_solutions():
         max_depth=1,
         neg_tol=1e-4,
         degenerate_tol=0.05,
-        budget=2000,
+        iterations=2000,
     )
     res = rr.ridge_rider(loss, theta0, cfg, args=args)
     # Lanczos found the most negative eigenvalue of the full Hessian.

@@ -83,7 +83,7 @@ def test_matrix_free_search_finds_the_same_leaves_as_exact():
     mis = rr.find_mis(tm.tree_loss(rewards), tm.policy_entropy, jnp.zeros(tm.n_nodes(depth)))
     cfg = rr.RidgeRiderConfig(
         delta_break=0.5, degenerate_tol=0.05, alpha_max=8.0, alpha_min=1e-2,
-        improve_tol=1e-4, descent_only=False, budget=600,
+        improve_tol=1e-4, descent_only=False, iterations=600,
     )  # fmt: skip
     found = {}
     for mode in ("exact", "lanczos"):

@@ -14,6 +14,7 @@ from openended.cli import main
 from openended.diversity import ridge_rider as rr
 from openended.diversity import ridge_rider_io as rr_io
 from openended.diversity import tree_mdp as tm
+from openended.driver import without_timings
 
 DEPTH = 5
 CFG = rr.RidgeRiderConfig(
@@ -24,7 +25,7 @@ CFG = rr.RidgeRiderConfig(
     delta_break=0.5,
     degenerate_tol=0.05,
     hessian="exact",
-    budget=400,
+    iterations=400,
 )
 
 
@@ -58,13 +59,13 @@ def _assert_same_rides(a: list[rr.Ride], b: list[rr.Ride]) -> None:
 
 @pytest.mark.parametrize(
     "cfg",
-    [CFG, rr.replace(CFG, archive="best", ridges="random", polish_steps=5, budget=150)],
+    [CFG, rr.replace(CFG, archive="best", ridges="random", polish_steps=5, iterations=150)],
     ids=["bfs-hessian", "best-random-polish"],
 )
 def test_resumed_search_equals_uninterrupted(tree, cfg):
     args, mis = tree
     full = rr.ridge_rider(tm.tree_loss_fn, mis, cfg, args=args)
-    assert len(full.rides) > 8 and full.iterations >= cfg.budget  # the budget ends it
+    assert len(full.rides) > 8 and full.iterations >= cfg.iterations  # the budget ends it
 
     saved = {}
 
@@ -93,7 +94,7 @@ def test_resumed_search_equals_uninterrupted(tree, cfg):
 
 def test_incremental_checkpoints_write_each_ridge_once_and_restore_exactly(tree, tmp_path):
     args, mis = tree
-    cfg = rr.replace(CFG, budget=250)
+    cfg = rr.replace(CFG, iterations=250)
     ckpts = rr_io.Checkpoints(tmp_path / "ck", keep=2)
     snapshots, kill_at = {}, [8]
 
@@ -153,7 +154,17 @@ def test_missing_or_corrupt_state_file(tmp_path):
         rr_io.load_state(bad)
 
 
-CLI = ["ridge-rider", "--problem", "tree", "--depth", "4", "--budget", "300", "--hessian", "exact"]
+CLI = [
+    "ridge-rider",
+    "--problem",
+    "tree",
+    "--depth",
+    "4",
+    "--iterations",
+    "300",
+    "--hessian",
+    "exact",
+]
 
 
 def test_cli_resume_after_kill_matches_uninterrupted(tmp_path, monkeypatch, capsys):
@@ -175,37 +186,40 @@ def test_cli_resume_after_kill_matches_uninterrupted(tmp_path, monkeypatch, caps
     with pytest.raises(Killed):
         main([*CLI, "--out", str(a), "--checkpoint-every", "3"])
     monkeypatch.undo()
-    # Killed after ride 7 with checkpoints at rides 3 and 6: ride 7's row is past the checkpoint.
-    assert [p.name for p in runs.list_checkpoints(a)] == [
-        "ckpt_000000003.msgpack",
-        "ckpt_000000006.msgpack",
-    ]
-    assert len(runs.MetricsLog(a).read()) == 7 and not (a / "summary.json").exists()
+    # Killed at ride 7 with checkpoints after rides 3 and 6: ride 7's row is past the checkpoint.
+    ckpts = runs.list_checkpoints(a)
+    assert len(ckpts) == 2
+    _, _, host = runs.load_checkpoint(ckpts[-1])
+    assert len(rr_io.state_from_host(host).rides) == 6
+    assert len(runs.MetricsLog(a).read()) == 7 and not (a / "eval.json").exists()
 
     # A changed config is refused, naming what changed; --checkpoint-every may change.
     assert main([*CLI, "--out", str(a), "--resume", "--delta-break", "0.9"]) == 2
     assert "ridge_rider.delta_break: saved 0.5, given 0.9" in capsys.readouterr().err
 
     assert main([*CLI, "--out", str(a), "--resume", "--checkpoint-every", "5"]) == 0
-    assert runs.MetricsLog(a).read() == rows_b  # no duplicated or missing rows
-    sa, sb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "progress"} for r in rows]  # noqa: E731
+    assert strip(without_timings(runs.MetricsLog(a).read())) == strip(
+        without_timings(rows_b)
+    )  # no duplicated or missing rows
+    sa, sb = (json.loads((d / "eval.json").read_text()) for d in (a, b))
     assert sa == sb and sa["positive_leaves_found"] >= 1
     # The final checkpoint holds the whole search.
-    final = rr_io.Checkpoints(a / "checkpoints").load()
+    final = rr_io.state_from_host(runs.load_checkpoint(runs.latest_checkpoint(a))[2])
     assert len(final.rides) == len(rows_b)
     assert [r.fingerprint for r in final.rides] == [
         tuple(map(tuple, r["fingerprint"])) for r in rows_b
     ]
-    assert main([*CLI, "--out", str(a), "--resume"]) == 2
-    assert "finished run" in capsys.readouterr().err
+    assert main([*CLI, "--out", str(a), "--resume"]) == 0
+    assert "is complete" in capsys.readouterr().err
 
 
 def test_cli_resume_with_a_corrupt_checkpoint_is_an_error(tmp_path, capsys):
     out = tmp_path / "c"
-    assert main([*CLI, "--out", str(out), "--budget", "60"]) == 0
-    (out / "summary.json").unlink()  # pretend it was interrupted
-    ckpt = runs.latest_checkpoint(out)
+    assert main([*CLI, "--out", str(out), "--iterations", "60"]) == 0
+    (out / "eval.json").unlink()  # pretend it was interrupted
+    ckpt = runs.latest_checkpoint(out).with_suffix(".npz")
     ckpt.write_bytes(ckpt.read_bytes()[:100])  # truncated on disk
-    assert main([*CLI, "--out", str(out), "--budget", "60", "--resume"]) == 2
+    assert main([*CLI, "--out", str(out), "--resume"]) == 2
     err = capsys.readouterr().err
     assert ckpt.name in err and "cannot be read" in err

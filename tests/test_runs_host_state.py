@@ -82,19 +82,3 @@ def test_alpgmm_state_dict_continues_identically():
     b.update(xs, np.arange(5.0))
     np.testing.assert_array_equal(a.sample(8), b.sample(8))
     assert a.alps == b.alps
-
-
-def test_refuse_changed_config_names_every_difference_except_allowed(tmp_path):
-    cfg = {"seed": 0, "offline": {"epochs": 3, "lr": 1e-3}, "sizes": (64, 64)}
-    runs.write_config(tmp_path, cfg, seed=0)
-    runs.refuse_changed_config(tmp_path, cfg)  # identical (tuples compare as JSON lists)
-    longer = {**cfg, "offline": {"epochs": 9, "lr": 1e-3}}
-    runs.refuse_changed_config(tmp_path, longer, may_change=("offline.epochs",))
-    with pytest.raises(runs.RunDirError, match=r"offline\.epochs: saved 3, given 9"):
-        runs.refuse_changed_config(tmp_path, longer)
-    other = {"seed": 1, "offline": {"epochs": 9, "lr": 1e-2}, "sizes": (64, 32)}
-    with pytest.raises(runs.RunDirError) as e:
-        runs.refuse_changed_config(tmp_path, other, ("offline.epochs",), hint="same flags")
-    msg = str(e.value)
-    assert "offline.lr: saved 0.001, given 0.01" in msg and "seed: saved 0, given 1" in msg
-    assert "sizes" in msg and "epochs" not in msg and msg.endswith("; same flags")

@@ -122,7 +122,7 @@ def test_resume_gives_the_same_final_parameters(tmp_path):
     part = experiment.train(
         SMALL, tmp_path / "part", progress=False, evaluate=False, stop_after_chunks=2
     )
-    assert runs.latest_checkpoint(part).name.endswith("000000004.msgpack")
+    assert runs.latest_checkpoint(part).name == f"ckpt_{4 * SMALL.steps_per_iteration:012d}.json"
     experiment.train(SMALL, tmp_path / "part", resume=True, progress=False, evaluate=False)
     _, _, a = experiment.restore_run(full)
     _, _, b = experiment.restore_run(part)
@@ -168,7 +168,10 @@ def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):
     with pytest.raises(experiment.NonFiniteLossError, match=r"loss/value is nan at PPO update 2 "):
         experiment.train(cfg, tmp_path / "nan", progress=False, evaluate=False)
     # The checkpoint before the NaN is kept; nothing after it was written.
-    assert runs.latest_checkpoint(tmp_path / "nan").name.endswith("000000002.msgpack")
+    assert (
+        runs.latest_checkpoint(tmp_path / "nan").name
+        == f"ckpt_{2 * SMALL.steps_per_iteration:012d}.json"
+    )
 
 
 @pytest.mark.parametrize(

@@ -12,8 +12,8 @@ from flax.training.train_state import TrainState
 
 from openended import runs
 from openended.envs import walker as W
+from openended.rl.gaussian import GaussianActorCritic, act, update
 from openended.rl.ppo import PPOConfig, make_optimizer
-from openended.rl.ppo_gaussian import GaussianActorCritic, act, update
 from openended.runs import RunDirError
 
 pytestmark = pytest.mark.skipif(
@@ -56,7 +56,12 @@ def test_gaussian_ppo_learns_a_continuous_bandit():
 
 
 from openended.ued import buffer as lb  # noqa: E402
-from openended.ued.walker_train import WalkerConfig, WalkerUED, train_walker  # noqa: E402
+from openended.ued.walker_train import (  # noqa: E402
+    WalkerConfig,
+    WalkerUED,
+    WalkerUEDConfig,
+    train_walker,
+)
 
 TINY = WalkerConfig(
     algo="accel",
@@ -66,10 +71,7 @@ TINY = WalkerConfig(
     max_episode_steps=40,
     eval_episodes=1,
     eval_levels=("Basic", "Stump"),
-    buffer_size=16,
-    min_fill=0.1,
-    alp_fit_rate=10,
-    num_edits=2,
+    ued=WalkerUEDConfig(buffer_size=16, min_fill=0.1, alp_fit_rate=10, num_edits=2),
 )
 
 
@@ -84,7 +86,7 @@ def test_accel_edits_the_level_it_just_replayed():
         child = tr.next_level(finished)
         assert child.buffer_slot == -1
         moved = np.abs(child.level.to_vector() - parent.to_vector()) > 1e-9
-        assert 1 <= moved.sum() <= 2 * TINY.num_edits
+        assert 1 <= moved.sum() <= 2 * TINY.ued.num_edits
 
 
 def test_episodes_reach_the_buffer_and_the_teacher(tmp_path):
@@ -116,15 +118,16 @@ def test_walker_config_errors():
 def test_walker_cli_refuses_bad_values(tmp_path, capsys):
     from openended.cli import main
 
-    rc = main(["walker", "--out", str(tmp_path / "w"), "--replay-prob", "2", "--no-progress"])
+    rc = main(["walker", "--out", str(tmp_path / "w"), "--ued.replay-prob", "2", "--no-progress"])
     assert rc == 2
-    assert "replay_prob=2.0 is invalid: allowed [0, 1]" in capsys.readouterr().err
+    assert "ued.replay_prob=2.0 is invalid: allowed [0, 1]" in capsys.readouterr().err
     assert not (tmp_path / "w").exists()
 
 
 def test_interrupted_walker_run_resumes_from_its_checkpoint(tmp_path, monkeypatch):
-    cfg = dataclasses.replace(TINY, algo="alp-gmm", total_steps=4 * 4 * 32)  # 4 PPO updates
-    full = train_walker(cfg, tmp_path / "full", checkpoint_every=2)
+    # 4 PPO updates, a checkpoint every 2
+    cfg = dataclasses.replace(TINY, algo="alp-gmm", total_steps=4 * 4 * 32, checkpoint_every=2)
+    full = train_walker(cfg, tmp_path / "full")
     # The same run, killed during its third update (after the checkpoint at update 2).
     calls = {"n": 0}
     real = WalkerUED.iterate
@@ -137,20 +140,20 @@ def test_interrupted_walker_run_resumes_from_its_checkpoint(tmp_path, monkeypatc
 
     monkeypatch.setattr(WalkerUED, "iterate", dies_on_third)
     with pytest.raises(KeyboardInterrupt):
-        train_walker(cfg, tmp_path / "cut", checkpoint_every=2)
+        train_walker(cfg, tmp_path / "cut")
     monkeypatch.setattr(WalkerUED, "iterate", real)
     cut = tmp_path / "cut"
     assert not (cut / "eval.json").exists()
     with pytest.raises(RunDirError, match="refusing to overwrite"):
         train_walker(cfg, cut)
-    with pytest.raises(RunDirError, match=r"differs .*: seed: saved 0, given 9; resume"):
+    with pytest.raises(RunDirError, match=r"differ .*: seed: saved 0, given 9"):
         train_walker(dataclasses.replace(cfg, seed=9), cut, resume=True)
 
     # The checkpoint holds exactly the uninterrupted run's state after update 2.
     def restored(run):
         tr = WalkerUED(cfg)
-        blob = runs.load_host_state(run / "checkpoints" / "walker-0000002.npz")
-        tr.load_state_dict(blob["trainer"])
+        path = runs.checkpoint_stem(run, 2 * 4 * 32).with_suffix(".json")
+        tr.load_state_dict(runs.load_checkpoint(path)[2])
         return tr
 
     a, b = restored(full), restored(cut)
@@ -159,11 +162,11 @@ def test_interrupted_walker_run_resumes_from_its_checkpoint(tmp_path, monkeypatc
     assert a.teacher.returns == b.teacher.returns and len(a.teacher.returns) > 0
     assert a.env_steps == b.env_steps == 2 * 4 * 32
 
-    train_walker(cfg, cut, resume=True, checkpoint_every=2)
+    train_walker(cfg, cut, resume=True)
     rows = [json.loads(x) for x in (cut / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
     full_rows = [json.loads(x) for x in (full / "metrics.jsonl").read_text().splitlines()]
     assert rows[1]["loss/total"] == full_rows[1]["loss/total"]
     assert (cut / "eval.json").exists()
-    with pytest.raises(RunDirError, match="finished run"):
-        train_walker(cfg, cut, resume=True)
+    # a finished run resumed with the same budget has nothing to do
+    assert train_walker(cfg, cut, resume=True) == cut

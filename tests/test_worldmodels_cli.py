@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from openended.cli import main
+from openended.driver import without_timings
 from openended.envs.pendulum import Pendulum, make_params
+from openended.runs import MetricsLog
 from openended.worldmodels.data import load_dataset, rollout_dataset, save_dataset
 
 TINY = [
@@ -103,13 +105,10 @@ def test_mopo_and_augwm_runs_share_a_model_and_resume(dataset, tmp_path, capsys)
     straight = tmp_path / "straight"
     args = ["mopo", "--out", str(straight), "--dataset", str(dataset), *TINY]
     assert main([*args, "--offline.epochs", "3"]) == 0
-    ckpt = lambda d: (d / "checkpoints" / "ckpt_000000003.msgpack").read_bytes()
+    ckpt = lambda d: (d / "checkpoints" / "ckpt_000000000003.msgpack").read_bytes()
     assert ckpt(straight) == ckpt(mopo)
     assert (straight / "eval.json").read_text() == (mopo / "eval.json").read_text()
-    drop = lambda d: [
-        {k: v for k, v in json.loads(x).items() if k != "seconds"}
-        for x in (d / "metrics.jsonl").read_text().splitlines()
-    ]
+    drop = lambda d: without_timings(MetricsLog(d).read())
     assert drop(straight) == drop(mopo)
     aug = tmp_path / "aug"
     assert (

@@ -179,7 +179,7 @@ def test_collect_builds_every_kind_from_one_sac_run():
     params = make_params(max_steps=50)
     cfg = CollectConfig(
         size=200,
-        train_steps=800,
+        total_steps=800,
         num_envs=4,
         random_steps=200,
         snapshot_every=200,

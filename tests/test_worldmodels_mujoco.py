@@ -62,7 +62,8 @@ def test_rp1_host_collector_on_mujoco_is_seeded_bounded_and_stops_at_termination
     import jax.numpy as jnp
 
     from openended.envs.mujoco import termination_fn
-    from openended.worldmodels.rp1 import RP1Config, make_host_collector, make_policy
+    from openended.worldmodels.collect import make_host_collector
+    from openended.worldmodels.rp1 import RP1Config, make_policy
 
     env = MujocoDynamicsEnv("walker2d", seed=0)
     net = make_policy(env.act_dim, RP1Config(policy_hidden=(8,)))
@@ -106,7 +107,7 @@ def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
 
     cfg = RP1Config(
         method="rp1",
-        real_steps=90,
+        total_steps=90,
         init_samples=30,
         max_samples=30,
         alpha=1.0 + 1e-9,  # stop after the first episode of every round
@@ -130,7 +131,9 @@ def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
     assert [r["real_steps"] for r in out["rounds"]] == [45, 60, 75, 90]
     secs = [r["seconds"] for r in out["rounds"]]
     assert secs == sorted(secs)  # compute time accumulates across the resume
-    saved = np.load(tmp_path / "rp1_state.npz")
+    from openended import runs
+
+    saved = runs.load_checkpoint(runs.latest_checkpoint(tmp_path))[2]["data"]
     assert saved["obs"].shape == (90, 17) and saved["action"].shape == (90, 6)
     assert np.abs(saved["action"]).max() <= 1
 
@@ -138,27 +141,27 @@ def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
 def test_rp1_cli_on_halfcheetah_records_the_task_and_refuses_a_changed_resume(tmp_path, capsys):
     import json
 
-    from openended.worldmodels.rp1 import rp1_cli
+    from openended.worldmodels.cli import rp1_main
 
     out = tmp_path / "run"
     tiny = [
-        "--config.init-samples", "20", "--config.max-samples", "20", "--config.model-horizon", "5",
-        "--config.model-envs", "4", "--config.ppo-iters", "1", "--config.policy-hidden", "8",
-        "--config.eval-episodes", "1", "--config.ppo.epochs", "1", "--config.ppo.minibatches", "1",
-        "--config.ensemble.num-members", "2", "--config.ensemble.num-elites", "2",
-        "--config.ensemble.hidden", "8", "--config.ensemble.max-epochs", "2",
+        "--init-samples", "20", "--max-samples", "20", "--model-horizon", "5",
+        "--model-envs", "4", "--ppo-iters", "1", "--policy-hidden", "8",
+        "--eval-episodes", "1", "--ppo.epochs", "1", "--ppo.minibatches", "1",
+        "--ensemble.num-members", "2", "--ensemble.num-elites", "2",
+        "--ensemble.hidden", "8", "--ensemble.max-epochs", "2", "--no-progress",
     ]  # fmt: skip
     args = ["--out", str(out), "--task", "halfcheetah", "--episode-steps", "10", *tiny]
-    assert rp1_cli([*args, "--config.real-steps", "40"]) == 0
+    assert rp1_main([*args, "--total-steps", "40"]) == 0
     cfg = json.loads((out / "config.json").read_text())["config"]
     assert cfg["task"] == "halfcheetah" and cfg["episode_steps"] == 10
-    res = json.loads((out / "result.json").read_text())
+    res = json.loads((out / "eval.json").read_text())
     assert [r["real_steps"] for r in res["rounds"]] == [40]  # 20 random + one round of 20
     assert (out / "plots" / "lambdas.png").exists()
     # a longer budget resumes; another task does not
-    assert rp1_cli([*args, "--config.real-steps", "60", "--resume"]) == 0
-    res = json.loads((out / "result.json").read_text())
+    assert rp1_main([*args, "--total-steps", "60", "--resume"]) == 0
+    res = json.loads((out / "eval.json").read_text())
     assert [r["real_steps"] for r in res["rounds"]] == [40, 60]
     bad = [a if a != "halfcheetah" else "walker2d" for a in args]
-    with pytest.raises(ValueError, match="differs from the saved one"):
-        rp1_cli([*bad, "--config.real-steps", "80", "--resume"])
+    assert rp1_main([*bad, "--total-steps", "80", "--resume"]) == 2
+    assert "task: saved 'halfcheetah', given 'walker2d'" in capsys.readouterr().err

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from openended import runs
 from openended.worldmodels.rp1 import (
     RP1Config,
     active_subspace,
@@ -76,7 +77,7 @@ def tiny_cfg():
     from openended.worldmodels.ensemble import EnsembleConfig
 
     return RP1Config(
-        real_steps=100,
+        total_steps=100,
         init_samples=40,
         max_samples=40,
         model_horizon=5,
@@ -110,12 +111,13 @@ def test_rp1_loop_bookkeeping_and_resume(tiny_cfg, tmp_path):
     assert [r["new_samples"] for r in vr["rounds"]] == [40, 20]
     assert {r["lambda"] for r in vr["rounds"]} == {0.5}
     # resume: a longer budget continues from the saved state, not from scratch
-    more = RP1Config(**{**cfg.__dict__, "real_steps": 120})
+    more = RP1Config(**{**cfg.__dict__, "total_steps": 120})
     out2 = run_rp1(more, env, params, run_dir=tmp_path, log=quiet)
     assert [r["real_steps"] for r in out2["rounds"]] == [60, 80, 100, 120]
     lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert [x["iteration"] for x in lines] == [1, 2, 3, 4]
-    assert np.load(tmp_path / "rp1_state.npz")["obs"].shape == (120, 3)
+    _, _, host = runs.load_checkpoint(runs.latest_checkpoint(tmp_path))
+    assert host["data"]["obs"].shape == (120, 3)
 
 
 def _without_timings(rows):
@@ -123,49 +125,31 @@ def _without_timings(rows):
 
 
 def test_rp1_resumed_run_is_bit_identical_to_an_uninterrupted_one(tiny_cfg, tmp_path):
-    import flax.serialization
-
     from openended.envs.pendulum import Pendulum, make_params
-    from openended.runs import latest_checkpoint
 
     env, params = Pendulum(), make_params(max_steps=20)
     quiet = lambda s: None
     # 20-step rounds (alpha = 1 stops after one episode): three rounds after the random data
     cfg = RP1Config(**{**tiny_cfg.__dict__, "alpha": 1.0 + 1e-9})
-    full_dir, cut_dir, legacy = tmp_path / "full", tmp_path / "cut", tmp_path / "legacy"
-    for d in (full_dir, cut_dir, legacy):
-        d.mkdir()
+    full_dir, cut_dir = tmp_path / "full", tmp_path / "cut"
     full = run_rp1(cfg, env, params, run_dir=full_dir, log=quiet)
     part = run_rp1(cfg, env, params, run_dir=cut_dir, log=quiet, max_seconds=0)
-    assert not part["finished"] and len(part["rounds"]) == 1  # interrupted after round 1
-    # a crash after the data file but before the state file of round 2 leaves extra rows
-    data = dict(np.load(cut_dir / "rp1_state.npz"))
-    junk = {k: np.concatenate([v, v[:7]]) for k, v in data.items()}
-    np.savez(cut_dir / "rp1_state.npz", **junk)
+    assert not part["finished"] and len(part["rounds"]) == 1  # paused after round 1
     resumed = run_rp1(cfg, env, params, run_dir=cut_dir, log=quiet)
     assert resumed["finished"]
     assert _without_timings(resumed["rounds"]) == _without_timings(full["rounds"])
-    lines = lambda d: [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
-    assert _without_timings(lines(cut_dir)) == _without_timings(lines(full_dir))
     # the final policy train state and ensemble, byte for byte, and the same real data
-    a, b = latest_checkpoint(full_dir), latest_checkpoint(cut_dir)
-    assert a.name == b.name == "ckpt_000000003.msgpack"
-    assert a.read_bytes() == b.read_bytes()
-    for k, v in np.load(full_dir / "rp1_state.npz").items():
-        np.testing.assert_array_equal(v, np.load(cut_dir / "rp1_state.npz")[k])
-    # the check can fail: without the saved ensemble (a run directory from before it was
-    # saved: policy.msgpack, no checkpoint) the resumed run refits from scratch and differs
-    run_rp1(cfg, env, params, run_dir=legacy, log=quiet, max_seconds=0)
-    ck = latest_checkpoint(legacy)
-    policy = flax.serialization.msgpack_restore(ck.read_bytes())["policy"]
-    (legacy / "policy.msgpack").write_bytes(flax.serialization.msgpack_serialize(policy))
-    ck.unlink()
-    msgs = []
-    old = run_rp1(cfg, env, params, run_dir=legacy, log=msgs.append)
-    assert any("refit from scratch" in m for m in msgs)
-    assert [r["real_steps"] for r in old["rounds"]] == [60, 80, 100]
-    assert _without_timings(old["rounds"][:1]) == _without_timings(full["rounds"][:1])
-    assert _without_timings(old["rounds"][1:]) != _without_timings(full["rounds"][1:])
+    a, b = runs.latest_checkpoint(full_dir), runs.latest_checkpoint(cut_dir)
+    assert a.name == b.name == f"ckpt_{100:012d}.json"
+    ma, mb = (p.with_suffix(".msgpack").read_bytes() for p in (a, b))
+    assert ma == mb
+    ha, hb = (runs.load_checkpoint(p)[2] for p in (a, b))
+    for k, v in ha["data"].items():
+        np.testing.assert_array_equal(v, hb["data"][k])
+    np.testing.assert_array_equal(ha["logits"], hb["logits"])
+    # the check can fail: a round key that depended on the invocation would differ
+    other = run_rp1(RP1Config(**{**cfg.__dict__, "seed": 1}), env, params, log=quiet)
+    assert _without_timings(other["rounds"]) != _without_timings(full["rounds"])
 
 
 def test_rp1_config_errors(tiny_cfg):
@@ -175,10 +159,13 @@ def test_rp1_config_errors(tiny_cfg):
         RP1Config(lambdas=(0.0, 1.5)).validate()
 
 
-def test_resume_with_missing_data_file_names_it(tmp_path):
-    from openended.runs import RunDirError
-    from openended.worldmodels import rp1
+def test_resume_with_a_missing_checkpoint_part_names_it(tiny_cfg, tmp_path):
+    from openended.envs.pendulum import Pendulum, make_params
 
-    (tmp_path / rp1.STATE_JSON).write_text("{}")
-    with pytest.raises(RunDirError, match=r"rp1_state\.npz is missing; the run directory"):
-        rp1._restore(tmp_path, 1, [{"real_steps": 10}], None, None, None)
+    env, params = Pendulum(), make_params(max_steps=20)
+    cfg = RP1Config(**{**tiny_cfg.__dict__, "alpha": 1.0 + 1e-9})
+    run_rp1(cfg, env, params, run_dir=tmp_path, log=lambda s: None, max_seconds=0)
+    part = runs.latest_checkpoint(tmp_path).with_suffix(".npz")
+    part.unlink()
+    with pytest.raises(runs.RunDirError, match=rf"{part.name} is missing"):
+        run_rp1(cfg, env, params, run_dir=tmp_path, log=lambda s: None)

@@ -2,64 +2,24 @@
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import datetime as _dt
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
 
 import tyro
 
 from openended.config import TrainConfig, UEDConfig
 
-USAGE = """usage: openended COMMAND [options]
-
-commands:
-  train     train on mazes or lava grids: dr | plr | robust-plr | accel | paired | minimax
-  eval      zero-shot evaluation of a run directory on the held-out suite
-  report    (re)write a run's report.md and plots
-  compare   aggregate several runs (algorithms x seeds) with IQM and bootstrap CIs
-  demo      a short ACCEL run that trains, evaluates and reports in under 10 minutes
-"""
-
-
-@dataclass
-class TrainCommand:
-    """Train a curriculum. Every config field is a flag; see the defaults below."""
-
-    out: Path
-    """Run directory. It must not exist yet unless --resume is given."""
-    config: Annotated[TrainConfig, tyro.conf.arg(name="")] = dataclasses.field(
-        default_factory=TrainConfig
-    )
-    resume: bool = False
-    """Continue the run in --out from its last checkpoint (only --total-steps may change)."""
-    progress: bool = True
-    evaluate: bool = True
-    """Evaluate on the suite and write the report when training ends."""
+USAGE = "usage: openended COMMAND [options]   (openended COMMAND --help: every flag and default)"
 
 
 def _train(args: list[str]) -> int:
-    from openended.ued.experiment import load_run_config, train
+    from openended.commands import run_command
+    from openended.ued.experiment import TrainJob
 
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--out", type=Path)
-    pre.add_argument("--resume", action="store_true")
-    known, _ = pre.parse_known_args(args)
-    default = None
-    if known.resume and known.out is not None:
-        # Resuming starts from the saved config, so only flags given now can differ from it.
-        default = TrainCommand(out=known.out, config=load_run_config(known.out), resume=True)
-    cmd = tyro.cli(TrainCommand, args=args, default=default, prog="openended train")
-    run_dir = train(
-        cmd.config, cmd.out, resume=cmd.resume, progress=cmd.progress, evaluate=cmd.evaluate
-    )
-    print(f"run directory: {run_dir}")
-    if (run_dir / "report.md").exists():
-        print(f"report: {run_dir / 'report.md'}")
-    return 0
+    doc = "Train a curriculum on mazes or lava grids. Every config field is a flag."
+    return run_command("openended train", TrainConfig, TrainConfig(), doc, TrainJob, args)
 
 
 @dataclass
@@ -135,97 +95,119 @@ def demo_config(seed: int = 0) -> TrainConfig:
     )
 
 
-@dataclass
-class DemoCommand:
-    out: Path | None = None
-    """Run directory (default: runs/demo-<timestamp>, never an existing one)."""
-    seed: int = 0
-    total_steps: int | None = None
-
-
 def _demo(args: list[str]) -> int:
-    from openended.ued.experiment import train
+    from openended.commands import run_command
+    from openended.ued.experiment import TrainJob
 
-    cmd = tyro.cli(DemoCommand, args=args, prog="openended demo")
-    cfg = demo_config(cmd.seed)
-    if cmd.total_steps is not None:
-        cfg = dataclasses.replace(cfg, total_steps=cmd.total_steps)
-    out = cmd.out or Path("runs") / f"demo-{_dt.datetime.now():%Y%m%d-%H%M%S}"
-    print(f"openended demo: ACCEL on mazes for {cfg.total_steps:,} env steps -> {out}")
-    run_dir = train(cfg, out)
-    print(f"\ndone. run directory: {run_dir.resolve()}")
-    print(f"  report:  {(run_dir / 'report.md').resolve()}")
-    print(f"  eval:    {(run_dir / 'eval.json').resolve()}")
-    print(f"  plots:   {(run_dir / 'plots').resolve()}")
-    print(f"  gallery: {(run_dir / 'buffer_gallery.png').resolve()}")
-    print(f"  episode: {(run_dir / 'episode.gif').resolve()}")
-    return 0
+    out = Path("runs") / f"demo-{_dt.datetime.now():%Y%m%d-%H%M%S}"
+    doc = "A short ACCEL run on mazes that trains, evaluates and reports in minutes."
+    code = run_command("openended demo", TrainConfig, demo_config(), doc, TrainJob, args, out)
+    if code == 0:
+        print("  plots, buffer_gallery.png and episode.gif are in the run directory")
+    return code
 
 
-COMMANDS = {"train": _train, "eval": _eval, "report": _report, "compare": _compare, "demo": _demo}
-
-# Commands of the other parts live beside their code: name -> (module, function, one-line help).
-# Each function takes the remaining argv and returns an exit code; modules load only when used.
-PART_COMMANDS: dict[str, tuple[str, str, str]] = {
-    "tune": ("openended.autorl.cli", "tune_main", "population-based tuning: pbt | pb2 | ..."),
-    "dvd": ("openended.diversity.cli", "dvd_main", "diversity via determinants (DvD-ES, DvD-TD3)"),
-    "ridge-rider": ("openended.diversity.cli", "ridge_rider_main", "Ridge Rider experiments"),
-    "data": ("openended.worldmodels.cli", "data_main", "collect and inspect offline datasets"),
-    "mopo": ("openended.worldmodels.cli", "mopo_main", "offline model-based RL with MOPO"),
-    "augwm": ("openended.worldmodels.cli", "augwm_main", "Augmented World Models"),
-    "rp1": ("openended.worldmodels.cli", "rp1_main", "Ready Policy One"),
+# name -> (module, function, one-line help). Each function takes the remaining argv and returns
+# an exit code; modules load only when used, so `openended --help` starts fast.
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "train": (
+        "openended.cli",
+        "_train",
+        "UED on mazes or lava grids: dr | plr | robust-plr | accel | paired | minimax",
+    ),
+    "eval": ("openended.cli", "_eval", "zero-shot evaluation of a train run on the held-out suite"),
+    "report": ("openended.cli", "_report", "(re)write a train run's report.md and plots"),
+    "compare": (
+        "openended.cli",
+        "_compare",
+        "aggregate runs (algorithms x seeds): IQM, bootstrap CIs",
+    ),
+    "demo": ("openended.cli", "_demo", "a short ACCEL maze run that trains, evaluates and reports"),
     "walker": (
         "openended.ued.walker_cli",
         "walker_main",
-        "BipedalWalker UED: dr | plr | accel | alp-gmm",
+        "UED on BipedalWalker terrains: dr | plr | accel | alp-gmm",
+    ),
+    "tune": (
+        "openended.autorl.cli",
+        "tune_main",
+        "population-based tuning: pbt | pb2 | pb2-mult | pb2-mix | ...",
+    ),
+    "dvd": (
+        "openended.diversity.cli",
+        "dvd_main",
+        "DvD-ES | ES | novelty search on the point maze",
+    ),
+    "dvd-td3": ("openended.diversity.cli", "dvd_td3_main", "DvD-TD3 | TD3 on the point maze"),
+    "ridge-rider": (
+        "openended.diversity.cli",
+        "ridge_rider_main",
+        "Ridge Rider on the tree MDP or a 2-D surface",
+    ),
+    "data": (
+        "openended.worldmodels.cli",
+        "data_main",
+        "collect (data collect) or inspect (data info) offline datasets",
+    ),
+    "mopo": ("openended.worldmodels.cli", "mopo_main", "offline model-based RL with MOPO"),
+    "augwm": (
+        "openended.worldmodels.cli",
+        "augwm_main",
+        "Augmented World Models (MOPO + dynamics augmentation)",
+    ),
+    "rp1": (
+        "openended.worldmodels.cli",
+        "rp1_main",
+        "Ready Policy One | greedy | V+R, model-based exploration",
     ),
 }
 
 
-def _available_part_commands() -> dict[str, tuple[str, str, str]]:
-    import importlib.util
-
-    out = {}
-    for name, (module, fn, text) in PART_COMMANDS.items():
-        try:
-            found = importlib.util.find_spec(module) is not None
-        except ModuleNotFoundError:
-            found = False
-        if found:
-            out[name] = (module, fn, text)
-    return out
-
-
 def _usage() -> str:
-    extra = "".join(f"  {n:<10}{t}\n" for n, (_, _, t) in _available_part_commands().items())
-    return USAGE + extra
+    width = max(map(len, COMMANDS)) + 2
+    lines = [f"  {name:<{width}}{text}" for name, (_, _, text) in COMMANDS.items()]
+    return USAGE + "\n\ncommands:\n" + "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
+    import importlib
+
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(_usage())
         return 0
     cmd = argv[0]
-    parts = _available_part_commands()
-    if cmd not in COMMANDS and cmd not in parts:
-        allowed = ", ".join([*COMMANDS, *parts])
-        print(f"unknown command {cmd!r}; allowed: {allowed}\n\n{_usage()}", file=sys.stderr)
+    if cmd not in COMMANDS:
+        print(
+            f"unknown command {cmd!r}; allowed: {', '.join(COMMANDS)}\n\n{_usage()}",
+            file=sys.stderr,
+        )
         return 2
-    from openended.runs import RunDirError
-
-    if cmd in COMMANDS:
-        fn = COMMANDS[cmd]
-    else:
-        import importlib
-
-        module, name, _ = parts[cmd]
-        fn = getattr(importlib.import_module(module), name)
+    module, name, _ = COMMANDS[cmd]
+    prog = f"openended {cmd}"
     try:
+        fn = getattr(importlib.import_module(module), name)
         return fn(argv[1:])
-    except (RunDirError, ValueError) as e:
-        print(f"openended {cmd}: error: {e}", file=sys.stderr)
+    except KeyboardInterrupt:
+        # Ctrl-C outside a run's loop (while compiling, evaluating): nothing new to save.
+        print(
+            f"\n{prog}: interrupted; the run directory keeps its last checkpoint", file=sys.stderr
+        )
+        return 130
+    except ModuleNotFoundError as e:
+        print(f"{prog}: error: {e}; install the extra it needs (see README)", file=sys.stderr)
         return 2
+    except (ValueError, FloatingPointError, OSError) as e:
+        from openended.commands import error_exit
+
+        return error_exit(prog, e)
+    except Exception as e:
+        from openended.runs import RunDirError
+
+        if isinstance(e, RunDirError):
+            print(f"{prog}: error: {e}", file=sys.stderr)
+            return 2
+        raise
 
 
 if __name__ == "__main__":

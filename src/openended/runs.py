@@ -64,25 +64,6 @@ def versions() -> dict[str, str]:
     return out
 
 
-def prepare_run_dir(out: str | os.PathLike, resume: bool) -> Path:
-    """Create a fresh run directory, or check that an existing one can be resumed."""
-    out = Path(out)
-    if resume:
-        if not (out / "config.json").exists():
-            raise RunDirError(
-                f"--resume given but {out} holds no run (no config.json); "
-                "start a new run without --resume"
-            )
-        return out
-    if out.exists() and any(out.iterdir()):
-        raise RunDirError(
-            f"run directory {out} already exists and is not empty; refusing to overwrite it. "
-            "Pass --resume to continue that run, or choose another --out"
-        )
-    out.mkdir(parents=True, exist_ok=True)
-    return out
-
-
 def config_diff(saved: dict[str, Any], given: dict[str, Any], prefix: str = "") -> list[str]:
     """Where two config dicts (as in config.json) differ: ``"key.sub: saved X, given Y"``.
 
@@ -98,35 +79,6 @@ def config_diff(saved: dict[str, Any], given: dict[str, Any], prefix: str = "") 
     return out
 
 
-def refuse_changed_config(
-    run_dir: Path, given: dict[str, Any], may_change: tuple[str, ...] = (), hint: str = ""
-) -> None:
-    """Refuse a ``--resume`` whose config is not the one saved in ``run_dir/config.json``.
-
-    ``given`` is compared as JSON (tuples and lists alike); the dotted keys in ``may_change``
-    (for example ``"offline.epochs"``, to extend a run) are left out of the comparison. The
-    error names every difference, so the user sees which flag to restore.
-    """
-    saved = read_json(Path(run_dir) / "config.json")["config"]
-    given = json.loads(json.dumps(given, default=_json_default))
-
-    def drop(d: dict[str, Any], dotted: str) -> None:
-        *parents, last = dotted.split(".")
-        for k in parents:
-            d = d.get(k) if isinstance(d.get(k), dict) else {}
-        d.pop(last, None)
-
-    for key in may_change:
-        drop(saved, key)
-        drop(given, key)
-    diff = config_diff(saved, given)
-    if diff:
-        raise RunDirError(
-            f"--resume: the config differs from the one saved in {run_dir}: {'; '.join(diff)}"
-            + (f"; {hint}" if hint else "")
-        )
-
-
 def write_config(run_dir: Path, config: dict[str, Any], seed: int) -> None:
     write_json(
         run_dir / "config.json",
@@ -139,33 +91,79 @@ def write_config(run_dir: Path, config: dict[str, Any], seed: int) -> None:
     )
 
 
-# -- checkpoints ---------------------------------------------------------------------------
+# -- checkpoints: one format for every command -----------------------------------------------
+# A checkpoint is ``checkpoints/ckpt_<progress>.json`` (the manifest: progress in budget units,
+# time, which parts exist) plus its parts: ``.msgpack`` for the pytree part (flax msgpack,
+# restored into a template) and ``.npz`` for host-side state (:func:`save_host_state`). The
+# manifest is written last and deleted first, so a checkpoint exists only with all its parts.
 
 
-def checkpoint_path(run_dir: Path, iteration: int) -> Path:
-    return Path(run_dir) / CHECKPOINT_DIR / f"ckpt_{iteration:09d}.msgpack"
-
-
-def save_checkpoint(run_dir: Path, iteration: int, state: Any, keep: int = 3) -> Path:
-    path = checkpoint_path(run_dir, iteration)
-    atomic_write_bytes(path, flax.serialization.to_bytes(jax.device_get(state)))
-    for old in list_checkpoints(run_dir)[:-keep]:
-        old.unlink()
-    return path
+def checkpoint_stem(run_dir: Path, progress: int) -> Path:
+    return Path(run_dir) / CHECKPOINT_DIR / f"ckpt_{progress:012d}"
 
 
 def list_checkpoints(run_dir: Path) -> list[Path]:
+    """Manifests of the complete checkpoints, oldest first."""
     d = Path(run_dir) / CHECKPOINT_DIR
-    return sorted(d.glob("ckpt_*.msgpack")) if d.exists() else []
+    return sorted(d.glob("ckpt_*.json")) if d.exists() else []
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
-    ckpts = list_checkpoints(run_dir)
-    return ckpts[-1] if ckpts else None
+    found = list_checkpoints(run_dir)
+    return found[-1] if found else None
 
 
-def load_checkpoint(path: Path, template: Any) -> Any:
-    """Restore a state with the structure of ``template``; a mismatch is a clear error."""
+def save_checkpoint(
+    run_dir: Path, progress: int, tree: Any, host: Any, meta: dict[str, Any], keep: int = 3
+) -> Path:
+    """Write one checkpoint (pytree, host state, then the manifest); keep the last ``keep``."""
+    stem = checkpoint_stem(run_dir, progress)
+    parts = []
+    if tree is not None:
+        atomic_write_bytes(
+            stem.with_suffix(".msgpack"), flax.serialization.to_bytes(jax.device_get(tree))
+        )
+        parts.append("msgpack")
+    if host is not None:
+        save_host_state(stem.with_suffix(".npz"), host)
+        parts.append("npz")
+    manifest = stem.with_suffix(".json")
+    write_json(manifest, {"progress": progress, "parts": parts, **meta})
+    for old in list_checkpoints(run_dir)[:-keep]:
+        for suffix in (".json", ".msgpack", ".npz"):
+            old.with_suffix(suffix).unlink(missing_ok=True)
+    return manifest
+
+
+def load_checkpoint(
+    manifest: Path, tree_template: Any = None, host_types: tuple[type, ...] = ()
+) -> tuple[dict[str, Any], Any, Any]:
+    """``(meta, tree, host)`` of a checkpoint; a missing or mismatched part names its file."""
+    manifest = Path(manifest)
+    try:
+        meta = read_json(manifest)
+        parts = list(meta["parts"])
+    except (OSError, ValueError, KeyError) as e:
+        raise RunDirError(f"checkpoint manifest {manifest} cannot be read: {e}") from e
+    tree = host = None
+    for part in parts:
+        path = manifest.with_suffix(f".{part}")
+        if not path.exists():
+            raise RunDirError(
+                f"checkpoint part {path} is missing (its manifest {manifest.name} names it); "
+                "delete that manifest to fall back to the previous checkpoint"
+            )
+        if part == "msgpack" and tree_template is None:  # no template: the raw state dict
+            tree = flax.serialization.msgpack_restore(path.read_bytes())
+        elif part == "msgpack":
+            tree = restore_tree(path, tree_template)
+        else:
+            host = load_host_state(path, host_types)
+    return meta, tree, host
+
+
+def restore_tree(path: Path, template: Any) -> Any:
+    """Restore a msgpack pytree with the structure of ``template``; a mismatch is a clear error."""
     try:
         data = Path(path).read_bytes()
         restored = flax.serialization.from_bytes(template, data)
@@ -297,12 +295,12 @@ class MetricsLog:
     def __init__(self, run_dir: Path):
         self.path = Path(run_dir) / "metrics.jsonl"
 
-    def truncate_after(self, iteration: int) -> None:
+    def truncate_after(self, iteration: int, key: str = "iteration") -> None:
         if not self.path.exists():
             return
         keep = []
         for line in self.path.read_text().splitlines():
-            if line.strip() and json.loads(line).get("iteration", 0) <= iteration:
+            if line.strip() and json.loads(line).get(key, 0) <= iteration:
                 keep.append(line)
         atomic_write_text(self.path, "".join(k + "\n" for k in keep))
 

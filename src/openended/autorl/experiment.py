@@ -17,15 +17,17 @@ from typing import Any, Literal
 import jax
 import numpy as np
 
+from openended import driver
 from openended.autorl.population import (
+    CHECKPOINT_TYPES,
     PopulationRunner,
     RoundRecord,
-    load_population,
-    save_population,
+    population_from_host,
+    population_to_host,
 )
 from openended.autorl.schedulers import METHODS, Scheduler, SchedulerConfig
 from openended.autorl.space import Categorical, Continuous, SearchSpace
-from openended.runs import MetricsLog, prepare_run_dir, read_json, write_config
+from openended.runs import MetricsLog
 
 Method = Literal["pbt", "pb2", "pb2-mult", "pb2-mix", "pb2-indep", "random", "asha"]
 
@@ -174,41 +176,70 @@ def _row(rec: RoundRecord) -> dict[str, Any]:
     return {"iteration": rec.round + 1, **dataclasses.asdict(rec)}
 
 
+SPEC = driver.RunSpec(command="tune", budget="rounds", unit="rounds", primary="best_score")
+
+
+class TuneJob(driver.Job):
+    """``openended tune``: one chunk is one round (``t_ready`` iterations, then the ready step).
+
+    The state is ``(agents, scheduler state, rounds done)``; round ``r``'s key is
+    ``fold_in(key, r)``, so a resumed run reproduces an uninterrupted one exactly.
+    """
+
+    spec = SPEC
+    watch = ()  # a diverged agent is the scheduler's business (it is reset), not a run failure
+    host_types = CHECKPOINT_TYPES
+
+    def __init__(self, cfg: TuneConfig):
+        self.cfg = cfg.validate()
+        self.runner = build(cfg)
+        self.k_init, self.k_loop = jax.random.split(jax.random.key(cfg.seed))
+
+    def init(self):
+        states, sched_state = self.runner.init(self.k_init)
+        return states, sched_state, 0
+
+    def progress(self, state) -> int:
+        return state[2]
+
+    def checkpoint(self, state):
+        return None, population_to_host(*state)
+
+    def restore(self, template, tree, host):
+        return population_from_host(host, template[0])
+
+    def advance(self, state, limit):
+        states, sched_state, r = state
+        states, sched_state, rec = self.runner.round(
+            states, sched_state, jax.random.fold_in(self.k_loop, r), r
+        )
+        return (states, sched_state, r + 1), _row(rec)
+
+    def postfix(self, row):
+        s = np.asarray(row["scores"], float)
+        return {"best": f"{np.nanmax(s):.2f}", "mean": f"{np.nanmean(s):.2f}"}
+
+    def finish(self, run_dir: Path, state) -> dict[str, Any]:
+        last = MetricsLog(run_dir).read()[-1]
+        scores = np.asarray(last["scores"], float)
+        best = int(np.nanargmax(scores))
+        return {
+            "best_score": float(scores[best]),
+            "mean_score": float(np.nanmean(scores)),
+            "scores": scores.tolist(),
+            "best_agent": best,
+            "best_hparams": {k: v[best] for k, v in last["hparams"].items()},
+        }
+
+    def after_eval(self, run_dir: Path, state, result) -> None:
+        from openended.autorl.report import write_tune_report
+
+        write_tune_report(run_dir)
+
+    def summary(self, result) -> str:
+        return f"best score {result['best_score']:.2f}, hyperparameters {result['best_hparams']}"
+
+
 def tune(cfg: TuneConfig, out: str | Path, resume: bool = False, progress: bool = True) -> Path:
     """Run (or resume) a population and write its report; returns the run directory."""
-    run_dir = prepare_run_dir(out, resume)
-    if resume:
-        saved = read_json(run_dir / "config.json")["config"]
-        cfg = TuneConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
-    cfg.validate()
-    runner = build(cfg)
-    if not resume:
-        write_config(run_dir, dataclasses.asdict(cfg), cfg.seed)
-    key = jax.random.key(cfg.seed)
-    k_init, k_loop = jax.random.split(key)
-    states, sched_state = runner.init(k_init)
-    start = 0
-    ckpt = run_dir / "checkpoints" / "population.npz"
-    log = MetricsLog(run_dir)
-    if resume and ckpt.exists():
-        states, sched_state, start = load_population(ckpt, states)
-        log.truncate_after(start)
-    elif resume:
-        log.truncate_after(0)
-    for r in range(start, cfg.rounds):
-        states, sched_state, rec = runner.round(
-            states, sched_state, jax.random.fold_in(k_loop, r), r
-        )
-        log.append(_row(rec))
-        save_population(ckpt, states, sched_state, r + 1)
-        if progress:
-            s = np.asarray(rec.scores)
-            print(
-                f"round {r + 1}/{cfg.rounds}  best {np.nanmax(s):.2f}  mean {np.nanmean(s):.2f}"
-                f"  explored {sum(rec.explored)}  {rec.seconds:.1f}s",
-                flush=True,
-            )
-    from openended.autorl.report import write_tune_report
-
-    write_tune_report(run_dir)
-    return run_dir
+    return driver.run(TuneJob(cfg), out, resume, progress).run_dir

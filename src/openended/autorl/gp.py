@@ -30,6 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from openended.rl.optim import build_optimizer
+
 KINDS = ("tv_se", "tv_mixed")
 JITTER = 1e-6  # relative to the mean kernel diagonal; added to K, never to the data
 
@@ -244,7 +246,7 @@ def _fit(
     )
     # Start 0 is the warm start (the previous round's fit); the others are random.
     starts = jax.tree.map(lambda w, z: jnp.concatenate([w[None], z]), warm_raw, noise)
-    opt = optax.adam(lr)
+    opt = build_optimizer(lr)
 
     def neg_lml(raw: KernelParams) -> jax.Array:
         return -log_marginal_likelihood(constrain(raw, bounds), kind, data)

@@ -14,7 +14,6 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Protocol
 
 import jax
@@ -191,31 +190,29 @@ class PopulationRunner:
 # -- checkpoints of a population run ---------------------------------------------------------
 
 
-def save_population(path: Path, states: Any, sched_state: SchedulerState, next_round: int) -> None:
-    """Agents (their leaves) and the scheduler state, written atomically as data (no pickle)."""
+def population_to_host(states: Any, sched_state: SchedulerState, next_round: int) -> dict:
+    """Agents (their leaves) and the scheduler state as host data for a checkpoint."""
     # Only the leaves: the structure (with functions such as apply_fn) comes from the template.
     host = [a if runs.is_prng_key(a) else np.asarray(a) for a in jax.tree.leaves(states)]
-    blob = {"states": host, "scheduler": sched_state, "next_round": next_round}
-    runs.save_host_state(path, blob)
+    return {"states": host, "scheduler": sched_state, "next_round": next_round}
 
 
 # The classes a population checkpoint may contain; nothing else is rebuilt on load.
-_CHECKPOINT_TYPES = (SchedulerState, bd.Exp3State, gp.KernelParams)
+CHECKPOINT_TYPES = (SchedulerState, bd.Exp3State, gp.KernelParams)
 
 
-def load_population(path: Path, template: Any) -> tuple[Any, SchedulerState, int]:
+def population_from_host(blob: dict, template: Any) -> tuple[Any, SchedulerState, int]:
     """Restore into ``template`` (agents built from the same config); mismatches are errors."""
-    blob = runs.load_host_state(path, _CHECKPOINT_TYPES)
     leaves_t, treedef = jax.tree.flatten(template)
     leaves = blob["states"]
     if len(leaves) != len(leaves_t):
-        raise ValueError(f"checkpoint {path} does not match this run's configuration")
+        raise runs.RunDirError("the population checkpoint does not match this run's configuration")
     out = []
     for a, t in zip(leaves, leaves_t):
         a = a if runs.is_prng_key(a) else jnp.asarray(a)
         if a.shape != t.shape or a.dtype != t.dtype:
-            raise ValueError(
-                f"checkpoint {path} does not match this run's configuration "
+            raise runs.RunDirError(
+                "the population checkpoint does not match this run's configuration "
                 f"(array {a.shape} {a.dtype} vs {t.shape} {t.dtype})"
             )
         out.append(a)

@@ -17,14 +17,12 @@ copies everything else from the parent, so a clone does not replay its parent's 
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
 from flax.training.train_state import TrainState
 
@@ -37,22 +35,10 @@ PPO_HPARAMS = ("lr", "clip_eps", "ent_coef", "vf_coef", "gae_lambda", "optimizer
 
 
 def make_switchable_optimizer(cfg: PPOConfig, names: tuple[str, ...] = OPTIMIZERS):
-    """Gradient clipping, then one of ``names``; every learning rate lives in the state."""
-    makers = {
-        "adam": lambda: optax.inject_hyperparams(optax.adam)(
-            learning_rate=cfg.lr, eps=cfg.adam_eps
-        ),
-        "rmsprop": lambda: optax.inject_hyperparams(optax.rmsprop)(
-            learning_rate=cfg.lr, eps=cfg.adam_eps
-        ),
-        "sgd": lambda: optax.inject_hyperparams(optax.sgd)(learning_rate=cfg.lr, momentum=0.9),
-    }
-    unknown = [n for n in names if n not in makers]
-    if unknown:
-        raise ValueError(f"unknown optimizers {unknown}; expected some of {list(makers)}")
-    return optax.chain(
-        optax.clip_by_global_norm(cfg.max_grad_norm),
-        optim.switchable([makers[n]() for n in names]),
+    """Gradient clipping, then one of ``names`` (sgd with momentum 0.9); every learning rate
+    lives in the state."""
+    return optim.build_optimizer(
+        cfg.lr, tuple(names), max_grad_norm=cfg.max_grad_norm, eps=cfg.adam_eps
     )
 
 
@@ -217,9 +203,9 @@ class GymnaxPPO:
 class ACCELPopulationTrainer:
     """The foundation's :class:`~openended.ued.train.UEDTrainer` with array hyperparameters.
 
-    The PPO fields are replaced by the agent's (traced) values on a shallow copy of the trainer
-    for the duration of the trace, so the UED step itself is reused unchanged. The learning rate
-    is set in the optimizer state; annealing is turned off (the scheduler owns the schedule).
+    The agent's (traced) PPO fields are handed to :meth:`UEDTrainer.train_step` as its
+    ``ppo`` argument, so the UED step itself is reused unchanged. The learning rate is set in
+    the optimizer state; annealing is turned off (the scheduler owns the schedule).
     ``score`` is the mean training return over the interval's steps that trained.
     """
 
@@ -245,11 +231,12 @@ class ACCELPopulationTrainer:
         from openended.rl.ppo import set_learning_rate
 
         _check_hparams(hparams, self.hparam_names)
-        tr = copy.copy(self.base)
-        tr.cfg = dataclasses.replace(self.cfg, ppo=_ppo_with(self.cfg.ppo, hparams))
+        ppo = _ppo_with(self.cfg.ppo, hparams)
         if "lr" in hparams:
             state = state.replace(train_state=set_learning_rate(state.train_state, hparams["lr"]))
-        state, m = jax.lax.scan(lambda s, _: tr.train_step(s), state, None, length=n_steps)
+        state, m = jax.lax.scan(
+            lambda s, _: self.base.train_step(s, ppo), state, None, length=n_steps
+        )
         trained = m["trained"]
         denom = jnp.maximum(jnp.sum(trained), 1.0)
         out = {

@@ -32,6 +32,7 @@ from flax import struct
 
 from openended.diversity import dvd
 from openended.envs import point_maze as pm
+from openended.rl.optim import build_optimizer
 
 METHODS = ("dvd", "es", "ns")
 LAMBDA_ARMS = (0.0, 0.5)
@@ -144,7 +145,7 @@ class PopulationES:
         self.env = env or pm.PointMaze()
         self.obs_dim, self.act_dim = self.env.obs_dim, self.env.action_dim
         self.num_params = num_params(self.obs_dim, self.act_dim, cfg.hidden)
-        self.opt = optax.adam(cfg.lr)
+        self.opt = build_optimizer(cfg.lr)
         self.step = jax.jit(self._step)
         self.evaluate = jax.jit(self._evaluate)
         self._run = jax.jit(self._scan, static_argnums=1)

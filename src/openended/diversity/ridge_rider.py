@@ -39,6 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from openended.rl.optim import build_optimizer
+
 ARCHIVES = ("bfs", "dfs", "best")
 RIDGE_KINDS = ("hessian", "random")
 HESSIAN_MODES = ("auto", "exact", "lanczos")
@@ -68,7 +70,7 @@ class RidgeRiderConfig:
     neg_tol: float = 1e-6
     """Eigenvalues below -neg_tol count as negative curvature."""
     max_ride_steps: int = 500
-    budget: int = 100_000
+    iterations: int = 100_000
     """Total iterations (one per tried step, i.e. per Hessian + eigh, and per GetRidges)."""
     archive: str = "bfs"
     max_depth: int = 64
@@ -130,8 +132,8 @@ class RidgeRiderConfig:
             raise ValueError(
                 f"need 0 < alpha_min <= alpha_max, got {self.alpha_min}, {self.alpha_max}"
             )
-        if self.budget < 1 or self.max_ride_steps < 1:
-            raise ValueError("budget and max_ride_steps must be >= 1")
+        if self.iterations < 1 or self.max_ride_steps < 1:
+            raise ValueError("iterations and max_ride_steps must be >= 1")
 
 
 @dataclass
@@ -477,7 +479,7 @@ class SearchState:
     rng: np.random.Generator
 
     def finished(self) -> bool:
-        return not len(self.archive) or self.iterations >= self.config.budget
+        return not len(self.archive) or self.iterations >= self.config.iterations
 
     def result(self) -> RidgeRiderResult:
         return RidgeRiderResult(list(self.rides), self.iterations, len(self.archive))
@@ -493,9 +495,9 @@ class _Problem(NamedTuple):
 
 
 def _problem(loss_fn: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int, args: tuple):
-    # budget, seed and archive never enter the compiled code: one compilation for all values.
+    # iterations, seed and archive never enter the compiled code: one compilation for all values.
     ride_c, hess_c, grad_c, loss_c, polish_c = _compiled(
-        loss_fn, replace(cfg, budget=1, seed=0, archive="bfs"), dim
+        loss_fn, replace(cfg, iterations=1, seed=0, archive="bfs"), dim
     )
 
     def ridges_at(theta, rng):
@@ -547,7 +549,7 @@ def ride_next(loss_fn: Callable[..., jax.Array], state: SearchState, args: tuple
     prob = _problem(loss_fn, cfg, state.theta_start.shape[0], args)
     e, lam, fp, parent = state.archive.pop()
     theta = state.theta_start if parent is None else state.rides[parent].theta_end
-    left = cfg.budget - state.iterations
+    left = cfg.iterations - state.iterations
     out = prob.ride(theta, jnp.asarray(e, jnp.float32), jnp.float32(lam), left)
     theta_end, _, lam_end, loss0, loss_end, iters, steps, path, reason = out
     state.iterations += int(iters)
@@ -556,7 +558,7 @@ def ride_next(loss_fn: Callable[..., jax.Array], state: SearchState, args: tuple
         theta_sol = prob.polish(theta_end)
         state.iterations += cfg.polish_steps
     children = []
-    if state.iterations < cfg.budget:
+    if state.iterations < cfg.iterations:
         children = prob.ridges_at(theta_end, state.rng)
         state.iterations += 1
     ride = Ride(
@@ -571,7 +573,7 @@ def ride_next(loss_fn: Callable[..., jax.Array], state: SearchState, args: tuple
         reason=END_REASONS.get(int(reason), "?"),
         theta_end=np.asarray(theta_end),
         theta_solution=np.asarray(theta_sol),
-        is_minimum=cfg.ridges == "hessian" and not children and state.iterations < cfg.budget,
+        is_minimum=cfg.ridges == "hessian" and not children and state.iterations < cfg.iterations,
         path=np.asarray(path[: int(steps)]) if cfg.record_paths else None,
     )
     state.rides.append(ride)
@@ -660,7 +662,7 @@ def find_mis(
             obj = obj - lam * entropy_fn(theta)
         return obj
 
-    opt = optax.adam(lr)
+    opt = build_optimizer(lr)
 
     @jax.jit
     def run(theta):

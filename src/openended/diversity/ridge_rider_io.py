@@ -292,3 +292,20 @@ class Checkpoints:
         # written is rewritten, identically, when the resumed search reaches the same ride.
         for old in self.list()[: -self.keep]:
             old.unlink()
+
+
+# -- the whole state as host data, for the run driver's checkpoints ---------------------------
+
+
+def state_to_host(state: SearchState) -> dict[str, Any]:
+    """The search as arrays and strings (:func:`openended.runs.save_host_state` writes it)."""
+    dim = state.theta_start.shape[0]
+    chunk = _chunk(state.rides, 0, _live_ridges(state), state.config, dim)
+    return {"index": _index(state, []), "chunk": chunk}
+
+
+def state_from_host(blob: dict[str, Any]) -> SearchState:
+    try:
+        return _restore(blob["index"], [blob["chunk"]])
+    except Exception as e:
+        raise SearchStateError(f"the checkpoint is not a Ridge Rider search: {e}") from e

@@ -1,12 +1,22 @@
-"""A diagonal-Gaussian actor-critic for continuous actions that plugs into :mod:`openended.rl.ppo`.
+"""Diagonal-Gaussian actor-critic and PPO for continuous actions.
 
-It keeps the shared calling convention ``apply(params, hidden, obs[T, N], done[T, N]) ->
-(hidden, dist, value)``, where ``dist`` is ``(mean, log_std)`` instead of logits, so
-:func:`gaussian_ppo_loss` has the signature of :func:`openended.rl.ppo.ppo_loss` and
-``ppo_update(..., loss_fn=gaussian_ppo_loss)`` reuses the shared epochs / minibatches update and
-the shared :class:`~openended.rl.ppo.Transition`. Actions are unsquashed samples; environments
-clip them to their bounds. The log standard deviation is a state-independent learned vector
-(thesis table D.1: initial action sigma 0.5).
+One network, :class:`GaussianActorCritic`, serves two students:
+
+- Ready Policy One's model-trained policy (:mod:`openended.worldmodels.rp1`): ``hidden`` is a
+  tuple of layer widths, ReLU, initial action sigma 0.5 (thesis table D.1). It is called with
+  the shared recurrent convention ``apply(params, hidden, obs[T, N], done[T, N]) -> (hidden,
+  (mean, log_std), value)``, so :func:`gaussian_ppo_loss` has the signature of
+  :func:`openended.rl.ppo.ppo_loss` and ``ppo_update(..., loss_fn=gaussian_ppo_loss)`` reuses the
+  shared epochs / minibatches update and :class:`~openended.rl.ppo.Transition`.
+- The BipedalWalker student (:mod:`openended.ued.walker_train`; appendix B.3.3, after
+  Kostrikov's PPO): ``hidden`` is one int, the width of two tanh layers, initial sigma 1. It
+  is called on flat ``[B, obs]`` batches, ``apply(params, obs) -> (mean, log_std, value)``,
+  and trained by :func:`act` and :func:`update`, whose minibatches are random subsets of the
+  batch (no recurrence).
+
+Policy and value have separate torsos; the log standard deviation is a state-independent
+learned vector. Actions are unsquashed samples; environments clip them to their bounds. The
+learning rate lives in the optimizer state (:func:`openended.rl.ppo.make_optimizer`).
 """
 
 from __future__ import annotations
@@ -18,33 +28,64 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax.training.train_state import TrainState
 
 from openended.rl.ppo import PPOConfig, clipped_objective
 
+_ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
+
 
 class GaussianActorCritic(nn.Module):
+    """``hidden``: a tuple of widths (ReLU, sigma 0.5 unless overridden) or an int ``w``, the
+    walker's ``(w, w)`` tanh MLP with sigma 1. ``activation`` and ``init_std`` override the
+    variant's default. Both variants keep the parameter names and initialisers of the two
+    classes this one replaced (``pi{i}``, ``v{i}``, ``mean``, ``value``, ``log_std``), so
+    checkpoints written before the merge still load."""
+
     act_dim: int
-    hidden: tuple[int, ...] = (32, 32)
-    init_std: float = 0.5
-    activation: str = "relu"
+    hidden: int | tuple[int, ...] = (32, 32)
+    activation: str | None = None
+    init_std: float | None = None
+
+    def _variant(self) -> tuple[tuple[int, ...], str, float]:
+        if isinstance(self.hidden, int):
+            widths, activation, init_std = (self.hidden, self.hidden), "tanh", 1.0
+        else:
+            widths, activation, init_std = tuple(self.hidden), "relu", 0.5
+        return (
+            widths,
+            activation if self.activation is None else self.activation,
+            init_std if self.init_std is None else self.init_std,
+        )
 
     @nn.compact
-    def __call__(self, hidden: Any, obs: jax.Array, done: jax.Array):
-        del done
-        act = {"relu": nn.relu, "tanh": nn.tanh}[self.activation]
+    def __call__(self, *inputs: Any):
+        """``(obs)`` -> ``(mean, log_std, value)``; ``(hidden, obs, done)`` -> ``(hidden,
+        (mean, log_std), value)`` with ``hidden`` passed through (there is no recurrence)."""
+        if len(inputs) == 1:
+            hidden, (obs,) = None, inputs
+        elif len(inputs) == 3:
+            hidden, obs, _ = inputs
+        else:
+            raise TypeError(f"expected (obs) or (hidden, obs, done), got {len(inputs)} inputs")
+        widths, activation, init_std = self._variant()
+        act = _ACTIVATIONS[activation]
         ortho = nn.initializers.orthogonal
 
-        def torso(x, name):
-            for i, w in enumerate(self.hidden):
+        def torso(x: jax.Array, name: str) -> jax.Array:
+            for i, w in enumerate(widths):
                 x = act(nn.Dense(w, kernel_init=ortho(np.sqrt(2)), name=f"{name}{i}")(x))
             return x
 
         mean = nn.Dense(self.act_dim, kernel_init=ortho(0.01), name="mean")(torso(obs, "pi"))
         log_std = self.param(
-            "log_std", nn.initializers.constant(math.log(self.init_std)), (self.act_dim,)
+            "log_std", nn.initializers.constant(math.log(init_std)), (self.act_dim,)
         )
         value = nn.Dense(1, kernel_init=ortho(1.0), name="value")(torso(obs, "v"))[..., 0]
-        return hidden, (mean, jnp.broadcast_to(log_std, mean.shape)), value
+        log_std = jnp.broadcast_to(log_std, mean.shape)
+        if len(inputs) == 1:
+            return mean, log_std, value
+        return hidden, (mean, log_std), value
 
     def initial_hidden(self, batch: int) -> jax.Array:
         return jnp.zeros((batch, 1), jnp.float32)
@@ -61,6 +102,9 @@ def gaussian_entropy(log_std: jax.Array) -> jax.Array:
 
 def gaussian_sample(key: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
     return mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+
+
+# -- time-major batches (the shared PPO update) -----------------------------------------------
 
 
 def gaussian_ppo_loss(
@@ -85,3 +129,54 @@ def gaussian_ppo_loss(
         targets,
         cfg,
     )
+
+
+# -- flat batches (the walker) ------------------------------------------------------------------
+
+
+def act(
+    apply_fn: Any, params: Any, obs: jax.Array, key: jax.Array, deterministic: bool = False
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(action, log_prob, value) for a flat batch of observations."""
+    mean, log_std, value = apply_fn(params, obs)
+    action = mean if deterministic else gaussian_sample(key, mean, log_std)
+    return action, gaussian_log_prob(mean, log_std, action), value
+
+
+def flat_gaussian_ppo_loss(
+    params: Any, apply_fn: Any, batch: dict[str, jax.Array], cfg: PPOConfig
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    mean, log_std, value = apply_fn(params, batch["obs"])
+    return clipped_objective(
+        gaussian_log_prob(mean, log_std, batch["action"]),
+        gaussian_entropy(log_std),
+        value,
+        batch["log_prob"],
+        batch["value"],
+        batch["advantage"],
+        batch["target"],
+        cfg,
+    )
+
+
+def update(
+    key: jax.Array, state: TrainState, batch: dict[str, jax.Array], cfg: PPOConfig
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """``epochs`` passes over the flat batch, each in ``minibatches`` random subsets."""
+    n = batch["obs"].shape[0]
+    if n % cfg.minibatches:
+        raise ValueError(f"ppo.minibatches={cfg.minibatches} must divide the batch size {n}")
+    grad_fn = jax.value_and_grad(flat_gaussian_ppo_loss, has_aux=True)
+
+    def epoch(state: TrainState, k: jax.Array):
+        perm = jax.random.permutation(k, n).reshape(cfg.minibatches, -1)
+
+        def minibatch(state: TrainState, idx: jax.Array):
+            mb = jax.tree.map(lambda a: a[idx], batch)
+            (_, m), g = grad_fn(state.params, state.apply_fn, mb, cfg)
+            return state.apply_gradients(grads=g), m
+
+        return jax.lax.scan(minibatch, state, perm)
+
+    state, metrics = jax.lax.scan(epoch, state, jax.random.split(key, cfg.epochs))
+    return state, jax.tree.map(jnp.mean, metrics)

@@ -17,6 +17,7 @@ from flax import struct
 from flax.training.train_state import TrainState
 
 from openended.rl.gae import gae
+from openended.rl.optim import build_optimizer
 
 
 @dataclass(frozen=True)
@@ -64,9 +65,8 @@ class PPOConfig:
 def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
     # The learning rate lives in the optimizer state so that annealing (and, later, population
     # schedulers) can set it as an array inside jit without recompiling.
-    return optax.chain(
-        optax.clip_by_global_norm(cfg.max_grad_norm),
-        optax.inject_hyperparams(optax.adam)(learning_rate=cfg.lr, eps=cfg.adam_eps),
+    return build_optimizer(
+        cfg.lr, max_grad_norm=cfg.max_grad_norm, eps=cfg.adam_eps, lr_in_state=True
     )
 
 

@@ -23,6 +23,7 @@ from flax import struct
 from flax.training.train_state import TrainState
 
 from openended.rl.mlp import MLP
+from openended.rl.optim import build_optimizer
 from openended.rl.replay import ReplayBuffer, replay_add, replay_sample
 
 
@@ -116,14 +117,16 @@ def sac_init(key: jax.Array, obs_dim: int, act_dim: int, cfg: SACConfig) -> SACS
     c_params = critic.init(k_c, obs, act)
     log_alpha = jnp.log(jnp.asarray(cfg.init_alpha, jnp.float32))
     return SACState(
-        actor=TrainState.create(apply_fn=actor.apply, params=a_params, tx=optax.adam(cfg.actor_lr)),
+        actor=TrainState.create(
+            apply_fn=actor.apply, params=a_params, tx=build_optimizer(cfg.actor_lr)
+        ),
         critic=TrainState.create(
-            apply_fn=critic.apply, params=c_params, tx=optax.adam(cfg.critic_lr)
+            apply_fn=critic.apply, params=c_params, tx=build_optimizer(cfg.critic_lr)
         ),
         # a copy, so that donating the state never hands XLA the same buffer twice
         target_critic=jax.tree.map(jnp.copy, c_params),
         log_alpha=log_alpha,
-        alpha_opt=optax.adam(cfg.alpha_lr).init(log_alpha),
+        alpha_opt=build_optimizer(cfg.alpha_lr).init(log_alpha),
         steps=jnp.zeros((), jnp.int32),
     )
 
@@ -186,7 +189,7 @@ def sac_update(
     if cfg.auto_alpha:
         entropy_gap = jax.lax.stop_gradient(logp + target_entropy).mean()
         grad = -entropy_gap  # d/d log_alpha of -log_alpha * (logp + target_entropy)
-        tx = optax.adam(cfg.alpha_lr)
+        tx = build_optimizer(cfg.alpha_lr)
         upd, alpha_opt = tx.update(grad, alpha_opt, log_alpha)
         log_alpha = optax.apply_updates(log_alpha, upd)
 

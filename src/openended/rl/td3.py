@@ -20,6 +20,7 @@ import optax
 from flax import struct
 
 from openended.rl.mlp import MLP
+from openended.rl.optim import build_optimizer
 
 
 @dataclass(frozen=True)
@@ -89,8 +90,8 @@ class TD3:
         self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
         self.actor_net = Actor(act_dim, tuple(cfg.hidden), cfg.max_action)
         self.critic_net = TwinCritic(tuple(cfg.hidden))
-        self.actor_tx = optax.adam(cfg.actor_lr)
-        self.critic_tx = optax.adam(cfg.critic_lr)
+        self.actor_tx = build_optimizer(cfg.actor_lr)
+        self.critic_tx = build_optimizer(cfg.critic_lr)
 
     def init(self, key: jax.Array) -> TD3State:
         ka, kc = jax.random.split(key)

@@ -10,10 +10,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
-from openended import runs
-from openended.config import TEACHER_ALGOS, TrainConfig, config_from_dict, config_to_dict
+from openended import driver, runs
+from openended.config import TEACHER_ALGOS, TrainConfig, config_from_dict
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
 
 
@@ -26,8 +25,17 @@ def make_trainer(cfg: TrainConfig) -> Any:
     return UEDTrainer(cfg)
 
 
-class NonFiniteLossError(FloatingPointError):
+class NonFiniteLossError(driver.NonFiniteError):
     """A loss became NaN or infinite: the run stops before the bad state is checkpointed."""
+
+
+SPEC = driver.RunSpec(
+    command="train",
+    budget="total_steps",
+    unit="env steps",
+    primary="aggregate.iqm.point",
+    resume_free=("log_every", "checkpoint_every"),
+)
 
 
 def load_run_config(run_dir: str | Path) -> TrainConfig:
@@ -35,18 +43,6 @@ def load_run_config(run_dir: str | Path) -> TrainConfig:
     if not path.exists():
         raise runs.RunDirError(f"{run_dir} is not a run directory: {path} does not exist")
     return config_from_dict(runs.read_json(path)["config"])
-
-
-def _check_resume_config(saved: TrainConfig, given: TrainConfig) -> None:
-    """A resumed run keeps its config; only the budget may grow."""
-    a, b = config_to_dict(saved), config_to_dict(given)
-    a.pop("total_steps"), b.pop("total_steps")
-    diffs = runs.config_diff(a, b)
-    if diffs:
-        raise runs.RunDirError(
-            "cannot resume with a different config (only total_steps may change): "
-            + "; ".join(diffs)
-        )
 
 
 def _summarize(m: dict[str, np.ndarray], iteration: int, cfg: TrainConfig) -> dict[str, Any]:
@@ -91,6 +87,68 @@ def _check_finite(
             )
 
 
+class TrainJob(driver.Job):
+    """``openended train``: a curriculum (or a teacher) on mazes or lava grids."""
+
+    spec = SPEC
+
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg.validate()
+        self.trainer = make_trainer(cfg)
+        self.spi = cfg.steps_per_iteration
+        self.chunk = cfg.log_every * self.spi
+        self.checkpoint_every = cfg.checkpoint_every
+        self.watch = ("loss/", "editor/loss")
+
+    @property
+    def budget(self) -> int:  # whole training steps: the last one may pass total_steps
+        return self.cfg.num_iterations * self.spi
+
+    def init(self) -> UEDState:
+        return self.trainer.init(jax.random.PRNGKey(self.cfg.seed))
+
+    def restore(self, template: UEDState, tree: UEDState, host: Any) -> UEDState:
+        return jax.tree.map(jnp.asarray, tree)
+
+    def progress(self, state: UEDState) -> int:
+        return int(state.iteration) * self.spi
+
+    def advance(self, state: UEDState, limit: int) -> tuple[UEDState, dict[str, Any]]:
+        it, n = int(state.iteration), max(1, limit // self.spi)
+        updates_before = int(state.grad_updates)
+        t0 = time.perf_counter()
+        state, m = self.trainer.train_chunk(state, n)
+        m = jax.device_get(m)  # blocks until the chunk has really run
+        dt = time.perf_counter() - t0
+        _check_finite(m, it, updates_before, self.spi)
+        row = _summarize(m, it + n, self.cfg)
+        row.update({"steps_per_s": n * self.spi / dt, "grad_updates": int(state.grad_updates)})
+        return state, row
+
+    def postfix(self, row: dict[str, Any]) -> dict[str, str]:
+        return {
+            "sps": f"{row['steps_per_s']:.0f}",
+            "ret": f"{row['train/return']:.2f}",
+            "solved": f"{row['train/solved_rate']:.2f}",
+        }
+
+    def finish(self, run_dir: Path, state: UEDState) -> dict[str, Any]:
+        result = eval_result(self.cfg, self.trainer, state)
+        write_pictures(run_dir, self.cfg, self.trainer, state)
+        return result
+
+    def after_eval(self, run_dir: Path, state: UEDState, result: dict[str, Any]) -> None:
+        from openended.evaluate.report import write_report
+
+        write_report(run_dir)
+
+    def summary(self, result: dict[str, Any]) -> str:
+        iqm = result["aggregate"]["iqm"]
+        return (
+            f"zero-shot solved rate IQM {iqm['point']:.3f} [{iqm['ci'][0]:.3f}, {iqm['ci'][1]:.3f}]"
+        )
+
+
 def train(
     cfg: TrainConfig,
     out: str | Path,
@@ -101,100 +159,42 @@ def train(
 ) -> Path:
     """Train (or resume) a run in ``out``; evaluates and writes the report when it finishes.
 
-    ``stop_after_chunks`` stops early after that many chunks, as an interruption would (tests).
+    ``stop_after_chunks`` stops early after that many chunks, as Ctrl-C would (tests).
     """
-    cfg.validate()
-    run_dir = runs.prepare_run_dir(out, resume)
-    if resume:
-        saved = load_run_config(run_dir)
-        _check_resume_config(saved, cfg)
-        if saved.total_steps != cfg.total_steps:
-            runs.write_config(run_dir, config_to_dict(cfg), cfg.seed)
-    else:
-        runs.write_config(run_dir, config_to_dict(cfg), cfg.seed)
-
-    trainer = make_trainer(cfg)
-    state = trainer.init(jax.random.PRNGKey(cfg.seed))
-    log = runs.MetricsLog(run_dir)
-    elapsed = 0.0
-    if resume and (ckpt := runs.latest_checkpoint(run_dir)) is not None:
-        state = runs.load_checkpoint(ckpt, state)
-        state = jax.tree.map(jnp.asarray, state)
-        log.truncate_after(int(state.iteration))
-        prev = log.read()
-        elapsed = prev[-1]["time_s"] if prev else 0.0
-    elif resume:
-        log.truncate_after(0)
-
-    spi = cfg.steps_per_iteration
-    it, total = int(state.iteration), cfg.num_iterations
-    bar = tqdm(
-        total=total * spi,
-        initial=it * spi,
-        unit="step",
-        unit_scale=True,
-        dynamic_ncols=True,
-        disable=not progress,
-        desc=f"{cfg.algo} seed {cfg.seed}",
-    )
-    chunks = 0
-    try:
-        while it < total:
-            n = min(cfg.log_every, total - it)
-            updates_before = int(state.grad_updates)
-            t0 = time.perf_counter()
-            state, m = trainer.train_chunk(state, n)
-            m = jax.device_get(m)  # blocks until the chunk has really run
-            dt = time.perf_counter() - t0
-            _check_finite(m, it, updates_before, spi)
-            it += n
-            elapsed += dt
-            row = _summarize(m, it, cfg)
-            row.update(
-                {
-                    "time_s": elapsed,
-                    "steps_per_s": n * spi / dt,
-                    "grad_updates": int(state.grad_updates),
-                }
-            )
-            log.append(row)
-            bar.update(n * spi)
-            bar.set_postfix(
-                sps=f"{row['steps_per_s']:.0f}",
-                ret=f"{row['train/return']:.2f}",
-                solved=f"{row['train/solved_rate']:.2f}",
-            )
-            chunks += 1
-            if chunks % cfg.checkpoint_every == 0 or it >= total:
-                runs.save_checkpoint(run_dir, it, state)
-            if stop_after_chunks is not None and chunks >= stop_after_chunks and it < total:
-                return run_dir
-    finally:
-        bar.close()
-    if evaluate:
-        finish_run(run_dir, trainer, state)
-    return run_dir
+    stop = None
+    if stop_after_chunks is not None:
+        stop = lambda chunks, row: chunks >= stop_after_chunks  # noqa: E731
+    return driver.run(TrainJob(cfg), out, resume, progress, evaluate, on_chunk=stop).run_dir
 
 
 def restore_run(run_dir: str | Path) -> tuple[TrainConfig, UEDTrainer, UEDState]:
+    """The config, trainer and latest checkpointed state of a run directory."""
     cfg = load_run_config(run_dir)
-    trainer = make_trainer(cfg)
-    ckpt = runs.latest_checkpoint(Path(run_dir))
+    job = TrainJob(cfg)
+    ckpt = driver.latest_checkpoint(Path(run_dir))
     if ckpt is None:
         raise runs.RunDirError(f"{run_dir} has no checkpoint to evaluate yet")
-    state = runs.load_checkpoint(ckpt, trainer.init(jax.random.PRNGKey(cfg.seed)))
-    return cfg, trainer, state
+    template = job.init()
+    _, tree, _ = driver.load_checkpoint(ckpt, template)
+    return cfg, job.trainer, job.restore(template, tree, None)
 
 
 def evaluate_run(
     run_dir: str | Path, episodes: int | None = None, names: list[str] | None = None
 ) -> dict[str, Any]:
+    """Re-evaluate a run's latest checkpoint (``openended eval``) and rewrite its eval.json."""
     cfg, trainer, state = restore_run(run_dir)
-    return _write_eval(Path(run_dir), cfg, trainer, state, episodes, names)
+    result = eval_result(cfg, trainer, state, episodes, names)
+    result = {
+        "primary_metric": SPEC.primary,
+        "total_steps": TrainJob(cfg).progress(state),
+        **result,
+    }
+    runs.write_json(Path(run_dir) / "eval.json", result)
+    return result
 
 
-def _write_eval(
-    run_dir: Path,
+def eval_result(
     cfg: TrainConfig,
     trainer: UEDTrainer,
     state: UEDState,
@@ -208,7 +208,7 @@ def _write_eval(
     levels = trainer.domain.evaluate(
         trainer.net, state.train_state.params, key, names or list(cfg.eval_suite) or None, episodes
     )
-    result = {
+    return {
         "horizon": cfg.max_episode_steps,
         "horizon_note": "each level's own horizon is in levels[name]['horizon']",
         "episodes_per_level": episodes,
@@ -218,8 +218,6 @@ def _write_eval(
         "levels": levels,
         "aggregate": summarize_run_eval(levels),
     }
-    runs.write_json(run_dir / "eval.json", result)
-    return result
 
 
 def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: UEDState) -> None:
@@ -292,11 +290,13 @@ def _write_lava_pictures(run_dir: Path, cfg: TrainConfig, trainer: Any, state: A
 
 
 def finish_run(run_dir: Path, trainer: UEDTrainer, state: UEDState) -> None:
+    """Evaluation, pictures and report of a state, as at the end of a run."""
     from openended.evaluate.report import write_report
 
-    cfg = trainer.cfg
-    _write_eval(run_dir, cfg, trainer, state)
-    write_pictures(run_dir, cfg, trainer, state)
+    job = TrainJob(trainer.cfg)
+    result = job.finish(run_dir, state)
+    result = {"primary_metric": SPEC.primary, "total_steps": job.progress(state), **result}
+    runs.write_json(run_dir / "eval.json", result)
     write_report(run_dir)
 
 
@@ -315,4 +315,12 @@ def replace(cfg: TrainConfig, **kw: Any) -> TrainConfig:
     return dataclasses.replace(cfg, **top)
 
 
-__all__ = ["train", "evaluate_run", "restore_run", "finish_run", "replace", "NonFiniteLossError"]
+__all__ = [
+    "TrainJob",
+    "train",
+    "evaluate_run",
+    "restore_run",
+    "finish_run",
+    "replace",
+    "NonFiniteLossError",
+]

@@ -33,6 +33,7 @@ from openended.envs import maze as mz
 from openended.envs.wrappers import AutoReplay
 from openended.rl.networks import ActorCritic
 from openended.rl.ppo import (
+    PPOConfig,
     compute_advantages,
     make_optimizer,
     ppo_update,
@@ -177,7 +178,7 @@ class UEDTrainer:
 
     # -- one step ---------------------------------------------------------------------------
 
-    def _rollout(self, params: Any, levels: Any, key: jax.Array):
+    def _rollout(self, params: Any, levels: Any, key: jax.Array, ppo: PPOConfig | None = None):
         return rollout_on_levels(
             key,
             params,
@@ -186,19 +187,22 @@ class UEDTrainer:
             self.env_params,
             levels,
             self.cfg.num_steps,
-            self.cfg.ppo,
+            self.cfg.ppo if ppo is None else ppo,
         )
 
-    def _update(self, state: UEDState, key: jax.Array, batch: tuple) -> tuple[TrainState, dict]:
-        cfg = self.cfg
+    def _update(
+        self, state: UEDState, key: jax.Array, batch: tuple, ppo: PPOConfig
+    ) -> tuple[TrainState, dict]:
         ts = state.train_state
-        if cfg.ppo.anneal_lr:
-            frac = 1.0 - state.iteration.astype(jnp.float32) / cfg.num_iterations
-            ts = set_learning_rate(ts, cfg.ppo.lr * frac)
-        return ppo_update(key, ts, *batch, cfg.ppo)
+        if ppo.anneal_lr:
+            frac = 1.0 - state.iteration.astype(jnp.float32) / self.cfg.num_iterations
+            ts = set_learning_rate(ts, ppo.lr * frac)
+        return ppo_update(key, ts, *batch, ppo)
 
-    def _no_update(self, state: UEDState, key: jax.Array, batch: tuple) -> tuple[TrainState, dict]:
-        shapes = jax.eval_shape(lambda: self._update(state, key, batch)[1])
+    def _no_update(
+        self, state: UEDState, key: jax.Array, batch: tuple, ppo: PPOConfig
+    ) -> tuple[TrainState, dict]:
+        shapes = jax.eval_shape(lambda: self._update(state, key, batch, ppo)[1])
         return state.train_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
     def _score(
@@ -217,14 +221,20 @@ class UEDTrainer:
         return true_regret(optimal, mean_return)
 
     def _step_on(
-        self, state: UEDState, key: jax.Array, levels: Any, train: bool, known: dict | None
+        self,
+        state: UEDState,
+        key: jax.Array,
+        levels: Any,
+        train: bool,
+        known: dict | None,
+        ppo: PPOConfig,
     ):
         """Roll out on ``levels``, train if asked, and score. ``known`` holds buffer extras of
         replayed levels (so their complexity need not be recomputed)."""
         k_roll, k_upd = jax.random.split(key)
-        hidden0, traj, adv, targets = self._rollout(state.train_state.params, levels, k_roll)
+        hidden0, traj, adv, targets = self._rollout(state.train_state.params, levels, k_roll, ppo)
         batch = (hidden0, traj, adv, targets)
-        ts, losses = (self._update if train else self._no_update)(state, k_upd, batch)
+        ts, losses = (self._update if train else self._no_update)(state, k_upd, batch, ppo)
         ret_sum, ret_count, ret_max = episode_returns(traj.reward, traj.done)
         mean_return = jnp.where(ret_count > 0, ret_sum / jnp.maximum(ret_count, 1), 0.0)
         # A rollout may end no episode (num_steps < horizon): episode_returns then gives -inf,
@@ -255,16 +265,18 @@ class UEDTrainer:
         ts_metrics = {"trained": jnp.asarray(train, jnp.float32)}
         return ts, scores, mean_return, extras, {**metrics, **ts_metrics}
 
-    def _branch_new(self, state: UEDState, key: jax.Array):
+    def _branch_new(self, state: UEDState, key: jax.Array, ppo: PPOConfig):
         k_gen, k_step = jax.random.split(key)
         levels = self.generate(k_gen)
-        ts, scores, _, extras, m = self._step_on(state, k_step, levels, self.train_on_new, None)
+        ts, scores, _, extras, m = self._step_on(
+            state, k_step, levels, self.train_on_new, None, ppo
+        )
         buffer = state.buffer
         if self.uses_buffer:
             buffer, _ = lb.insert(buffer, levels, scores, extras)
         return state.replace(train_state=ts, buffer=buffer), m
 
-    def _branch_replay(self, state: UEDState, key: jax.Array):
+    def _branch_replay(self, state: UEDState, key: jax.Array, ppo: PPOConfig):
         u = self.cfg.ued
         k_sample, k_step = jax.random.split(key)
         buffer, idx, levels = lb.sample(
@@ -276,7 +288,7 @@ class UEDTrainer:
             u.staleness_coef,
         )
         known = jax.tree.map(lambda x: x[idx], buffer.extras)
-        ts, scores, mean_return, extras, m = self._step_on(state, k_step, levels, True, known)
+        ts, scores, mean_return, extras, m = self._step_on(state, k_step, levels, True, known, ppo)
         buffer = lb.update(buffer, idx, scores, {"max_return": extras["max_return"]})
         # "Easy" levels: high return and low estimated regret (thesis line 866, table B.4).
         state = state.replace(replay_levels=levels, replay_easy=mean_return - scores)
@@ -326,7 +338,7 @@ class UEDTrainer:
         }
         return ts, metrics
 
-    def _branch_edit(self, state: UEDState, key: jax.Array):
+    def _branch_edit(self, state: UEDState, key: jax.Array, ppo: PPOConfig):
         k_edit, k_step, k_upd = jax.random.split(key, 3)
         parents = jax.tree.map(
             lambda x: x[self.edit_parents(state.replay_easy)], state.replay_levels
@@ -338,7 +350,7 @@ class UEDTrainer:
             children, e_traj = self.learned_edit(state.editor.params, parents, k_edit)
         else:
             children = self.domain.edit(k_edit, parents, self.cfg.ued.num_edits)
-        ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None)
+        ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None, ppo)
         buffer, _ = lb.insert(state.buffer, children, scores, extras)
         state = state.replace(train_state=ts, buffer=buffer)
         if editor == "learned":
@@ -367,7 +379,12 @@ class UEDTrainer:
             branch = jnp.where(state.last_branch == REPLAY, EDIT, branch)
         return branch.astype(jnp.int32)
 
-    def train_step(self, state: UEDState) -> tuple[UEDState, dict[str, jax.Array]]:
+    def train_step(
+        self, state: UEDState, ppo: PPOConfig | None = None
+    ) -> tuple[UEDState, dict[str, jax.Array]]:
+        """One step; ``ppo`` (default ``cfg.ppo``) are the student's PPO hyperparameters, whose
+        fields may be traced arrays (the learned editor keeps its own)."""
+        ppo = self.cfg.ppo if ppo is None else ppo
         key, k_branch, k_step = jax.random.split(state.key, 3)
         branch = self.choose_branch(state, k_branch)
         branches = [self._branch_new]
@@ -375,6 +392,7 @@ class UEDTrainer:
             branches.append(self._branch_replay)
         if self.edits:
             branches.append(self._branch_edit)
+        branches = [partial(b, ppo=ppo) for b in branches]
         if self.learned_editor:  # every branch reports the editor's metrics (0 off EDIT)
             branches = [self._with_editor_metrics(b) for b in branches]
         new_state, m = jax.lax.switch(branch, branches, state, k_step)

@@ -32,16 +32,30 @@ import jax.numpy as jnp
 import numpy as np
 from flax.training.train_state import TrainState
 
-from openended import runs
+from openended import driver
 from openended.envs import walker as W
 from openended.rl.gae import gae
+from openended.rl.gaussian import GaussianActorCritic, act, update
 from openended.rl.ppo import PPOConfig, make_optimizer
-from openended.rl.ppo_gaussian import GaussianActorCritic, act, update
 from openended.ued import buffer as lb
 from openended.ued.alpgmm import ALPGMM, ALPGMMConfig
 
 WALKER_ALGOS = ("dr", "plr", "accel", "alp-gmm")
 OBS_DIM, ACTION_DIM = 24, 4
+
+
+@dataclass(frozen=True)
+class WalkerUEDConfig:
+    """The curriculum's settings (``--ued.*``, as for the mazes)."""
+
+    replay_prob: float = 0.9
+    buffer_size: int = 1000
+    min_fill: float = 0.1
+    temperature: float = 0.3
+    staleness_coef: float = 0.3
+    num_edits: int = 3
+    alp_fit_rate: int = 100
+    """ALP-GMM: episodes between refits of the mixture."""
 
 
 @dataclass(frozen=True)
@@ -54,16 +68,12 @@ class WalkerConfig:
     """Steps per environment per rollout (one PPO update per rollout)."""
     max_episode_steps: int = 2000
     hidden: int = 64
-    replay_prob: float = 0.9
-    buffer_size: int = 1000
-    min_fill: float = 0.1
-    temperature: float = 0.3
-    staleness_coef: float = 0.3
-    num_edits: int = 3
     eval_episodes: int = 3
     eval_levels: tuple[str, ...] = ()
     """Suite levels (empty: all of openended.envs.walker.TEST_SUITE)."""
-    alp_fit_rate: int = 100
+    checkpoint_every: int = 10
+    """PPO updates between checkpoints (one is also written at the end and on Ctrl-C)."""
+    ued: WalkerUEDConfig = field(default_factory=WalkerUEDConfig)
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(
             lr=3e-4,
@@ -79,25 +89,26 @@ class WalkerConfig:
     def validate(self) -> WalkerConfig:
         if self.algo not in WALKER_ALGOS:
             raise ValueError(f"algo={self.algo!r} is invalid: allowed {' | '.join(WALKER_ALGOS)}")
-        for name in (
-            "total_steps",
-            "num_envs",
-            "num_steps",
-            "max_episode_steps",
-            "hidden",
-            "buffer_size",
-            "num_edits",
-            "eval_episodes",
-            "alp_fit_rate",
+        ued = self.ued
+        for name, v in (
+            ("total_steps", self.total_steps),
+            ("num_envs", self.num_envs),
+            ("num_steps", self.num_steps),
+            ("max_episode_steps", self.max_episode_steps),
+            ("hidden", self.hidden),
+            ("eval_episodes", self.eval_episodes),
+            ("checkpoint_every", self.checkpoint_every),
+            ("ued.buffer_size", ued.buffer_size),
+            ("ued.num_edits", ued.num_edits),
+            ("ued.alp_fit_rate", ued.alp_fit_rate),
         ):
-            v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= 1")
         for name in ("replay_prob", "min_fill", "staleness_coef"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name}={getattr(self, name)!r} is invalid: allowed [0, 1]")
-        if not self.temperature > 0:
-            raise ValueError(f"temperature={self.temperature!r} is invalid: allowed > 0")
+            if not 0.0 <= getattr(ued, name) <= 1.0:
+                raise ValueError(f"ued.{name}={getattr(ued, name)!r} is invalid: allowed [0, 1]")
+        if not ued.temperature > 0:
+            raise ValueError(f"ued.temperature={ued.temperature!r} is invalid: allowed > 0")
         unknown = [n for n in self.eval_levels if n not in W.TEST_SUITE]
         if unknown:
             raise ValueError(f"eval_levels={unknown} is invalid: allowed {sorted(W.TEST_SUITE)}")
@@ -151,9 +162,11 @@ class WalkerUED:
             apply_fn=self.net.apply, params=params, tx=make_optimizer(cfg.ppo)
         )
         self.norm = RunningNorm(OBS_DIM)
-        self.buffer = lb.buffer_init(jnp.zeros(len(W.FIELDS), jnp.float32), cfg.buffer_size)
+        self.buffer = lb.buffer_init(jnp.zeros(len(W.FIELDS), jnp.float32), cfg.ued.buffer_size)
         self.teacher = (
-            ALPGMM(np.zeros(len(W.FIELDS)), W.MAXIMA, ALPGMMConfig(cfg.alp_fit_rate, seed=cfg.seed))
+            ALPGMM(
+                np.zeros(len(W.FIELDS)), W.MAXIMA, ALPGMMConfig(cfg.ued.alp_fit_rate, seed=cfg.seed)
+            )
             if cfg.algo == "alp-gmm"
             else None
         )
@@ -166,12 +179,13 @@ class WalkerUED:
         for i in range(cfg.num_envs):
             self._start(i, self.next_level(None))
         self.env_steps = 0
+        self.updates = 0
         self.episodes: list[dict[str, Any]] = []  # finished episodes not yet logged
 
     # -- curriculum -------------------------------------------------------------------------
 
     def next_level(self, finished: _Slot | None) -> _Slot:
-        cfg, algo = self.cfg, self.cfg.algo
+        cfg, algo = self.cfg.ued, self.cfg.algo
         if algo == "dr":
             return _Slot(W.sample_dr(self.rng))
         if algo == "alp-gmm":
@@ -288,6 +302,7 @@ class WalkerUED:
         self.key, k = jax.random.split(self.key)
         self.state, losses = self._update(k, self.state, batch)
         self.env_steps += t_max * n
+        self.updates += 1
         losses = jax.device_get(losses)  # blocks until the update ran, so the timing is real
         row: dict[str, float] = {k: float(v) for k, v in losses.items()}
         row.update({"rollout_s": rollout_s, "steps_per_s": t_max * n / (time.perf_counter() - t0)})
@@ -306,6 +321,7 @@ class WalkerUED:
             "teacher": None if self.teacher is None else self.teacher.state_dict(),
             "slots": [(s.level.to_vector(), s.buffer_slot) for s in self.slots],
             "env_steps": self.env_steps,
+            "updates": self.updates,
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
@@ -329,6 +345,7 @@ class WalkerUED:
         if self.teacher is not None:
             self.teacher.load_state_dict(d["teacher"])
         self.env_steps = int(d["env_steps"])
+        self.updates = int(d["updates"])
         self.episodes = []
         for i, (vec, slot) in enumerate(d["slots"]):
             self._start(i, _Slot(W.WalkerLevel.from_vector(np.asarray(vec)), int(slot)))
@@ -386,74 +403,48 @@ class WalkerUED:
 W_END = 200 - 10  # gymnasium's success line: (TERRAIN_LENGTH - TERRAIN_GRASS) terrain steps
 
 
-CHECKPOINT = "walker-{:07d}.npz"
+class WalkerJob(driver.Job):
+    """``openended walker``: one chunk is one rollout and its PPO update.
 
-
-def _walker_checkpoints(run_dir: Path) -> list[Path]:
-    return sorted((run_dir / "checkpoints").glob("walker-*.npz"))
-
-
-def _save_walker(run_dir: Path, tr: WalkerUED, it: int, elapsed: float, keep: int = 2) -> None:
-    blob = {"iteration": it, "time_s": elapsed, "trainer": tr.state_dict()}
-    path = run_dir / "checkpoints" / CHECKPOINT.format(it)
-    path.parent.mkdir(exist_ok=True)
-    runs.save_host_state(path, blob)
-    for old in _walker_checkpoints(run_dir)[:-keep]:
-        old.unlink()
-
-
-def train_walker(
-    cfg: WalkerConfig,
-    out: str | Path,
-    progress: bool = False,
-    resume: bool = False,
-    checkpoint_every: int = 10,
-) -> Path:
-    """A walker run directory: config, metrics.jsonl (with level complexity), eval.json.
-
-    Every ``checkpoint_every`` PPO updates the whole trainer is written to ``checkpoints/``
-    (atomically; the last two are kept). ``resume=True`` continues the run in ``out`` from its
-    last checkpoint: the student, optimizer, level buffer, ALP-GMM teacher, observation
-    normaliser and random streams are restored exactly, the episodes that were in flight
-    restart their levels (Box2D worlds cannot be saved), and metrics logged after the
-    checkpoint are dropped and recomputed.
+    The checkpoint is host state: the student, optimizer, level buffer, ALP-GMM teacher,
+    observation normaliser and random streams are restored exactly; the episodes that were in
+    flight restart their levels (Box2D worlds cannot be saved).
     """
-    cfg.validate()
-    if checkpoint_every < 1:
-        raise ValueError(f"checkpoint_every={checkpoint_every} is invalid: allowed >= 1")
-    run_dir = runs.prepare_run_dir(out, resume)
-    tr = WalkerUED(cfg)
-    log = runs.MetricsLog(run_dir)
-    it, elapsed = 0, 0.0
-    if resume:
-        runs.refuse_changed_config(
-            run_dir, dataclasses.asdict(cfg), hint="resume with the same config"
-        )
-        if (run_dir / "eval.json").exists():
-            raise runs.RunDirError(f"{run_dir} is a finished run (eval.json exists)")
-        ckpts = _walker_checkpoints(run_dir)
-        if not ckpts and list((run_dir / "checkpoints").glob("walker-*.pkl")):
-            raise runs.RunDirError(
-                f"{run_dir} has only pickle checkpoints (walker-*.pkl, written before "
-                "2026-12-14), which are not loaded because unpickling can run code; "
-                "start the run again"
-            )
-        if ckpts:
-            blob = runs.load_host_state(ckpts[-1])
-            tr.load_state_dict(blob["trainer"])
-            it, elapsed = int(blob["iteration"]), float(blob["time_s"])
-        log.truncate_after(it)
-    else:
-        runs.write_config(run_dir, dataclasses.asdict(cfg), cfg.seed)
-    while tr.env_steps < cfg.total_steps:
-        t = time.perf_counter()
+
+    spec = driver.RunSpec("walker", "total_steps", "env steps", primary="aggregate.iqm.point")
+    watch = ("loss/",)
+
+    def __init__(self, cfg: WalkerConfig):
+        self.cfg = cfg.validate()
+        self.chunk = cfg.num_envs * cfg.num_steps
+        self.checkpoint_every = cfg.checkpoint_every
+
+    @property
+    def budget(self) -> int:  # whole rollouts: the last one may pass total_steps
+        return -(-self.cfg.total_steps // self.chunk) * self.chunk
+
+    def init(self) -> WalkerUED:
+        return WalkerUED(self.cfg)
+
+    def progress(self, tr: WalkerUED) -> int:
+        return tr.env_steps
+
+    def checkpoint(self, tr: WalkerUED):
+        return None, tr.state_dict()
+
+    def restore(self, tr: WalkerUED, tree, host) -> WalkerUED:
+        try:
+            tr.load_state_dict(host)
+        except (KeyError, ValueError) as e:
+            raise driver.RunDirError(
+                f"the walker checkpoint does not match this config: {e}"
+            ) from e
+        return tr
+
+    def advance(self, tr: WalkerUED, limit: int):
         row = tr.iterate()
-        elapsed += time.perf_counter() - t
-        it += 1
         eps, tr.episodes = tr.episodes, []
-        if not np.isfinite(row["loss/total"]):
-            raise FloatingPointError(f"loss/total is {row['loss/total']} at PPO update {it}")
-        row.update({"iteration": it, "env_steps": tr.env_steps, "time_s": elapsed})
+        row.update({"iteration": tr.updates, "env_steps": tr.env_steps})
         if eps:
             row["train/return"] = float(np.mean([e["return"] for e in eps]))
             row["train/episodes"] = len(eps)
@@ -461,27 +452,33 @@ def train_walker(
             row["complexity/train_poet_difficulty"] = float(np.mean([e["difficulty"] for e in eps]))
         row.update(tr.buffer_composition())
         row["buffer/size"] = int(tr.buffer.size)
-        log.append(row)
-        if it % checkpoint_every == 0 and tr.env_steps < cfg.total_steps:
-            _save_walker(run_dir, tr, it, elapsed)
-        if progress:
-            print(
-                f"[{cfg.algo}] {tr.env_steps} steps, {row['steps_per_s']:.0f}/s, "
-                f"return {row.get('train/return', float('nan')):.1f}",
-                flush=True,
-            )
-    result = {"env_steps": tr.env_steps, "levels": tr.evaluate()}
-    from openended.evaluate.stats import summarize_run_eval
+        return tr, row
 
-    try:
-        result["aggregate"] = summarize_run_eval(
-            {k: {**v, "solved_rate": v["solved_rate"]} for k, v in result["levels"].items()}
-        )
-    except Exception as e:  # the aggregate is a convenience; per-level numbers are the result
-        result["aggregate_error"] = str(e)
-    runs.write_json(run_dir / "eval.json", result)
-    write_walker_plots(run_dir, tr)
-    return run_dir
+    def postfix(self, row):
+        return {
+            "sps": f"{row['steps_per_s']:.0f}",
+            "ret": f"{row.get('train/return', float('nan')):.1f}",
+        }
+
+    def finish(self, run_dir: Path, tr: WalkerUED) -> dict[str, Any]:
+        from openended.evaluate.stats import summarize_run_eval
+
+        result = {"env_steps": tr.env_steps, "levels": tr.evaluate()}
+        result["aggregate"] = summarize_run_eval(result["levels"])
+        write_walker_plots(run_dir, tr)
+        return result
+
+    def summary(self, result) -> str:
+        iqm = result["aggregate"]["iqm"]
+        return f"solved rate IQM {iqm['point']:.3f} [{iqm['ci'][0]:.3f}, {iqm['ci'][1]:.3f}]"
+
+
+def train_walker(
+    cfg: WalkerConfig, out: str | Path, progress: bool = False, resume: bool = False
+) -> Path:
+    """A walker run directory (config, metrics.jsonl with level complexity, eval.json, plots),
+    through the run driver: ``resume=True`` continues the run in ``out``."""
+    return driver.run(WalkerJob(cfg), out, resume, progress).run_dir
 
 
 def write_walker_plots(run_dir: Path, tr: WalkerUED) -> None:

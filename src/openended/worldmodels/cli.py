@@ -20,12 +20,11 @@ DATA_USAGE = """usage: openended data {collect,info} [options]
 """
 
 
-@dataclass
-class CollectCommand:
-    """Make offline datasets with our own SAC agent on the source dynamics."""
+@dataclass(frozen=True)
+class CollectRunConfig:
+    """Make offline datasets with our own SAC agent on the source dynamics: one SAC run (the
+    budget is --total-steps) yields every kind of dataset."""
 
-    out: Path
-    """Folder for ``<kind>.npz`` and ``collect.json``; must not exist yet."""
     env: Literal["pendulum"] = "pendulum"
     kinds: tuple[str, ...] = KINDS
     seed: int = 0
@@ -35,6 +34,102 @@ class CollectCommand:
     max_steps: int = 200
     collect: Annotated[CollectConfig, tyro.conf.arg(name="")] = field(default_factory=CollectConfig)
 
+    def __post_init__(self) -> None:
+        bad = [k for k in self.kinds if k not in KINDS]
+        if bad:
+            raise ValueError(f"--kinds {bad} unknown; allowed: {', '.join(KINDS)}")
+
+
+POLICY_TEXT = {
+    "random": "uniform random actions",
+    "medium": "SAC snapshot at {steps} env steps (stochastic)",
+    "mixed": "SAC replay buffer up to {steps} env steps",
+    "medium-expert": "half medium SAC, half final SAC (stochastic)",
+}
+
+
+def collect_job(cfg: CollectRunConfig):
+    import jax
+
+    from openended import driver
+    from openended.envs.pendulum import Pendulum, make_params
+    from openended.worldmodels.data import CollectState, SACCollector, save_dataset
+
+    class CollectJob(driver.Job):
+        """``openended data collect``: one chunk is ``snapshot_every`` env steps of SAC."""
+
+        spec = driver.RunSpec(
+            "data collect", "collect.total_steps", "env steps", primary="expert_return"
+        )
+        watch = ("eval_return",)
+
+        def __init__(self) -> None:
+            self.cfg = cfg
+            self.dynamics = dict(
+                mass=cfg.mass, length=cfg.length, damping=cfg.damping, max_steps=cfg.max_steps
+            )
+            params = make_params(**self.dynamics)
+            self.col = SACCollector(jax.random.key(cfg.seed), Pendulum(), params, cfg.collect)
+            self.chunk = cfg.collect.snapshot_every
+
+        @property
+        def budget(self) -> int:
+            return self.col.n_chunks * self.chunk
+
+        def check_resume(self, saved: dict) -> None:
+            if saved["collect"]["total_steps"] != cfg.collect.total_steps:
+                raise driver.RunDirError(
+                    "data collect cannot change --total-steps on resume: the replay buffer "
+                    "(the 'mixed' dataset) is sized to it"
+                )
+
+        def init(self) -> CollectState:
+            return self.col.init()
+
+        def progress(self, st: CollectState) -> int:
+            return len(st.snapshots) * self.chunk
+
+        def checkpoint(self, st: CollectState):
+            return st.carry, {"snapshots": st.snapshots, "returns": st.returns, "sizes": st.sizes}
+
+        def restore(self, template, tree, host) -> CollectState:
+            return CollectState(tree, host["snapshots"], host["returns"], host["sizes"])
+
+        def advance(self, st, limit):
+            return self.col.advance(st)
+
+        def postfix(self, row):
+            return {"return": f"{row['eval_return']:.1f}"}
+
+        def finish(self, run_dir: Path, st: CollectState) -> dict:
+            import flax.serialization
+
+            from openended.atomic import atomic_write_bytes
+            from openended.runs import write_json
+
+            datasets, info = self.col.datasets(st, cfg.kinds)
+            snapshots = info.pop("_snapshots")
+            files = {}
+            for kind, data in datasets.items():
+                meta = {
+                    "env": cfg.env,
+                    "kind": kind,
+                    "seed": cfg.seed,
+                    "dynamics": self.dynamics,
+                    "policy": POLICY_TEXT[kind].format(steps=info["medium_env_steps"]),
+                    "policy_returns": info["policy_returns"],
+                }
+                files[kind] = str(save_dataset(run_dir / f"{kind}.npz", data, meta))
+            write_json(run_dir / "collect.json", info)
+            atomic_write_bytes(run_dir / "agents.msgpack", flax.serialization.to_bytes(snapshots))
+            sizes = {k: len(d["obs"]) for k, d in datasets.items()}
+            return {**info, "datasets": files, "transitions": sizes}
+
+        def summary(self, result) -> str:
+            return ", ".join(f"{k} {n}" for k, n in result["transitions"].items()) + " transitions"
+
+    return CollectJob()
+
 
 @dataclass
 class InfoCommand:
@@ -42,49 +137,10 @@ class InfoCommand:
 
 
 def _collect(args: list[str]) -> int:
-    import jax
+    from openended.commands import run_command
 
-    from openended.envs.pendulum import Pendulum, make_params
-    from openended.runs import prepare_run_dir, write_config, write_json
-    from openended.worldmodels.data import collect_all, save_dataset
-    from openended.worldmodels.experiment import json_ready
-
-    cmd = tyro.cli(CollectCommand, args=args, prog="openended data collect")
-    bad = [k for k in cmd.kinds if k not in KINDS]
-    if bad:
-        raise ValueError(f"--kinds {bad} unknown; allowed: {', '.join(KINDS)}")
-    dynamics = dict(mass=cmd.mass, length=cmd.length, damping=cmd.damping, max_steps=cmd.max_steps)
-    params = make_params(**dynamics)
-    out = prepare_run_dir(cmd.out, resume=False)
-    write_config(out, json_ready(dataclasses.asdict(cmd)), cmd.seed)
-    datasets, info = collect_all(
-        jax.random.key(cmd.seed), Pendulum(), params, cmd.collect, cmd.kinds
-    )
-    snapshots = info.pop("_snapshots")
-    for kind, data in datasets.items():
-        policy = {
-            "random": "uniform random actions",
-            "medium": f"SAC snapshot at {info['medium_env_steps']} env steps (stochastic)",
-            "mixed": f"SAC replay buffer up to {info['medium_env_steps']} env steps",
-            "medium-expert": "half medium SAC, half final SAC (stochastic)",
-        }[kind]
-        meta = {
-            "env": cmd.env,
-            "kind": kind,
-            "seed": cmd.seed,
-            "dynamics": dynamics,
-            "policy": policy,
-            "policy_returns": info["policy_returns"],
-        }
-        path = save_dataset(out / f"{kind}.npz", data, meta)
-        print(f"  {kind:<14} {len(data['obs']):>7} transitions -> {path}")
-    write_json(out / "collect.json", info)
-    import flax.serialization
-
-    from openended.atomic import atomic_write_bytes
-
-    atomic_write_bytes(out / "agents.msgpack", flax.serialization.to_bytes(snapshots))
-    return 0
+    cfg = CollectRunConfig
+    return run_command("openended data collect", cfg, cfg(), cfg.__doc__, collect_job, args)
 
 
 def _info(args: list[str]) -> int:
@@ -116,49 +172,57 @@ def data_main(argv: list[str]) -> int:
     return sub[argv[0]](argv[1:])
 
 
-@dataclass
-class OfflineCommand:
-    """Train a policy offline in a learned ensemble and evaluate it zero-shot on a dynamics grid."""
+def _offline(argv: list[str], command: str, default: OfflineRunConfig) -> int:
+    from openended.commands import run_command
+    from openended.worldmodels.experiment import OfflineJob
 
-    out: Path
-    """Run directory; it must not exist yet unless --resume is given."""
-    config: Annotated[OfflineRunConfig, tyro.conf.arg(name="")] = field(
-        default_factory=OfflineRunConfig
+    doc = (
+        "Train a policy offline in a learned ensemble and evaluate it zero-shot on a dynamics "
+        "grid. The budget is --offline.epochs."
     )
-    resume: bool = False
-
-
-def _offline(argv: list[str], prog: str, default: OfflineRunConfig) -> int:
-    from openended.worldmodels.experiment import train_offline
-
-    cmd = tyro.cli(
-        OfflineCommand, args=argv, prog=prog, default=OfflineCommand(out=Path(), config=default)
+    return run_command(
+        f"openended {command}",
+        OfflineRunConfig,
+        default,
+        doc,
+        lambda cfg: OfflineJob(cfg, command),
+        argv,
     )
-    if cmd.out == Path():
-        raise ValueError("--out is required: the run directory")
-    run_dir, results = train_offline(cmd.config, cmd.out, cmd.resume)
-    print(
-        f"mean return over the {len(cmd.config.eval.mass_scales)}x"
-        f"{len(cmd.config.eval.damping_scales)} grid: {results['mean_return']:.1f}"
-    )
-    print(f"run directory: {run_dir}")
-    return 0
 
 
 def mopo_main(argv: list[str]) -> int:
     """``openended mopo``: MOPO (reward minus lambda times the max-std penalty)."""
-    return _offline(argv, "openended mopo", OfflineRunConfig())
+    return _offline(argv, "mopo", OfflineRunConfig())
 
 
 def augwm_main(argv: list[str]) -> int:
     """``openended augwm``: Augmented World Models (DAS by default) with test-time context."""
     cfg = OfflineRunConfig()
     cfg = dataclasses.replace(cfg, offline=dataclasses.replace(cfg.offline, augmentation="das"))
-    return _offline(argv, "openended augwm", cfg)
+    return _offline(argv, "augwm", cfg)
+
+
+def rp1_job(cfg):
+    """The RP1 job of ``cfg.task``: the JAX Pendulum or a gymnasium MuJoCo task."""
+    from openended.worldmodels.rp1 import RP1Job
+
+    if cfg.task == "pendulum":
+        from openended.envs.pendulum import Pendulum, make_params, pendulum_termination
+
+        return RP1Job(cfg, Pendulum(), make_params(), pendulum_termination)
+    from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
+
+    env = MujocoDynamicsEnv(cfg.task, seed=cfg.seed)
+    return RP1Job(cfg, env, None, termination_fn(cfg.task))
 
 
 def rp1_main(argv: list[str]) -> int:
     """``openended rp1``: Ready Policy One and its greedy / V+R baselines."""
-    from openended.worldmodels.rp1 import rp1_cli
+    from openended.commands import run_command
+    from openended.worldmodels.rp1 import RP1Config
 
-    return rp1_cli(argv)
+    doc = (
+        "Ready Policy One (or --method greedy | vr) on the JAX Pendulum or a MuJoCo task. The "
+        "budget is --total-steps (real environment steps, the initial random ones included)."
+    )
+    return run_command("openended rp1", RP1Config, RP1Config(), doc, rp1_job, argv)

@@ -128,8 +128,8 @@ class CollectConfig:
 
     size: int = 20_000
     """Transitions per dataset (medium-expert: half medium, half expert)."""
-    train_steps: int = 30_000
-    """Environment steps of SAC training (the expert is the agent at the end)."""
+    total_steps: int = 30_000
+    """The budget: environment steps of SAC training (the expert is the agent at the end)."""
     num_envs: int = 4
     random_steps: int = 2_000
     updates_per_step: int = 1
@@ -142,7 +142,7 @@ class CollectConfig:
     def validate(self) -> None:
         checks = [
             ("size", self.size >= 2, ">= 2"),
-            ("train_steps", self.train_steps >= self.snapshot_every, ">= snapshot_every"),
+            ("total_steps", self.total_steps >= self.snapshot_every, ">= snapshot_every"),
             ("num_envs", self.num_envs >= 1, ">= 1"),
             ("snapshot_every", self.snapshot_every >= self.num_envs, ">= num_envs"),
             ("eval_episodes", self.eval_episodes >= 1, ">= 1"),
@@ -240,6 +240,129 @@ def _make_eval(env, params, policy, episodes: int):
     return lambda key, p: float(run(key, p))
 
 
+@dataclass
+class CollectState:
+    """SAC training so far: the online carry (agent, replay buffer, envs) and the snapshots."""
+
+    carry: Any
+    snapshots: list[Any]
+    returns: list[float]
+    sizes: list[int]
+
+
+class SACCollector:
+    """The pieces of dataset collection: SAC trained in chunks of ``snapshot_every`` env steps
+    (one policy snapshot and evaluation each), then the datasets built from the snapshots."""
+
+    def __init__(self, key: jax.Array, env: Any, params: Any, cfg: CollectConfig):
+        cfg.validate()
+        self.env, self.params, self.cfg = env, params, cfg
+        self.k_sac, self.k_init, self.k_train, self.k_eval, self.k_data = jax.random.split(key, 5)
+        self.n_chunks = cfg.total_steps // cfg.snapshot_every
+        per_chunk = cfg.snapshot_every // cfg.num_envs
+        self._chunk = jax.jit(
+            lambda k, c: online_chunk(
+                k,
+                c,
+                env,
+                params,
+                cfg.sac,
+                per_chunk,
+                cfg.random_steps,
+                cfg.updates_per_step,
+                learn_after=min(1000, cfg.random_steps),
+            )
+        )
+
+    def init(self) -> CollectState:
+        env, cfg = self.env, self.cfg
+        sac = sac_init(self.k_sac, env.obs_dim, env.act_dim, cfg.sac)
+        example = {
+            "obs": jnp.zeros(env.obs_dim),
+            "action": jnp.zeros(env.act_dim),
+            "reward": jnp.float32(0),
+            "next_obs": jnp.zeros(env.obs_dim),
+            "done": jnp.bool_(False),
+        }
+        buffer = replay_init(example, cfg.total_steps + cfg.num_envs)
+        self.apply_fn = sac.actor.apply_fn
+        self.stochastic = _sac_policy(self.apply_fn)
+        self.evaluate = _make_eval(env, self.params, self.stochastic, cfg.eval_episodes)
+        carry = online_init(self.k_init, env, self.params, sac, buffer, cfg.num_envs)
+        return CollectState(carry, [], [], [])
+
+    def advance(self, st: CollectState) -> tuple[CollectState, dict[str, Any]]:
+        """One chunk: ``snapshot_every`` env steps of SAC, then a snapshot and its return."""
+        i = len(st.snapshots)
+        carry, _ = self._chunk(jax.random.fold_in(self.k_train, i), st.carry)
+        p = carry.sac.actor.params
+        ret = self.evaluate(jax.random.fold_in(self.k_eval, i), p)
+        size = int(carry.buffer.size)
+        st = CollectState(
+            carry, [*st.snapshots, jax.device_get(p)], [*st.returns, ret], [*st.sizes, size]
+        )
+        return st, {"env_steps": int(carry.env_steps), "eval_return": ret, "buffer_size": size}
+
+    def datasets(
+        self, st: CollectState, kinds: tuple[str, ...] = KINDS
+    ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any]]:
+        env, params, cfg = self.env, self.params, self.cfg
+        bad = [k for k in kinds if k not in KINDS]
+        if bad:
+            raise ValueError(f"dataset kinds {bad} are unknown; allowed: {', '.join(KINDS)}")
+        snapshots, returns, sizes, carry = st.snapshots, st.returns, st.sizes, st.carry
+        uniform = _uniform_policy(env.act_dim)
+        random_ret = _make_eval(env, params, uniform, cfg.eval_episodes)(self.k_eval, None)
+        expert_ret = returns[-1]
+        threshold = random_ret + cfg.medium_fraction * (expert_ret - random_ret)
+        medium_i = next(i for i, r in enumerate(returns) if r >= threshold)
+        info = {
+            "random_return": random_ret,
+            "expert_return": expert_ret,
+            "medium_threshold": threshold,
+            "medium_snapshot": medium_i,
+            "medium_return": returns[medium_i],
+            "medium_env_steps": (medium_i + 1) * cfg.snapshot_every,
+            "snapshot_returns": returns,
+            "collect_config": asdict(cfg),
+        }
+        medium_p, expert_p = snapshots[medium_i], snapshots[-1]
+        stochastic = self.stochastic
+        ro = lambda k, pol, pp, n: rollout_dataset(k, env, params, pol, pp, n, cfg.num_envs)
+        out: dict[str, dict[str, np.ndarray]] = {}
+        keys = dict(zip(KINDS, jax.random.split(self.k_data, len(KINDS)), strict=True))
+        for kind in kinds:
+            k = keys[kind]
+            if kind == "random":
+                out[kind] = ro(k, uniform, None, cfg.size)
+            elif kind == "medium":
+                out[kind] = ro(k, stochastic, medium_p, cfg.size)
+            elif kind == "medium-expert":
+                k1, k2 = jax.random.split(k)
+                half = cfg.size // 2
+                a = ro(k1, stochastic, medium_p, cfg.size - half)
+                b = ro(k2, stochastic, expert_p, half)
+                out[kind] = {f: np.concatenate([a[f], b[f]]) for f in FIELDS}
+            else:  # mixed: the replay buffer as it was when the medium snapshot was taken
+                n = sizes[medium_i]
+                d = jax.device_get(carry.buffer.data)
+                out[kind] = {
+                    "obs": d["obs"][:n],
+                    "action": d["action"][:n],
+                    "reward": d["reward"][:n],
+                    "next_obs": d["next_obs"][:n],
+                    "terminal": d["done"][:n].astype(bool),
+                    "timeout": np.zeros(n, bool),
+                }
+        info["policy_returns"] = {
+            "random": random_ret,
+            "medium": returns[medium_i],
+            "expert": expert_ret,
+        }
+        info["_snapshots"] = {"medium": snapshots[medium_i], "expert": snapshots[-1]}
+        return out, info
+
+
 def collect_all(
     key: jax.Array,
     env: Any,
@@ -249,99 +372,15 @@ def collect_all(
     log: Any = print,
 ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any]]:
     """Train SAC once, then build the requested kinds. Returns datasets and a shared info dict."""
-    cfg.validate()
+    col = SACCollector(key, env, params, cfg)
     bad = [k for k in kinds if k not in KINDS]
     if bad:
         raise ValueError(f"dataset kinds {bad} are unknown; allowed: {', '.join(KINDS)}")
-    obs_dim, act_dim = env.obs_dim, env.act_dim
-    k_sac, k_init, k_train, k_eval, k_data = jax.random.split(key, 5)
-    sac = sac_init(k_sac, obs_dim, act_dim, cfg.sac)
-    example = {
-        "obs": jnp.zeros(obs_dim),
-        "action": jnp.zeros(act_dim),
-        "reward": jnp.float32(0),
-        "next_obs": jnp.zeros(obs_dim),
-        "done": jnp.bool_(False),
-    }
-    buffer = replay_init(example, cfg.train_steps + cfg.num_envs)
-    carry = online_init(k_init, env, params, sac, buffer, cfg.num_envs)
-    per_chunk = cfg.snapshot_every // cfg.num_envs
-    chunk = jax.jit(
-        lambda k, c: online_chunk(
-            k,
-            c,
-            env,
-            params,
-            cfg.sac,
-            per_chunk,
-            cfg.random_steps,
-            cfg.updates_per_step,
-            learn_after=min(1000, cfg.random_steps),
-        )
-    )
-    apply_fn = sac.actor.apply_fn
-    stochastic = _sac_policy(apply_fn)
-    uniform = _uniform_policy(act_dim)
-    evaluate = _make_eval(env, params, stochastic, cfg.eval_episodes)
-
-    snapshots, returns, sizes = [], [], []
-    n_chunks = cfg.train_steps // cfg.snapshot_every
-    for i in range(n_chunks):
-        carry, _ = chunk(jax.random.fold_in(k_train, i), carry)
-        p = carry.sac.actor.params
-        ret = evaluate(jax.random.fold_in(k_eval, i), p)
-        snapshots.append(jax.device_get(p))
-        returns.append(ret)
-        sizes.append(int(carry.buffer.size))
-        log(f"  sac: {int(carry.env_steps)} env steps, eval return {ret:.1f}")
-    random_ret = _make_eval(env, params, uniform, cfg.eval_episodes)(k_eval, None)
-    expert_ret = returns[-1]
-    threshold = random_ret + cfg.medium_fraction * (expert_ret - random_ret)
-    medium_i = next(i for i, r in enumerate(returns) if r >= threshold)
-    info = {
-        "random_return": random_ret,
-        "expert_return": expert_ret,
-        "medium_threshold": threshold,
-        "medium_snapshot": medium_i,
-        "medium_return": returns[medium_i],
-        "medium_env_steps": (medium_i + 1) * cfg.snapshot_every,
-        "snapshot_returns": returns,
-        "collect_config": asdict(cfg),
-    }
-    medium_p, expert_p = snapshots[medium_i], snapshots[-1]
-    ro = lambda k, pol, pp, n: rollout_dataset(k, env, params, pol, pp, n, cfg.num_envs)
-    out: dict[str, dict[str, np.ndarray]] = {}
-    keys = dict(zip(KINDS, jax.random.split(k_data, len(KINDS)), strict=True))
-    for kind in kinds:
-        k = keys[kind]
-        if kind == "random":
-            out[kind] = ro(k, uniform, None, cfg.size)
-        elif kind == "medium":
-            out[kind] = ro(k, stochastic, medium_p, cfg.size)
-        elif kind == "medium-expert":
-            k1, k2 = jax.random.split(k)
-            half = cfg.size // 2
-            a = ro(k1, stochastic, medium_p, cfg.size - half)
-            b = ro(k2, stochastic, expert_p, half)
-            out[kind] = {f: np.concatenate([a[f], b[f]]) for f in FIELDS}
-        else:  # mixed: the replay buffer as it was when the medium snapshot was taken
-            n = sizes[medium_i]
-            d = jax.device_get(carry.buffer.data)
-            out[kind] = {
-                "obs": d["obs"][:n],
-                "action": d["action"][:n],
-                "reward": d["reward"][:n],
-                "next_obs": d["next_obs"][:n],
-                "terminal": d["done"][:n].astype(bool),
-                "timeout": np.zeros(n, bool),
-            }
-    info["policy_returns"] = {
-        "random": random_ret,
-        "medium": returns[medium_i],
-        "expert": expert_ret,
-    }
-    info["_snapshots"] = {"medium": snapshots[medium_i], "expert": snapshots[-1]}
-    return out, info
+    st = col.init()
+    for _ in range(col.n_chunks):
+        st, row = col.advance(st)
+        log(f"  sac: {row['env_steps']} env steps, eval return {row['eval_return']:.1f}")
+    return col.datasets(st, kinds)
 
 
 _POLICIES: dict = {}

@@ -31,6 +31,8 @@ import numpy as np
 import optax
 from flax import struct
 
+from openended.rl.optim import build_optimizer
+
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "swish": nn.swish,
     "relu": nn.relu,
@@ -267,7 +269,7 @@ def _decay_mask(params):
 
 
 def _optimizer(cfg: EnsembleConfig) -> optax.GradientTransformation:
-    return optax.adamw(cfg.lr, weight_decay=cfg.weight_decay, mask=_decay_mask)
+    return build_optimizer(cfg.lr, "adamw", weight_decay=cfg.weight_decay, decay_mask=_decay_mask)
 
 
 @struct.dataclass

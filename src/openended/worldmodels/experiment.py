@@ -22,20 +22,11 @@ import flax.serialization
 import jax
 import numpy as np
 
+from openended import driver
 from openended.atomic import atomic_write_bytes
 from openended.envs.pendulum import Pendulum, make_params, pendulum_termination
 from openended.rl.sac import SACConfig
-from openended.runs import (
-    MetricsLog,
-    RunDirError,
-    latest_checkpoint,
-    load_checkpoint,
-    prepare_run_dir,
-    refuse_changed_config,
-    save_checkpoint,
-    write_config,
-    write_json,
-)
+from openended.runs import RunDirError, latest_checkpoint, load_checkpoint, restore_tree, write_json
 from openended.worldmodels.data import load_dataset
 from openended.worldmodels.ensemble import (
     EnsembleConfig,
@@ -112,7 +103,7 @@ def save_model(path: Path, model: EnsembleModel) -> None:
 
 
 def load_model(path: Path, obs_dim: int, act_dim: int, cfg: EnsembleConfig) -> EnsembleModel:
-    return load_checkpoint(path, ensemble_template(obs_dim, act_dim, cfg))
+    return restore_tree(path, ensemble_template(obs_dim, act_dim, cfg))
 
 
 def get_model(
@@ -154,58 +145,54 @@ def json_ready(x: Any) -> Any:
     return x
 
 
-def train_offline(
-    cfg: OfflineRunConfig, out: Path, resume: bool = False, log=print
-) -> tuple[Path, dict[str, Any]]:
-    """Train (or resume) an offline run and evaluate it; returns the run dir and eval results."""
-    cfg.offline.validate()
-    cfg.ensemble.validate()
-    run_dir = prepare_run_dir(out, resume)
-    if resume:
-        # Only the number of epochs may change on resume (to extend a run).
-        refuse_changed_config(
-            run_dir,
-            _config_dict(cfg),
-            may_change=("offline.epochs",),
-            hint="only --offline.epochs may change",
-        )
-    else:
-        write_config(run_dir, _config_dict(cfg), cfg.seed)
-    data, meta = load_dataset(cfg.dataset)
-    env, term = _env(meta["env"])
-    model = get_model(run_dir, cfg, data, meta, log)
-    od, ad = meta["obs_dim"], meta["act_dim"]
-    template = offline_init(jax.random.fold_in(jax.random.key(cfg.seed), 2), od, ad, cfg.offline)
-    state, start = template, 0
-    metrics_log = MetricsLog(run_dir)
-    ckpt = latest_checkpoint(run_dir)
-    if ckpt is not None:
-        state = load_checkpoint(ckpt, template)
-        start = int(state.epoch)
-        metrics_log.truncate_after(start)
-        log(f"resuming from epoch {start}")
-    dataset = dataset_arrays(data)
-    epoch_fn = make_epoch_fn(cfg.offline, term)
-    t0 = time.perf_counter()
-    for ep in range(start, cfg.offline.epochs):
-        state, m = epoch_fn(state, model, dataset)
-        done_ep = ep + 1
-        if done_ep % cfg.log_every == 0 or done_ep == cfg.offline.epochs:
-            row = {k: float(v) for k, v in jax.device_get(m).items()}
-            bad = [k for k, v in row.items() if not math.isfinite(v)]
-            if bad:
-                raise FloatingPointError(f"epoch {done_ep}: non-finite {bad}; stopping the run")
-            row = {"iteration": done_ep, "seconds": time.perf_counter() - t0, **row}
-            metrics_log.append(row)
-            log(
-                f"epoch {done_ep}/{cfg.offline.epochs}  q {row['sac/q']:.1f}  "
-                f"penalty {row['imagine/penalty']:.3f}  alpha {row['sac/alpha']:.3f}"
-            )
-        if done_ep % cfg.checkpoint_every == 0 or done_ep == cfg.offline.epochs:
-            save_checkpoint(run_dir, done_ep, state)
-    results = evaluate_offline(state, model, env, _env_params(meta), cfg)
-    write_json(run_dir / "eval.json", results)
-    try:
+class OfflineJob(driver.Job):
+    """``openended mopo`` / ``augwm``: one chunk is ``log_every`` epochs of SAC in the model.
+
+    The ensemble is trained once, on the first start, and kept as ``model.msgpack`` (or taken
+    from ``model_from``); the checkpointed state is the offline SAC state.
+    """
+
+    spec = driver.RunSpec(
+        "mopo", "offline.epochs", "epochs", primary="mean_return", resume_free=("log_every",)
+    )
+    watch = ("",)  # every logged number
+
+    def __init__(self, cfg: OfflineRunConfig, command: str = "mopo", log=print):
+        cfg.offline.validate()
+        cfg.ensemble.validate()
+        for name in ("log_every", "checkpoint_every"):
+            if getattr(cfg, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')}={getattr(cfg, name)} must be >= 1")
+        self.cfg, self.log = cfg, log
+        self.spec = dataclasses.replace(self.spec, command=command)
+        self.chunk = cfg.log_every
+        self.checkpoint_every = max(1, cfg.checkpoint_every // cfg.log_every)
+        self.data, self.meta = load_dataset(cfg.dataset)
+        self.env, self.term = _env(self.meta["env"])
+        self.dataset = dataset_arrays(self.data)
+        self.epoch_fn = make_epoch_fn(cfg.offline, self.term)
+
+    def init(self):
+        self.model = get_model(self.run_dir, self.cfg, self.data, self.meta, self.log)
+        od, ad = self.meta["obs_dim"], self.meta["act_dim"]
+        key = jax.random.fold_in(jax.random.key(self.cfg.seed), 2)
+        return offline_init(key, od, ad, self.cfg.offline)
+
+    def progress(self, state) -> int:
+        return int(state.epoch)
+
+    def advance(self, state, limit):
+        for _ in range(limit):
+            state, m = self.epoch_fn(state, self.model, self.dataset)
+        row = {k: float(v) for k, v in jax.device_get(m).items()}
+        return state, {"iteration": int(state.epoch), **row}
+
+    def postfix(self, row):
+        return {"q": f"{row['sac/q']:.1f}", "penalty": f"{row['imagine/penalty']:.3f}"}
+
+    def finish(self, run_dir: Path, state) -> dict[str, Any]:
+        cfg = self.cfg
+        results = evaluate_offline(state, self.model, self.env, _env_params(self.meta), cfg)
         from openended.worldmodels.plots import plot_change, plot_context, plot_grid
 
         plots = run_dir / "plots"
@@ -216,9 +203,24 @@ def train_offline(
             plot_context(
                 plots / "context.png", np.asarray(ch["mean_context"]), None, ch["change_at"]
             )
-    except ImportError:  # matplotlib is a dependency; this only guards odd installs
-        pass
-    return run_dir, results
+        return results
+
+    def summary(self, result) -> str:
+        ev = self.cfg.eval
+        return (
+            f"mean return over the {len(ev.mass_scales)}x{len(ev.damping_scales)} grid: "
+            f"{result['mean_return']:.1f}"
+        )
+
+
+def train_offline(
+    cfg: OfflineRunConfig, out: Path, resume: bool = False, log=print
+) -> tuple[Path, dict[str, Any]]:
+    """Train (or resume) an offline run and evaluate it; returns the run dir and eval results."""
+    res = driver.run(OfflineJob(cfg, log=log), out, resume, progress=False)
+    if res.result is None:
+        raise RunDirError(f"{out} stopped at {res.progress} epochs ({res.status})")
+    return res.run_dir, res.result
 
 
 def _label(cfg: OfflineRunConfig) -> str:
@@ -291,6 +293,6 @@ def restore_offline(run_dir: Path, cfg: OfflineRunConfig):
     ckpt = latest_checkpoint(Path(run_dir))
     if ckpt is None:
         raise RunDirError(f"{run_dir} has no checkpoint to restore")
-    state = load_checkpoint(ckpt, template)
+    _, state, _ = load_checkpoint(ckpt, template)
     env, _ = _env(data_meta["env"])
     return state, model, env, _env_params(data_meta)
