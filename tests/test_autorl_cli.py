@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
 
 import pytest
 
 import openended.autorl.experiment as ex
 from openended.autorl.cli import tune_main
 from openended.autorl.experiment import TuneConfig
-from openended.autorl.population import PopulationRunner
-from openended.driver import without_timings
 
 ARGS = [
     "--method",
@@ -58,23 +54,6 @@ def test_tune_writes_a_run_and_resume_reproduces_it(tmp_path, monkeypatch):
     # refuses to overwrite
     with pytest.raises(Exception, match="refusing to overwrite"):
         ex.tune(TuneConfig(), full)
-
-    # Ctrl-C during the second round, then resume: the log equals the uninterrupted run's.
-    part = tmp_path / "part"
-    real_round = PopulationRunner.round
-
-    def interrupted(self, *a, **k):
-        out = real_round(self, *a, **k)
-        if a[-1] == 1:  # round index 1: a real SIGINT, as a user pressing Ctrl-C
-            os.kill(os.getpid(), signal.SIGINT)
-        return out
-
-    monkeypatch.setattr(PopulationRunner, "round", interrupted)
-    assert tune_main(["--out", str(part), *ARGS]) == 130
-    monkeypatch.setattr(PopulationRunner, "round", real_round)
-    assert len(_rows(part)) == 2
-    assert tune_main(["--out", str(part), "--resume"]) == 0
-    assert without_timings(_rows(part)) == without_timings(rows)
 
 
 def test_bad_flags_get_clear_errors(tmp_path, capsys):

@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 
 from openended.cli import main
-from openended.driver import without_timings
 from openended.envs.pendulum import Pendulum, make_params
-from openended.runs import MetricsLog
 from openended.worldmodels.data import load_dataset, rollout_dataset, save_dataset
 
 TINY = [
@@ -70,46 +68,13 @@ def test_data_info_prints_metadata(dataset, capsys):
     assert main(["data", "frobnicate"]) == 2
 
 
-def test_mopo_and_augwm_runs_share_a_model_and_resume(dataset, tmp_path, capsys):
+def test_mopo_and_augwm_runs_share_a_model(dataset, tmp_path, capsys):
     mopo = tmp_path / "mopo"
     assert main(["mopo", "--out", str(mopo), "--dataset", str(dataset), *TINY]) == 0
     ev = json.loads((mopo / "eval.json").read_text())
     assert np.asarray(ev["grid"]["returns"]).shape == (2, 1)
     assert np.allclose(ev["change"]["mean_context"], 1.0)  # MOPO has no context
     assert (mopo / "plots" / "grid.png").exists()
-    # a second run into the same directory is refused, not overwritten
-    assert main(["mopo", "--out", str(mopo), "--dataset", str(dataset), *TINY]) == 2
-    assert "refusing to overwrite" in capsys.readouterr().err
-    # resume with more epochs continues from the checkpoint
-    assert (
-        main(
-            [
-                "mopo",
-                "--out",
-                str(mopo),
-                "--dataset",
-                str(dataset),
-                *TINY[:-2],
-                "--eval.context.min-steps",
-                "5",
-                "--offline.epochs",
-                "3",
-                "--resume",
-            ]
-        )
-        == 0
-    )
-    lines = (mopo / "metrics.jsonl").read_text().splitlines()
-    assert [json.loads(x)["iteration"] for x in lines] == [1, 2, 3]
-    # ... and ends exactly where an uninterrupted 3-epoch run of the same seed ends
-    straight = tmp_path / "straight"
-    args = ["mopo", "--out", str(straight), "--dataset", str(dataset), *TINY]
-    assert main([*args, "--offline.epochs", "3"]) == 0
-    ckpt = lambda d: (d / "checkpoints" / "ckpt_000000000003.msgpack").read_bytes()
-    assert ckpt(straight) == ckpt(mopo)
-    assert (straight / "eval.json").read_text() == (mopo / "eval.json").read_text()
-    drop = lambda d: without_timings(MetricsLog(d).read())
-    assert drop(straight) == drop(mopo)
     aug = tmp_path / "aug"
     assert (
         main(

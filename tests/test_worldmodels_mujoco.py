@@ -136,32 +136,3 @@ def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
     saved = runs.load_checkpoint(runs.latest_checkpoint(tmp_path))[2]["data"]
     assert saved["obs"].shape == (90, 17) and saved["action"].shape == (90, 6)
     assert np.abs(saved["action"]).max() <= 1
-
-
-def test_rp1_cli_on_halfcheetah_records_the_task_and_refuses_a_changed_resume(tmp_path, capsys):
-    import json
-
-    from openended.worldmodels.cli import rp1_main
-
-    out = tmp_path / "run"
-    tiny = [
-        "--init-samples", "20", "--max-samples", "20", "--model-horizon", "5",
-        "--model-envs", "4", "--ppo-iters", "1", "--policy-hidden", "8",
-        "--eval-episodes", "1", "--ppo.epochs", "1", "--ppo.minibatches", "1",
-        "--ensemble.num-members", "2", "--ensemble.num-elites", "2",
-        "--ensemble.hidden", "8", "--ensemble.max-epochs", "2", "--no-progress",
-    ]  # fmt: skip
-    args = ["--out", str(out), "--task", "halfcheetah", "--episode-steps", "10", *tiny]
-    assert rp1_main([*args, "--total-steps", "40"]) == 0
-    cfg = json.loads((out / "config.json").read_text())["config"]
-    assert cfg["task"] == "halfcheetah" and cfg["episode_steps"] == 10
-    res = json.loads((out / "eval.json").read_text())
-    assert [r["real_steps"] for r in res["rounds"]] == [40]  # 20 random + one round of 20
-    assert (out / "plots" / "lambdas.png").exists()
-    # a longer budget resumes; another task does not
-    assert rp1_main([*args, "--total-steps", "60", "--resume"]) == 0
-    res = json.loads((out / "eval.json").read_text())
-    assert [r["real_steps"] for r in res["rounds"]] == [40, 60]
-    bad = [a if a != "halfcheetah" else "walker2d" for a in args]
-    assert rp1_main([*bad, "--total-steps", "80", "--resume"]) == 2
-    assert "task: saved 'halfcheetah', given 'walker2d'" in capsys.readouterr().err

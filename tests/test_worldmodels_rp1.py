@@ -124,34 +124,6 @@ def _without_timings(rows):
     return [{k: v for k, v in r.items() if k not in ("seconds", "phase_seconds")} for r in rows]
 
 
-def test_rp1_resumed_run_is_bit_identical_to_an_uninterrupted_one(tiny_cfg, tmp_path):
-    from openended.envs.pendulum import Pendulum, make_params
-
-    env, params = Pendulum(), make_params(max_steps=20)
-    quiet = lambda s: None
-    # 20-step rounds (alpha = 1 stops after one episode): three rounds after the random data
-    cfg = RP1Config(**{**tiny_cfg.__dict__, "alpha": 1.0 + 1e-9})
-    full_dir, cut_dir = tmp_path / "full", tmp_path / "cut"
-    full = run_rp1(cfg, env, params, run_dir=full_dir, log=quiet)
-    part = run_rp1(cfg, env, params, run_dir=cut_dir, log=quiet, max_seconds=0)
-    assert not part["finished"] and len(part["rounds"]) == 1  # paused after round 1
-    resumed = run_rp1(cfg, env, params, run_dir=cut_dir, log=quiet)
-    assert resumed["finished"]
-    assert _without_timings(resumed["rounds"]) == _without_timings(full["rounds"])
-    # the final policy train state and ensemble, byte for byte, and the same real data
-    a, b = runs.latest_checkpoint(full_dir), runs.latest_checkpoint(cut_dir)
-    assert a.name == b.name == f"ckpt_{100:012d}.json"
-    ma, mb = (p.with_suffix(".msgpack").read_bytes() for p in (a, b))
-    assert ma == mb
-    ha, hb = (runs.load_checkpoint(p)[2] for p in (a, b))
-    for k, v in ha["data"].items():
-        np.testing.assert_array_equal(v, hb["data"][k])
-    np.testing.assert_array_equal(ha["logits"], hb["logits"])
-    # the check can fail: a round key that depended on the invocation would differ
-    other = run_rp1(RP1Config(**{**cfg.__dict__, "seed": 1}), env, params, log=quiet)
-    assert _without_timings(other["rounds"]) != _without_timings(full["rounds"])
-
-
 def test_rp1_config_errors(tiny_cfg):
     with pytest.raises(ValueError, match="method 'bayes' unknown"):
         RP1Config(method="bayes").validate()

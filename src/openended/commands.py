@@ -112,6 +112,8 @@ def run_command(
     try:
         cmd = parse(prog, config_cls, default, doc, argv, out_default)
         job = make_job(cmd.config)
+        # messages name the command the user typed (demo runs are train runs, say)
+        job.spec = dataclasses.replace(job.spec, command=prog.removeprefix("openended "))
         res = driver.run(job, cmd.out, cmd.resume, progress=cmd.progress, evaluate=cmd.evaluate)
     except (runs.RunDirError, ValueError, FloatingPointError) as e:
         return error_exit(prog, e)

@@ -166,6 +166,8 @@ class RunSpec:
     """The key of ``eval.json`` that holds the chapter's primary metric."""
     resume_free: tuple[str, ...] = ()
     """Config fields besides the budget that may change on resume (how often to log, ...)."""
+    seed: str = "seed"
+    """Dotted name of the seed field in the config."""
 
 
 class Job(Generic[S]):
@@ -187,7 +189,7 @@ class Job(Generic[S]):
 
     @property
     def seed(self) -> int:
-        return int(self.cfg.seed)
+        return int(get_field(dataclasses.asdict(self.cfg), self.spec.seed))
 
     @property
     def budget(self) -> int:

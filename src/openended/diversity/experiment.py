@@ -52,18 +52,14 @@ class DvdRunConfig:
 
 
 class DvdJob(driver.Job):
-    spec = driver.RunSpec("dvd", "iterations", "iterations", primary="reward_max")
+    spec = driver.RunSpec("dvd", "iterations", "iterations", "reward_max", seed="es.seed")
 
     def __init__(self, cfg: DvdRunConfig):
         self.cfg, self.chunk = cfg, cfg.log_every
         self.algo = de.PopulationES(cfg.es)
 
-    @property
-    def seed(self) -> int:
-        return self.cfg.es.seed
-
     def init(self):
-        return self.algo.init(jax.random.PRNGKey(self.cfg.es.seed))
+        return self.algo.init(jax.random.PRNGKey(self.seed))
 
     def progress(self, state) -> int:
         return int(state.iteration)
@@ -135,7 +131,9 @@ class DvdTD3RunConfig:
 
 
 class DvdTD3Job(driver.Job):
-    spec = driver.RunSpec("dvd-td3", "dvd_td3.total_steps", "env steps", primary="return_max")
+    spec = driver.RunSpec(
+        "dvd-td3", "dvd_td3.total_steps", "env steps", "return_max", seed="dvd_td3.seed"
+    )
     watch = ()  # the critic loss is NaN until the warm-up ends; the weights are checked instead
 
     def __init__(self, cfg: DvdTD3RunConfig):
@@ -143,12 +141,8 @@ class DvdTD3Job(driver.Job):
         self.algo = dt.DvDTD3(cfg.dvd_td3)
         self.probe = dt.probe_states(jax.random.PRNGKey(12345))
 
-    @property
-    def seed(self) -> int:
-        return self.cfg.dvd_td3.seed
-
     def init(self):
-        return self.algo.init(jax.random.PRNGKey(self.cfg.dvd_td3.seed))
+        return self.algo.init(jax.random.PRNGKey(self.seed))
 
     def progress(self, state) -> int:
         return int(state.step)
@@ -242,6 +236,7 @@ class RidgeRiderJob(driver.Job):
         "iterations",
         primary="best_loss",
         resume_free=("checkpoint_every",),
+        seed="ridge_rider.seed",
     )
     watch = ("end_loss",)
 
@@ -265,10 +260,6 @@ class RidgeRiderJob(driver.Job):
             )
         self.rcfg = rcfg
         self.chunk = rcfg.iterations  # rides, not iterations, bound a chunk: see advance
-
-    @property
-    def seed(self) -> int:
-        return self.cfg.ridge_rider.seed
 
     def _start(self):
         if self.rewards is None:

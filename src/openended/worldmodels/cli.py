@@ -119,7 +119,7 @@ def collect_job(cfg: CollectRunConfig):
                     "policy": POLICY_TEXT[kind].format(steps=info["medium_env_steps"]),
                     "policy_returns": info["policy_returns"],
                 }
-                files[kind] = str(save_dataset(run_dir / f"{kind}.npz", data, meta))
+                files[kind] = save_dataset(run_dir / f"{kind}.npz", data, meta).name
             write_json(run_dir / "collect.json", info)
             atomic_write_bytes(run_dir / "agents.msgpack", flax.serialization.to_bytes(snapshots))
             sizes = {k: len(d["obs"]) for k, d in datasets.items()}

@@ -1,0 +1,309 @@
+"""Every run command of the CLI through the one run contract, with a tiny budget of two chunks:
+
+run; run again into the same directory (refused); Ctrl-C partway (a real SIGINT: a checkpoint,
+one line, exit 130, no traceback); ``--resume`` to the end and the same metrics and eval.json as
+the uninterrupted run of the same seed; a resume with a changed non-budget flag (refused, naming
+it); a resume while another holder has the run's lock (refused); a NaN in a watched loss (one
+line, exit 1, the last good checkpoint kept).
+
+Bit-identical everywhere except ``walker``: Box2D worlds cannot be saved, so the episodes in
+flight at the checkpoint restart their levels and the resumed run's later numbers differ; there
+the test checks the resumed run's shape (rows, budget, eval.json) instead.
+
+A command's job is built once per config and reused (a job holds compiled functions only; all
+run state goes through the state it returns), so each command compiles once.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from openended import commands, driver, runs
+from openended.cli import main
+from openended.driver import TIMING_KEYS
+
+MAZE = [
+    *["--num-envs", "16", "--num-steps", "8", "--maze-size", "5", "--ued.max-walls", "4"],
+    *["--max-episode-steps", "16", "--hidden-size", "16", "--network", "mlp"],
+    *["--log-every", "1", "--checkpoint-every", "1", "--eval-episodes", "1"],
+    *["--eval-suite", "SixteenRooms", "--total-steps", "256"],
+]
+OFFLINE = [
+    *["--ensemble.num-members", "2", "--ensemble.num-elites", "2", "--ensemble.hidden", "8"],
+    *["--ensemble.max-epochs", "2", "--offline.sac.hidden", "8", "--offline.rollout-batch", "8"],
+    *[
+        "--offline.horizon",
+        "2",
+        "--offline.sac.batch-size",
+        "16",
+        "--offline.updates-per-epoch",
+        "2",
+    ],
+    *["--eval.mass-scales", "1.0", "--eval.damping-scales", "1.0", "--eval.episodes", "1"],
+    *["--eval.horizon", "10", "--eval.change-episodes", "1", "--eval.change-horizon", "10"],
+    *["--eval.context.min-steps", "2", "--log-every", "1", "--checkpoint-every", "1"],
+    *["--offline.epochs", "2"],
+]
+RP1 = [
+    *["--total-steps", "60", "--init-samples", "20", "--max-samples", "20", "--alpha", "1.000001"],
+    *["--model-horizon", "3", "--model-envs", "4", "--ppo-iters", "1", "--policy-hidden", "8"],
+    *["--eval-episodes", "1", "--ppo.epochs", "1", "--ppo.minibatches", "1"],
+    *["--ensemble.num-members", "2", "--ensemble.num-elites", "2", "--ensemble.hidden", "8"],
+    *["--ensemble.max-epochs", "2"],
+]
+
+# name -> (argv after the command, a non-budget flag change that --resume must refuse)
+COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
+    "train": (["--algo", "dr", *MAZE], ["--ppo.lr", "0.5"], "ppo.lr: saved 0.0001, given 0.5"),
+    "demo": (
+        [*MAZE, "--ued.buffer-size", "32", "--ued.num-edit-parents", "4"],
+        ["--algo", "plr"],
+        "algo: saved 'accel', given 'plr'",
+    ),
+    "walker": (
+        [
+            *["--algo", "plr", "--total-steps", "64", "--num-envs", "2", "--num-steps", "16"],
+            *["--max-episode-steps", "20", "--hidden", "8", "--eval-episodes", "1"],
+            *["--eval-levels", "Basic", "--checkpoint-every", "1", "--ued.buffer-size", "8"],
+            *["--ppo.minibatches", "2", "--ppo.epochs", "1"],
+        ],
+        ["--ued.replay-prob", "0.5"],
+        "ued.replay_prob: saved 0.9, given 0.5",
+    ),
+    "tune": (
+        [
+            *["--method", "pbt", "--population", "2", "--t-ready", "2", "--rounds", "2"],
+            *["--num-envs", "2", "--num-steps", "16", "--hidden-size", "8", "--hparams", "lr"],
+        ],
+        ["--quantile", "0.5"],
+        "quantile: saved 0.25, given 0.5",
+    ),
+    "dvd": (
+        [
+            *["--iterations", "2", "--log-every", "1", "--num-agents", "2", "--num-pairs", "2"],
+            *["--hidden", "4", "--num-embed-states", "4"],
+        ],
+        ["--method", "es"],
+        "es.method: saved 'dvd', given 'es'",
+    ),
+    "dvd-td3": (
+        [
+            *["--total-steps", "40", "--log-every", "20", "--num-agents", "2"],
+            *["--num-embed-states", "4", "--warmup-steps", "20", "--td3.hidden", "8"],
+            *["--td3.batch-size", "16", "--buffer-size", "200"],
+        ],
+        ["--lam", "0.0"],
+        "dvd_td3.lam: saved 0.5, given 0.0",
+    ),
+    "ridge-rider": (
+        [
+            *["--problem", "tree", "--depth", "3", "--iterations", "120", "--hessian", "exact"],
+            *["--checkpoint-every", "2"],
+        ],
+        ["--delta-break", "0.9"],
+        "ridge_rider.delta_break: saved 0.5, given 0.9",
+    ),
+    "data collect": (
+        [
+            *["--total-steps", "400", "--snapshot-every", "200", "--random-steps", "100"],
+            *["--size", "100", "--eval-episodes", "1", "--max-steps", "20", "--num-envs", "2"],
+            *["--sac.hidden", "8", "--sac.batch-size", "16"],
+        ],
+        ["--mass", "2.0"],
+        "mass: saved 1.0, given 2.0",
+    ),
+    "mopo": (OFFLINE, ["--offline.penalty", "5.0"], "offline.penalty: saved 1.0, given 5.0"),
+    "augwm": (OFFLINE, ["--eval.episodes", "2"], "eval.episodes: saved 1, given 2"),
+    "rp1": (RP1, ["--eta", "0.5"], "eta: saved 0.1, given 0.5"),
+}
+NOT_IDENTICAL = {"walker"}
+# what each command leaves beside config.json, metrics.jsonl, checkpoints/ and eval.json
+ARTEFACTS = {
+    "train": ["report.md", "episode.gif", "plots/zero_shot.png"],
+    "demo": [
+        *["report.md", "buffer_gallery.png", "episode.gif", "plots/training_curves.png"],
+        *["plots/complexity.png", "plots/zero_shot.png"],
+    ],
+    "walker": ["plots/training.png"],
+    "tune": ["report.md", "plots/population.png", "plots/schedules.png"],
+    "dvd": ["plots/trajectories.png", "plots/curves.png"],
+    "dvd-td3": ["plots/trajectories.png"],
+    "ridge-rider": ["plots/ridge_tree.png"],
+    "data collect": [
+        *["random.npz", "medium.npz", "mixed.npz", "medium-expert.npz", "collect.json"],
+        "agents.msgpack",
+    ],
+    "mopo": ["model.msgpack", "model.json", "plots/grid.png", "plots/change.png"],
+    "augwm": ["model.msgpack", "plots/grid.png", "plots/context.png"],
+    "rp1": ["plots/lambdas.png"],
+}
+
+
+def _strip(x):
+    """A result without wall-clock numbers (recursively)."""
+    if isinstance(x, dict):
+        return {k: _strip(v) for k, v in x.items() if k not in TIMING_KEYS}
+    if isinstance(x, list):
+        return [_strip(v) for v in x]
+    return x
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    from openended.worldmodels.data import save_dataset
+
+    rng = np.random.default_rng(0)
+    n = 120
+    obs = rng.normal(size=(n, 3)).astype(np.float32)
+    data = {
+        "obs": obs,
+        "action": rng.uniform(-1, 1, (n, 1)).astype(np.float32),
+        "reward": rng.normal(size=n).astype(np.float32),
+        "next_obs": (obs + 0.1 * rng.normal(size=(n, 3))).astype(np.float32),
+        "terminal": np.zeros(n, bool),
+        "timeout": np.arange(n) % 20 == 19,
+    }
+    meta = {"env": "pendulum", "kind": "random", "seed": 0, "dynamics": {"max_steps": 20}}
+    return save_dataset(tmp_path_factory.mktemp("ds") / "random.npz", data, meta)
+
+
+@pytest.fixture(scope="module")
+def job_cache():
+    """Reuse each command's job across the runs of one config (see the module docstring)."""
+    real = commands.run_command
+    jobs: dict = {}
+
+    def cached(prog, config_cls, default, doc, make_job, argv, out_default=None):
+        def make(cfg):
+            key = (prog, repr(cfg))
+            if key not in jobs:
+                jobs[key] = make_job(cfg)
+            return jobs[key]
+
+        return real(prog, config_cls, default, doc, make, argv, out_default)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(commands, "run_command", cached)
+    yield jobs
+    mp.undo()
+
+
+def _argv(name: str, out: Path, extra: list[str]) -> list[str]:
+    return [*name.split(), "--out", str(out), *extra, "--no-progress"]
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_command_runs_resumes_and_refuses(name, tmp_path, dataset, job_cache, monkeypatch, capfd):
+    flags, changed, message = COMMANDS[name]
+    if name in ("mopo", "augwm"):
+        flags = [*flags, "--dataset", str(dataset)]
+    full, cut = tmp_path / "full", tmp_path / "cut"
+
+    # 1. an uninterrupted run
+    assert main(_argv(name, full, flags)) == 0, capfd.readouterr().err
+    for f in ["config.json", "metrics.jsonl", "eval.json", *ARTEFACTS[name]]:
+        assert (full / f).exists(), f
+    saved = runs.read_json(full / "config.json")
+    assert saved["seed"] == 0 and saved["versions"]["jax"] and saved["created"]
+    ev = runs.read_json(full / "eval.json")
+    assert ev["primary_metric"] and driver.get_field(ev, ev["primary_metric"]) is not None
+    # 2. a second run into the same directory is refused
+    capfd.readouterr()
+    assert main(_argv(name, full, flags)) == 2
+    assert "refusing to overwrite" in capfd.readouterr().err
+
+    # 3. Ctrl-C after the first metrics line: the chunk finishes, is checkpointed, one line
+    append = runs.MetricsLog.append
+
+    def ctrl_c_after_first(self, row):
+        append(self, row)
+        if not hasattr(ctrl_c_after_first, "sent"):
+            ctrl_c_after_first.sent = True
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(runs.MetricsLog, "append", ctrl_c_after_first)
+    assert main(_argv(name, cut, flags)) == 130
+    monkeypatch.setattr(runs.MetricsLog, "append", append)
+    err = capfd.readouterr().err
+    assert "Traceback" not in err
+    stop_lines = [ln for ln in err.splitlines() if "interrupted at" in ln]
+    assert len(stop_lines) == 1 and f"Resume with: openended {name} --out {cut} --resume" in err
+    assert runs.latest_checkpoint(cut) is not None and not (cut / "eval.json").exists()
+
+    # 4. refusals on resume: a changed non-budget flag, and a run held by another process
+    assert main([*name.split(), "--out", str(cut), "--resume", *changed]) == 2
+    assert message in capfd.readouterr().err
+    with driver.RunLock(cut):
+        assert main([*name.split(), "--out", str(cut), "--resume"]) == 2
+        assert "in use by another process" in capfd.readouterr().err
+
+    # 5. resume to the end: the same result as the uninterrupted run
+    assert main([*name.split(), "--out", str(cut), "--resume", "--no-progress"]) == 0
+    rows_full, rows_cut = (runs.MetricsLog(d).read() for d in (full, cut))
+    if name in NOT_IDENTICAL:
+        assert [r["progress"] for r in rows_cut] == [r["progress"] for r in rows_full]
+        assert set(runs.read_json(cut / "eval.json")) == set(ev)
+    else:
+        assert _strip(rows_cut) == _strip(rows_full)
+        assert _strip(runs.read_json(cut / "eval.json")) == _strip(ev)
+    # ... and resuming a finished run with the same budget has nothing to do
+    assert main([*name.split(), "--out", str(cut), "--resume"]) == 0
+    assert "is complete" in capfd.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["train", "tune", "ridge-rider", "rp1"])
+def test_nan_in_a_watched_loss_is_one_line_and_exit_1(name, tmp_path, dataset, job_cache, capfd):
+    """One job per chapter: a NaN injected into a watched loss of the second chunk."""
+    flags = COMMANDS[name][0]
+    chunks: list[str] = []
+    real = driver._check_finite
+
+    def poisoned(row, watch, where):
+        if where not in chunks:
+            chunks.append(where)
+        if len(chunks) == 2:
+            row = {**row, "loss/injected": math.nan}
+            watch = (*watch, "loss/")
+        return real(row, watch, where)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(driver, "_check_finite", poisoned)
+    try:
+        code = main(_argv(name, tmp_path / "nan", flags))
+    finally:
+        mp.undo()
+    err = capfd.readouterr().err
+    assert code == 1 and "Traceback" not in err
+    lines = [ln for ln in err.splitlines() if "error:" in ln]
+    assert len(lines) == 1 and "loss/injected is nan" in lines[0]
+    assert "last checkpoint is kept" in lines[0]
+    rows = runs.MetricsLog(tmp_path / "nan").read()
+    assert (
+        runs.read_json(runs.latest_checkpoint(tmp_path / "nan"))["progress"] == rows[-1]["progress"]
+    )
+
+
+def test_eval_report_and_compare_read_train_runs(tmp_path, job_cache, capfd):
+    import shutil
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(_argv("train", a, COMMANDS["train"][0])) == 0  # the compiled job is reused
+    shutil.copytree(a, b)  # a second "seed" for compare, without another compilation
+    assert main(["compare", "--runs", f"dr={a}", f"dr={b}", "--out", str(tmp_path / "c")]) == 0
+    assert (tmp_path / "c" / "comparison.md").exists()
+    before = json.loads((a / "eval.json").read_text())
+    assert main(["eval", str(a)]) == 0
+    assert json.loads((a / "eval.json").read_text())["levels"] == before["levels"]
+    assert main(["eval", str(a), "--episodes", "3", "--levels", "SmallCorridor"]) == 0
+    ev = json.loads((a / "eval.json").read_text())
+    corridor = ev["levels"]["SmallCorridor"]
+    assert list(ev["levels"]) == ["SmallCorridor"] and corridor["episodes"] == 3
+    assert corridor["horizon"] == 250
+    assert main(["report", str(a)]) == 0 and "| SmallCorridor |" in (a / "report.md").read_text()
