@@ -19,8 +19,8 @@ import time
 import jax
 import numpy as np
 
-from openended.config import TrainConfig, UEDConfig
 from openended.rl.ppo import ppo_update
+from openended.ued.config import TrainConfig, UEDConfig
 from openended.ued.train import REPLAY, UEDTrainer
 
 

@@ -96,7 +96,7 @@ MINIMAX_REQUIRED = {
 
 
 def our_config(match_minimax: bool, cell: str | None = None):
-    from openended.config import TrainConfig
+    from openended.ued.config import TrainConfig
 
     cfg = TrainConfig(algo="accel", num_envs=NUM_ENVS, num_steps=NUM_STEPS, hidden_size=256)
     if cell is not None:
@@ -125,7 +125,7 @@ def run_ours(
     import jax
     import numpy as np
 
-    from openended.config import config_to_dict
+    from openended.ued.config import config_to_dict
     from openended.ued.train import BRANCH_NAMES, UEDTrainer
 
     cfg = our_config(match_minimax, cell)

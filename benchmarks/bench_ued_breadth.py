@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_zero_shot import ALGOS as BASE  # noqa: E402
 from bench_zero_shot import main  # noqa: E402
-from openended.config import TrainConfig, UEDConfig  # noqa: E402
+from openended.ued.config import TrainConfig, UEDConfig  # noqa: E402
 
 # At this small budget the peers' buffer (4000 levels, replay once half full) would spend the
 # whole run filling it, and Robust PLR and ACCEL would take no PPO update at all; every buffer

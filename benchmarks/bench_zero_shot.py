@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from openended.config import TrainConfig, UEDConfig
+from openended.ued.config import TrainConfig, UEDConfig
 from openended.ued.experiment import train
 
 ALGOS = {
@@ -95,7 +95,7 @@ def main(
             train(cfg, run, resume=resume, progress=args.progress)
             print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
 
-    from openended.evaluate.report import write_comparison_report
+    from openended.ued.report import write_comparison_report
 
     groups = {a: runs for a, runs in groups.items() if runs}
     if not groups:

@@ -170,12 +170,12 @@ def append_result(name: str, row: dict[str, Any]) -> Path:
     # Imported here: this module is also loaded in the peers' venvs, which lack openended.
     from openended.atomic import atomic_write_text
 
-    text = json.dumps(rows, indent=2, sort_keys=False, default=_json_default) + "\n"
+    text = json.dumps(rows, indent=2, sort_keys=False, default=json_default) + "\n"
     atomic_write_text(path, text)
     return path
 
 
-def _json_default(o: Any) -> Any:
+def json_default(o: Any) -> Any:
     try:
         import numpy as np
 

@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from openended.config import TrainConfig, UEDConfig
 from openended.envs import lava as lv
 from openended.envs import maze as mz
 from openended.envs.maze_gen import sample_dr
+from openended.ued.config import TrainConfig, UEDConfig
 from openended.ued.editor import ToggleEditor
 from openended.ued.train import EDIT, LearnedEditorState, UEDTrainer
 

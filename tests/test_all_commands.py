@@ -16,7 +16,6 @@ run state goes through the state it returns), so each command compiles once.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -80,7 +79,8 @@ COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
     "tune": (
         [
             *["--method", "pbt", "--population", "2", "--t-ready", "2", "--rounds", "2"],
-            *["--num-envs", "2", "--num-steps", "16", "--hidden-size", "8", "--hparams", "lr"],
+            *["--num-envs", "2", "--num-steps", "16", "--hidden-size", "8"],
+            *["--hparams", "lr", "optimizer"],
         ],
         ["--quantile", "0.5"],
         "quantile: saved 0.25, given 0.5",
@@ -124,6 +124,40 @@ COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
     "rp1": (RP1, ["--eta", "0.5"], "eta: saved 0.1, given 0.5"),
 }
 NOT_IDENTICAL = {"walker"}
+
+
+def _check_tune(run: Path) -> None:
+    rows = runs.MetricsLog(run).read()
+    assert [r["iteration"] for r in rows] == [1, 2]
+    assert set(rows[0]["hparams"]) == {"lr", "optimizer"}
+    assert set(rows[0]["hparams"]["optimizer"]) <= {"adam", "rmsprop", "sgd"}
+    assert "Best agent at the end" in (run / "report.md").read_text()
+
+
+def _check_train(run: Path) -> None:
+    """``eval``, ``report`` and ``compare`` on a finished train run."""
+    import shutil
+
+    ev = runs.read_json(run / "eval.json")
+    assert ev["levels"]["SixteenRooms"]["horizon"] == 250 and "iqm" in ev["aggregate"]
+    other = run.with_name("other")
+    shutil.copytree(run, other)  # a second "seed" for compare, without another compilation
+    out = run.with_name("cmp")
+    assert main(["compare", "--runs", f"dr={run}", f"dr={other}", "--out", str(out)]) == 0
+    assert (out / "comparison.md").exists()
+    assert main(["eval", str(run)]) == 0
+    assert runs.read_json(run / "eval.json")["levels"] == ev["levels"]
+    assert main(["eval", str(run), "--episodes", "3", "--levels", "SmallCorridor"]) == 0
+    ev = runs.read_json(run / "eval.json")
+    corridor = ev["levels"]["SmallCorridor"]
+    assert list(ev["levels"]) == ["SmallCorridor"] and corridor["episodes"] == 3
+    assert corridor["horizon"] == 250
+    assert (
+        main(["report", str(run)]) == 0 and "| SmallCorridor |" in (run / "report.md").read_text()
+    )
+
+
+EXTRA_CHECKS = {"tune": _check_tune, "train": _check_train}
 # what each command leaves beside config.json, metrics.jsonl, checkpoints/ and eval.json
 ARTEFACTS = {
     "train": ["report.md", "episode.gif", "plots/zero_shot.png"],
@@ -132,7 +166,7 @@ ARTEFACTS = {
         *["plots/complexity.png", "plots/zero_shot.png"],
     ],
     "walker": ["plots/training.png"],
-    "tune": ["report.md", "plots/population.png", "plots/schedules.png"],
+    "tune": ["report.md", "plots/population.png", "plots/schedules.png", "plots/categories.png"],
     "dvd": ["plots/trajectories.png", "plots/curves.png"],
     "dvd-td3": ["plots/trajectories.png"],
     "ridge-rider": ["plots/ridge_tree.png"],
@@ -256,6 +290,8 @@ def test_command_runs_resumes_and_refuses(name, tmp_path, dataset, job_cache, mo
     # ... and resuming a finished run with the same budget has nothing to do
     assert main([*name.split(), "--out", str(cut), "--resume"]) == 0
     assert "is complete" in capfd.readouterr().err
+    if name in EXTRA_CHECKS:
+        EXTRA_CHECKS[name](full)
 
 
 @pytest.mark.parametrize("name", ["train", "tune", "ridge-rider", "rp1"])
@@ -288,22 +324,3 @@ def test_nan_in_a_watched_loss_is_one_line_and_exit_1(name, tmp_path, dataset, j
     assert (
         runs.read_json(runs.latest_checkpoint(tmp_path / "nan"))["progress"] == rows[-1]["progress"]
     )
-
-
-def test_eval_report_and_compare_read_train_runs(tmp_path, job_cache, capfd):
-    import shutil
-
-    a, b = tmp_path / "a", tmp_path / "b"
-    assert main(_argv("train", a, COMMANDS["train"][0])) == 0  # the compiled job is reused
-    shutil.copytree(a, b)  # a second "seed" for compare, without another compilation
-    assert main(["compare", "--runs", f"dr={a}", f"dr={b}", "--out", str(tmp_path / "c")]) == 0
-    assert (tmp_path / "c" / "comparison.md").exists()
-    before = json.loads((a / "eval.json").read_text())
-    assert main(["eval", str(a)]) == 0
-    assert json.loads((a / "eval.json").read_text())["levels"] == before["levels"]
-    assert main(["eval", str(a), "--episodes", "3", "--levels", "SmallCorridor"]) == 0
-    ev = json.loads((a / "eval.json").read_text())
-    corridor = ev["levels"]["SmallCorridor"]
-    assert list(ev["levels"]) == ["SmallCorridor"] and corridor["episodes"] == 3
-    assert corridor["horizon"] == 250
-    assert main(["report", str(a)]) == 0 and "| SmallCorridor |" in (a / "report.md").read_text()

@@ -105,7 +105,7 @@ def test_accel_population_trains_and_exploits():
     import dataclasses
 
     from openended.autorl.trainers import ACCELPopulationTrainer
-    from openended.config import TrainConfig, UEDConfig
+    from openended.ued.config import TrainConfig, UEDConfig
 
     cfg = TrainConfig(
         algo="accel",

@@ -190,7 +190,7 @@ def test_cli_resume_after_kill_matches_uninterrupted(tmp_path, monkeypatch, caps
     ckpts = runs.list_checkpoints(a)
     assert len(ckpts) == 2
     _, _, host = runs.load_checkpoint(ckpts[-1])
-    assert len(rr_io.state_from_host(host).rides) == 6
+    assert len(rr_io.ChunkStore(a / "checkpoints").load(host, ckpts[-1]).rides) == 6
     assert len(runs.MetricsLog(a).read()) == 7 and not (a / "eval.json").exists()
 
     # A changed config is refused, naming what changed; --checkpoint-every may change.
@@ -205,7 +205,8 @@ def test_cli_resume_after_kill_matches_uninterrupted(tmp_path, monkeypatch, caps
     sa, sb = (json.loads((d / "eval.json").read_text()) for d in (a, b))
     assert sa == sb and sa["positive_leaves_found"] >= 1
     # The final checkpoint holds the whole search.
-    final = rr_io.state_from_host(runs.load_checkpoint(runs.latest_checkpoint(a))[2])
+    last = runs.latest_checkpoint(a)
+    final = rr_io.ChunkStore(a / "checkpoints").load(runs.load_checkpoint(last)[2], last)
     assert len(final.rides) == len(rows_b)
     assert [r.fingerprint for r in final.rides] == [
         tuple(map(tuple, r["fingerprint"])) for r in rows_b

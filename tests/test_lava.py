@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from openended.config import TrainConfig, UEDConfig
 from openended.envs import lava as lv
 from openended.ued import experiment
+from openended.ued.config import TrainConfig, UEDConfig
 
 N, NE, E, SE, S, SW, W, NW = range(8)
 PARAMS = lv.LavaParams(max_steps=10)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from openended.cli import main
-from openended.config import PAIREDConfig, TrainConfig, UEDConfig
 from openended.envs import maze as mz
 from openended.envs.maze_design import MazeDesign, check_design_params, design_to_level
 from openended.ued import experiment
+from openended.ued.config import PAIREDConfig, TrainConfig, UEDConfig
 from openended.ued.paired import PAIREDTrainer
 from openended.ued.scores import paired_regret
 

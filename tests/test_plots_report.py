@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from openended.evaluate import plots, report, stats
+from openended.evaluate import plots, stats
+from openended.ued import report
 
 REPS = 300
 LEVELS = {

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from openended import runs
-from openended.config import TrainConfig, UEDConfig
 from openended.rl.ppo import PPOConfig
 from openended.ued import experiment
 from openended.ued import train as train_mod
+from openended.ued.config import TrainConfig, UEDConfig
 from openended.ued.train import EDIT, NEW, REPLAY, UEDTrainer
 
 # One small config shared by most tests, so they share compiled code.
@@ -117,6 +117,7 @@ def test_accel_edits_right_after_replay_and_edits_the_easiest():
     assert list(np.asarray(batch.edit_parents(easy))) == list(range(32))
 
 
+@pytest.mark.slow  # the same contract runs by default in test_all_commands.py[demo] (ACCEL)
 def test_resume_gives_the_same_final_parameters(tmp_path):
     full = experiment.train(SMALL, tmp_path / "full", progress=False, evaluate=False)
     part = experiment.train(

@@ -100,6 +100,7 @@ def test_rp1_host_collector_on_mujoco_is_seeded_bounded_and_stops_at_termination
         termination_fn("ant")
 
 
+@pytest.mark.slow  # ~45 s; RP1's loop and resume run by default on the pendulum
 def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
     from openended.rl.ppo import PPOConfig
     from openended.worldmodels.ensemble import EnsembleConfig

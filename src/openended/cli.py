@@ -9,7 +9,7 @@ from pathlib import Path
 
 import tyro
 
-from openended.config import TrainConfig, UEDConfig
+from openended.ued.config import TrainConfig, UEDConfig
 
 USAGE = "usage: openended COMMAND [options]   (openended COMMAND --help: every flag and default)"
 
@@ -32,8 +32,8 @@ class EvalCommand:
 
 
 def _eval(args: list[str]) -> int:
-    from openended.evaluate.report import write_report
     from openended.ued.experiment import evaluate_run
+    from openended.ued.report import write_report
 
     cmd = tyro.cli(EvalCommand, args=args, prog="openended eval")
     res = evaluate_run(cmd.run_dir, cmd.episodes, list(cmd.levels) or None)
@@ -54,7 +54,7 @@ class ReportCommand:
 
 
 def _report(args: list[str]) -> int:
-    from openended.evaluate.report import write_report
+    from openended.ued.report import write_report
 
     cmd = tyro.cli(ReportCommand, args=args, prog="openended report")
     print(f"report: {write_report(cmd.run_dir)}")
@@ -69,7 +69,7 @@ class CompareCommand:
 
 
 def _compare(args: list[str]) -> int:
-    from openended.evaluate.report import write_comparison_report
+    from openended.ued.report import write_comparison_report
 
     cmd = tyro.cli(CompareCommand, args=args, prog="openended compare")
     groups: dict[str, list[Path]] = {}

@@ -78,7 +78,7 @@ class Interrupted(Exception):
 
 def config_to_json(cfg: Any) -> dict[str, Any]:
     """A config dataclass as the plain JSON of ``config.json`` (tuples as lists, paths as str)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=runs._json_default))
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=runs.json_default))
 
 
 def config_from_json(cls: type, d: dict[str, Any], where: str = "") -> Any:
@@ -475,7 +475,7 @@ def _run_locked(
     if resume:
         if budget < done:
             raise RunDirError(
-                f"--{spec.budget.replace('_', '-')} {budget} is below the {done} {spec.unit} this "
+                f"{_flag(spec.budget)} {budget} is below the {done} {spec.unit} this "
                 f"run has done; a budget can be raised, not lowered below what is done"
             )
         if saved_doc["config"] != given:  # the budget (or a free field) changed: record it
@@ -489,7 +489,7 @@ def _run_locked(
     if done >= budget and (run_dir / EVAL_FILE).exists():
         log(
             f"{run_dir} is complete ({done:,} / {budget:,} {spec.unit}); nothing to do. "
-            f"Raise --{spec.budget.replace('_', '-')} to continue it"
+            f"Raise {_flag(spec.budget)} to continue it"
         )
         return RunResult(run_dir, "complete", done, budget, runs.read_json(run_dir / EVAL_FILE))
 
@@ -552,3 +552,8 @@ def _run_locked(
 
 def budget_key(spec: RunSpec) -> str:
     return spec.budget.rsplit(".", 1)[-1]
+
+
+def _flag(dotted: str) -> str:
+    # the config groups that hold budgets are flattened on the command line (name="")
+    return "--" + dotted.rsplit(".", 1)[-1].replace("_", "-")

@@ -34,7 +34,7 @@ class RunDirError(RuntimeError):
     """The run directory cannot be used as asked (exists without --resume, or nothing to resume)."""
 
 
-def _json_default(x: Any) -> Any:
+def json_default(x: Any) -> Any:
     if isinstance(x, (np.generic, jax.Array)):
         return np.asarray(x).tolist()
     if isinstance(x, np.ndarray):
@@ -45,7 +45,7 @@ def _json_default(x: Any) -> Any:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+    atomic_write_text(path, json.dumps(obj, indent=2, default=json_default) + "\n")
 
 
 def read_json(path: str | os.PathLike) -> Any:
@@ -306,7 +306,7 @@ class MetricsLog:
 
     def append(self, row: dict[str, Any]) -> None:
         with open(self.path, "a") as f:
-            f.write(json.dumps(row, default=_json_default) + "\n")
+            f.write(json.dumps(row, default=json_default) + "\n")
             f.flush()
             os.fsync(f.fileno())
 

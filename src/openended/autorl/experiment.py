@@ -2,9 +2,11 @@
 
 The run directory holds ``config.json`` (full config, seed, versions), ``metrics.jsonl`` (one
 line per ready step: every agent's score, hyperparameters, parent and whether it explored),
-``checkpoints/population.npz`` (all agents and the scheduler state, rewritten atomically after
-every round), ``report.md`` and ``plots/``. A resumed run continues from the checkpoint and
-reproduces the uninterrupted run exactly (the round keys are ``fold_in(key, round)``).
+``checkpoints/`` (all agents and the scheduler state after each round, in the driver's format),
+``eval.json``, ``report.md`` and ``plots/``. A resumed run continues from the checkpoint and
+reproduces the uninterrupted run exactly (the round keys are ``fold_in(key, round)``). Raising
+``--rounds`` on resume also raises the scheduler's horizon (TV.EXP3.M's gamma and alpha use
+``num_rounds``), so an extended bandit run differs from one started with the larger budget.
 """
 
 from __future__ import annotations
@@ -146,7 +148,7 @@ def build(cfg: TuneConfig) -> PopulationRunner:
         )
     else:
         from openended.autorl.trainers import ACCELPopulationTrainer
-        from openended.config import TrainConfig, UEDConfig
+        from openended.ued.config import TrainConfig, UEDConfig
 
         ued = dataclasses.replace(UEDConfig(), buffer_size=max(64, cfg.num_envs))
         trainer = ACCELPopulationTrainer(

@@ -52,7 +52,10 @@ class DvdRunConfig:
 
 
 class DvdJob(driver.Job):
-    spec = driver.RunSpec("dvd", "iterations", "iterations", "reward_max", seed="es.seed")
+    spec = driver.RunSpec(
+        "dvd", "iterations", "iterations", "reward_max", ("log_every",), seed="es.seed"
+    )
+    watch = ("reward_",)
 
     def __init__(self, cfg: DvdRunConfig):
         self.cfg, self.chunk = cfg, cfg.log_every
@@ -132,7 +135,12 @@ class DvdTD3RunConfig:
 
 class DvdTD3Job(driver.Job):
     spec = driver.RunSpec(
-        "dvd-td3", "dvd_td3.total_steps", "env steps", "return_max", seed="dvd_td3.seed"
+        "dvd-td3",
+        "dvd_td3.total_steps",
+        "env steps",
+        "return_max",
+        ("log_every",),
+        seed="dvd_td3.seed",
     )
     watch = ()  # the critic loss is NaN until the warm-up ends; the weights are checked instead
 
@@ -272,18 +280,24 @@ class RidgeRiderJob(driver.Job):
         )
 
     def init(self) -> rr.SearchState:
+        # Rides and archived ridges never change once made: each is written once, in chunks
+        # beside the checkpoints, and a checkpoint's host part is only the small index (the
+        # live archive, RNG, counters and the chunks it needs), so a long search writes
+        # O(rides) bytes instead of O(rides^2) (docs/benchmarks.md, Ridge Rider resume).
+        self.store = rr_io.ChunkStore(self.run_dir / driver.runs.CHECKPOINT_DIR)
         return rr.init_search(self.loss, self._start(), self.rcfg, self.args)
 
     def checkpoint(self, state):
-        return None, rr_io.state_to_host(state)
+        return None, self.store.add(state)
 
     def restore(self, template, tree, host):
+        manifest = driver.latest_checkpoint(self.run_dir)
         try:
-            state = rr_io.state_from_host(host)
+            state = self.store.load(host, manifest.with_suffix(".npz"))
         except rr_io.SearchStateError as e:
             raise driver.RunDirError(str(e)) from e
         # the saved search must be this problem's (same start, loss and config but the budget)
-        rr._check_resumable(
+        rr.check_resumable(
             self.loss,
             state.theta_start,
             dataclasses.replace(self.rcfg, iterations=state.config.iterations),

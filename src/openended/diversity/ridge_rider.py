@@ -604,7 +604,7 @@ def ridge_rider(
     if state is None:
         state = init_search(loss_fn, theta_start, cfg, args)
     else:
-        _check_resumable(loss_fn, theta_start, cfg, args, state)
+        check_resumable(loss_fn, theta_start, cfg, args, state)
     while not state.finished():
         ride = ride_next(loss_fn, state, args)
         if on_ride is not None:
@@ -614,7 +614,7 @@ def ridge_rider(
     return state.result()
 
 
-def _check_resumable(loss_fn, theta_start, cfg, args, state: SearchState) -> None:
+def check_resumable(loss_fn, theta_start, cfg, args, state: SearchState) -> None:
     theta_start = np.asarray(theta_start, np.float32)
     cfg = replace(cfg, hessian=resolve_hessian(cfg, theta_start.shape[0]))
     if cfg != state.config:

@@ -219,6 +219,55 @@ def _guarded(path: Path, load):
 # -- incremental checkpoints in a directory -------------------------------------------------
 
 
+class ChunkStore:
+    """The append-only part of incremental checkpoints: every ride and archived ridge written
+    once, in ``directory/chunks/``. :meth:`add` writes what is new since the last call and
+    returns the index (a small dict of arrays and JSON) that restores the state together with
+    the chunks it names; :meth:`load` reads a state back from such an index."""
+
+    def __init__(self, directory: str | os.PathLike):
+        self.dir = Path(directory)
+        self._chunks: list[str] = []
+        self._rides = 0  # rides and push numbers already in chunks
+        self._pushed = 0
+
+    def add(self, state: SearchState) -> dict:
+        n, pushed = len(state.rides), state.archive.pushed
+        if not self._chunks or (n, pushed) != (self._rides, self._pushed):
+            dim = state.theta_start.shape[0]
+            name = f"chunks/rides_{self._rides:09d}_{n:09d}.msgpack"
+            chunk = _chunk(
+                state.rides[self._rides :],
+                self._rides,
+                _live_ridges(state, since=self._pushed),
+                state.config,
+                dim,
+            )
+            atomic_write_bytes(self.dir / name, flax.serialization.msgpack_serialize(chunk))
+            self._chunks, self._rides, self._pushed = [*self._chunks, name], n, pushed
+        return _index(state, self._chunks)
+
+    def load(self, index: dict, where: Path) -> SearchState:
+        """The state of ``index`` (read from ``where``, named in errors); later adds go on."""
+
+        def load() -> SearchState:
+            names = json.loads(index["meta"])["chunks"]
+            chunks = []
+            for name in names:
+                cpath = self.dir / name
+                chunks.append(_guarded(cpath, lambda p=cpath: _read_chunk_file(p)))
+            state = _restore(index, chunks)
+            self._chunks, self._rides = names, len(state.rides)
+            self._pushed = state.archive.pushed
+            return state
+
+        return _guarded(Path(where), load)
+
+
+def _read_chunk_file(path: Path) -> dict[str, Any]:
+    return flax.serialization.msgpack_restore(_read(path))
+
+
 class Checkpoints:
     """Incremental checkpoints of one search under `directory`: `ckpt_<rides>.msgpack` indexes
     (the newest `keep` are kept) and `chunks/` holding each ride and archived ridge once."""
@@ -226,9 +275,7 @@ class Checkpoints:
     def __init__(self, directory: str | os.PathLike, keep: int = 2):
         self.dir = Path(directory)
         self.keep = keep
-        self._chunks: list[str] = []
-        self._rides = 0  # rides and push numbers already in chunks
-        self._pushed = 0
+        self.store = ChunkStore(directory)
 
     def index_path(self, rides: int) -> Path:
         return self.dir / f"ckpt_{rides:09d}.msgpack"
@@ -241,24 +288,9 @@ class Checkpoints:
         return found[-1] if found else None
 
     def save(self, state: SearchState) -> Path:
-        n, pushed = len(state.rides), state.archive.pushed
-        if self._chunks and (n, pushed) == (self._rides, self._pushed):
-            return self.index_path(n)  # nothing happened since the last save
-        dim = state.theta_start.shape[0]
-        name = f"chunks/rides_{self._rides:09d}_{n:09d}.msgpack"
-        chunk = _chunk(
-            state.rides[self._rides :],
-            self._rides,
-            _live_ridges(state, since=self._pushed),
-            state.config,
-            dim,
-        )
-        atomic_write_bytes(self.dir / name, flax.serialization.msgpack_serialize(chunk))
-        chunks = [*self._chunks, name]
-        path = self.index_path(n)
-        index = flax.serialization.msgpack_serialize(_index(state, chunks))
-        atomic_write_bytes(path, index)
-        self._chunks, self._rides, self._pushed = chunks, n, pushed
+        path = self.index_path(len(state.rides))
+        index = self.store.add(state)  # the chunks first, then the index that names them
+        atomic_write_bytes(path, flax.serialization.msgpack_serialize(index))
         self._prune()
         return path
 
@@ -267,24 +299,8 @@ class Checkpoints:
         path = Path(path) if path is not None else self.latest()
         if path is None:
             raise SearchStateError(f"no Ridge Rider checkpoint in {self.dir}")
-
-        def load() -> SearchState:
-            index = flax.serialization.msgpack_restore(_read(path))
-            names = json.loads(index["meta"])["chunks"]
-            chunks = []
-            for name in names:
-                cpath = self.dir / name
-                chunks.append(_guarded(cpath, lambda p=cpath: self._read_chunk_file(p)))
-            state = _restore(index, chunks)
-            self._chunks, self._rides = names, len(state.rides)
-            self._pushed = state.archive.pushed
-            return state
-
-        return _guarded(path, load)
-
-    @staticmethod
-    def _read_chunk_file(path: Path) -> dict[str, Any]:
-        return flax.serialization.msgpack_restore(_read(path))
+        index = _guarded(path, lambda: flax.serialization.msgpack_restore(_read(path)))
+        return self.store.load(index, path)
 
     def _prune(self) -> None:
         # Only indexes are pruned: every chunk the newest index names is still needed (a
@@ -292,20 +308,3 @@ class Checkpoints:
         # written is rewritten, identically, when the resumed search reaches the same ride.
         for old in self.list()[: -self.keep]:
             old.unlink()
-
-
-# -- the whole state as host data, for the run driver's checkpoints ---------------------------
-
-
-def state_to_host(state: SearchState) -> dict[str, Any]:
-    """The search as arrays and strings (:func:`openended.runs.save_host_state` writes it)."""
-    dim = state.theta_start.shape[0]
-    chunk = _chunk(state.rides, 0, _live_ridges(state), state.config, dim)
-    return {"index": _index(state, []), "chunk": chunk}
-
-
-def state_from_host(blob: dict[str, Any]) -> SearchState:
-    try:
-        return _restore(blob["index"], [blob["chunk"]])
-    except Exception as e:
-        raise SearchStateError(f"the checkpoint is not a Ridge Rider search: {e}") from e

@@ -95,7 +95,7 @@ class WalkerLevel:
         return cls(**{f: float(v) for f, v in zip(POET_FIELDS, x)}).validate()
 
 
-def _repair(x: np.ndarray) -> np.ndarray:
+def repair_level(x: np.ndarray) -> np.ndarray:
     """Clip to the design space, integer steps, and low <= high in every range."""
     x = np.clip(x, 0.0, MAXIMA)
     x[4] = np.round(x[4])
@@ -109,7 +109,7 @@ def sample_dr(rng: np.random.Generator) -> WalkerLevel:
     """Domain randomisation: every parameter uniform between 0 and its maximum (ranges sorted)."""
     x = rng.uniform(0.0, MAXIMA)
     x[4] = rng.integers(0, int(MAXIMA[4]) + 1)
-    return WalkerLevel.from_vector(_repair(x))
+    return WalkerLevel.from_vector(repair_level(x))
 
 
 def sample_easy(rng: np.random.Generator) -> WalkerLevel:
@@ -118,7 +118,7 @@ def sample_easy(rng: np.random.Generator) -> WalkerLevel:
     top = np.array([0.4, 0.4, 0.4, 0.4, 0.0, 0.6, 0.8, 0.8])
     x = rng.uniform(0.0, top)
     x[4] = 1
-    return WalkerLevel.from_vector(_repair(x))
+    return WalkerLevel.from_vector(repair_level(x))
 
 
 def edit_level(rng: np.random.Generator, level: WalkerLevel, num_edits: int = 1) -> WalkerLevel:
@@ -131,7 +131,7 @@ def edit_level(rng: np.random.Generator, level: WalkerLevel, num_edits: int = 1)
         i = int(rng.integers(len(FIELDS)))
         size = rng.uniform(0.0, EDIT_SIZE[i]) if FIELDS[i] == "roughness" else EDIT_SIZE[i]
         x[i] += size if rng.uniform() < 0.5 else -size
-        x = _repair(x)
+        x = repair_level(x)
     return WalkerLevel.from_vector(x)
 
 

@@ -125,13 +125,13 @@ def smooth(y: np.ndarray, weight: float) -> np.ndarray:
     return out
 
 
-def _new_figure(width: float, height: float) -> Figure:
+def new_figure(width: float, height: float) -> Figure:
     fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
-def _save(fig: Figure, out_png: str | os.PathLike[str]) -> Path:
+def save_figure(fig: Figure, out_png: str | os.PathLike[str]) -> Path:
     # No bbox_inches="tight": the pixel size must stay figsize * DPI.
     return atomic_write(out_png, lambda tmp: fig.savefig(tmp, format="png", dpi=DPI), ".png")
 
@@ -184,7 +184,7 @@ def plot_training_curves(
         ("Losses", losses, "loss"),
         ("Policy entropy", ["loss/entropy"], "entropy"),
     ]
-    fig = _new_figure(10, 7)
+    fig = new_figure(10, 7)
     axes = fig.subplots(2, 2, sharex=True).ravel()
     for ax, (title, keys, ylabel) in zip(axes, panels, strict=True):
         ax.set_title(title)
@@ -204,7 +204,7 @@ def plot_training_curves(
         axes[1].set_ylim(-0.02, 1.02)
     for ax in axes[2:]:
         ax.set_xlabel(xlabel)
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_complexity(
@@ -233,7 +233,7 @@ def plot_complexity(
         )
     preferred = [m for m in ("walls", "shortest_path") if m in measures]
     measures = preferred + [m for m in measures if m not in preferred]
-    fig = _new_figure(5 * len(measures), 4)
+    fig = new_figure(5 * len(measures), 4)
     axes = np.atleast_1d(fig.subplots(1, len(measures), sharex=True))
     train_color, buffer_color = _colors(2)
     for ax, measure in zip(axes, measures, strict=True):
@@ -248,7 +248,7 @@ def plot_complexity(
             ax.legend(fontsize=8)
             ax.grid(alpha=0.3)
         ax.set_xlabel(xlabel)
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -353,7 +353,7 @@ def plot_zero_shot(
         for name, per_level in series.items()
     }
     left = max(8.0, 2 + 0.45 * len(levels) * len(series))
-    fig = _new_figure(left + 4, 4.5)
+    fig = new_figure(left + 4, 4.5)
     grid = fig.add_gridspec(1, 2, width_ratios=[left, 4])
     ax_levels = fig.add_subplot(grid[0, 0])
     ax_agg = fig.add_subplot(grid[0, 1], sharey=ax_levels)
@@ -384,7 +384,7 @@ def plot_zero_shot(
         ax_agg.grid(axis="y", alpha=0.3)
     else:
         _no_data(ax_agg, "aggregate")
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_aggregate(
@@ -411,7 +411,7 @@ def plot_aggregate(
         missing = [m for m in metrics if m not in agg[algo]]
         if missing:
             raise ValueError(f"aggregate for {algo!r} lacks metrics {missing}")
-    fig = _new_figure(3.2 * len(metrics), 1.2 + 0.45 * len(algos))
+    fig = new_figure(3.2 * len(metrics), 1.2 + 0.45 * len(algos))
     axes = np.atleast_1d(fig.subplots(1, len(metrics), sharey=True))
     ys = np.arange(len(algos))[::-1]
     for ax, metric in zip(axes, metrics, strict=True):
@@ -428,4 +428,4 @@ def plot_aggregate(
         ax.grid(axis="x", alpha=0.3)
         ax.spines[["top", "right", "left"]].set_visible(False)
     fig.supxlabel("solved rate (optimality gap: lower is better)", fontsize=9)
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)

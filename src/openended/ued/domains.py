@@ -15,10 +15,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from openended.config import TrainConfig
 from openended.envs import lava as lv
 from openended.envs import maze as mz
 from openended.envs.maze_gen import edit_level, sample_dr, sample_empty
+from openended.ued.config import TrainConfig
 
 
 class MazeDomain:
@@ -62,7 +62,7 @@ class MazeDomain:
         }
 
     def evaluate(self, net: Any, params: Any, key: jax.Array, names: Any, episodes: int):
-        from openended.evaluate.zeroshot import evaluate_suite
+        from openended.ued.zeroshot import evaluate_suite
 
         return evaluate_suite(net, params, key, names, episodes)
 
@@ -108,7 +108,7 @@ class LavaDomain:
         }
 
     def evaluate(self, net: Any, params: Any, key: jax.Array, names: Any, episodes: int):
-        from openended.evaluate.zeroshot import evaluate_lava_suite
+        from openended.ued.zeroshot import evaluate_lava_suite
 
         return evaluate_lava_suite(net, params, key, names, episodes)
 

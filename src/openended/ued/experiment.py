@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from openended import driver, runs
-from openended.config import TEACHER_ALGOS, TrainConfig, config_from_dict
+from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
 
 
@@ -104,7 +104,7 @@ class TrainJob(driver.Job):
     def budget(self) -> int:  # whole training steps: the last one may pass total_steps
         return self.cfg.num_iterations * self.spi
 
-    def init(self) -> UEDState:
+    def init(self) -> Any:  # UEDState, or PAIRED's TeacherState
         return self.trainer.init(jax.random.PRNGKey(self.cfg.seed))
 
     def restore(self, template: UEDState, tree: UEDState, host: Any) -> UEDState:
@@ -138,7 +138,7 @@ class TrainJob(driver.Job):
         return result
 
     def after_eval(self, run_dir: Path, state: UEDState, result: dict[str, Any]) -> None:
-        from openended.evaluate.report import write_report
+        from openended.ued.report import write_report
 
         write_report(run_dir)
 
@@ -182,7 +182,13 @@ def restore_run(run_dir: str | Path) -> tuple[TrainConfig, UEDTrainer, UEDState]
 def evaluate_run(
     run_dir: str | Path, episodes: int | None = None, names: list[str] | None = None
 ) -> dict[str, Any]:
-    """Re-evaluate a run's latest checkpoint (``openended eval``) and rewrite its eval.json."""
+    """Re-evaluate a run's latest checkpoint (``openended eval``) and rewrite its eval.json
+    (holding the run's lock, so a run still in progress is not raced)."""
+    with driver.RunLock(Path(run_dir)):
+        return _evaluate_run(run_dir, episodes, names)
+
+
+def _evaluate_run(run_dir, episodes, names) -> dict[str, Any]:
     cfg, trainer, state = restore_run(run_dir)
     result = eval_result(cfg, trainer, state, episodes, names)
     result = {
@@ -225,7 +231,7 @@ def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: 
     from openended.envs import maze as mz
     from openended.envs.maze_render import render_episode, save_gif, save_level_gallery
     from openended.envs.maze_suite import SUITE
-    from openended.evaluate.zeroshot import record_episode
+    from openended.ued.zeroshot import record_episode
 
     if cfg.env == "lava":
         _write_lava_pictures(run_dir, cfg, trainer, state)
@@ -262,7 +268,7 @@ def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: 
 def _write_lava_pictures(run_dir: Path, cfg: TrainConfig, trainer: Any, state: Any) -> None:
     from openended.envs import lava
     from openended.envs.maze_render import save_gif, save_level_gallery
-    from openended.evaluate.zeroshot import record_episode
+    from openended.ued.zeroshot import record_episode
 
     buf = jax.device_get(state.buffer)
     filled = np.nonzero(buf.filled)[0]
@@ -291,7 +297,7 @@ def _write_lava_pictures(run_dir: Path, cfg: TrainConfig, trainer: Any, state: A
 
 def finish_run(run_dir: Path, trainer: UEDTrainer, state: UEDState) -> None:
     """Evaluation, pictures and report of a state, as at the end of a run."""
-    from openended.evaluate.report import write_report
+    from openended.ued.report import write_report
 
     job = TrainJob(trainer.cfg)
     result = job.finish(run_dir, state)

@@ -26,7 +26,6 @@ import jax.numpy as jnp
 from flax import struct
 from flax.training.train_state import TrainState
 
-from openended.config import TrainConfig
 from openended.envs import maze as mz
 from openended.envs.maze_design import MazeDesign, check_design_params, design_to_level
 from openended.envs.wrappers import AutoReplay
@@ -40,6 +39,7 @@ from openended.rl.ppo import (
     rollout_on_levels,
     set_learning_rate,
 )
+from openended.ued.config import TrainConfig
 from openended.ued.domains import MazeDomain
 from openended.ued.scores import (
     completed_return_stats,

@@ -28,7 +28,6 @@ import numpy as np
 from flax import struct
 from flax.training.train_state import TrainState
 
-from openended.config import TrainConfig
 from openended.envs import maze as mz
 from openended.envs.wrappers import AutoReplay
 from openended.rl.networks import ActorCritic
@@ -43,6 +42,7 @@ from openended.rl.ppo import (
     set_learning_rate,
 )
 from openended.ued import buffer as lb
+from openended.ued.config import TrainConfig
 from openended.ued.scores import episode_returns, max_mc, positive_value_loss, true_regret
 
 NEW, REPLAY, EDIT = 0, 1, 2

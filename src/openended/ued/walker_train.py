@@ -190,7 +190,7 @@ class WalkerUED:
             return _Slot(W.sample_dr(self.rng))
         if algo == "alp-gmm":
             x = self.teacher.sample(1)[0]
-            return _Slot(W.WalkerLevel.from_vector(W._repair(x)))
+            return _Slot(W.WalkerLevel.from_vector(W.repair_level(x)))
         if algo == "accel" and finished is not None and finished.buffer_slot >= 0:
             return _Slot(W.edit_level(self.rng, finished.level, cfg.num_edits))
         size = int(self.buffer.size)
@@ -411,7 +411,9 @@ class WalkerJob(driver.Job):
     flight restart their levels (Box2D worlds cannot be saved).
     """
 
-    spec = driver.RunSpec("walker", "total_steps", "env steps", primary="aggregate.iqm.point")
+    spec = driver.RunSpec(
+        "walker", "total_steps", "env steps", "aggregate.iqm.point", ("checkpoint_every",)
+    )
     watch = ("loss/",)
 
     def __init__(self, cfg: WalkerConfig):
@@ -484,7 +486,7 @@ def train_walker(
 def write_walker_plots(run_dir: Path, tr: WalkerUED) -> None:
     """Training curves, complexity, the buffer's POET composition and a rose of its top levels."""
     from openended.evaluate.plots import plot_complexity, plot_training_curves, read_metrics
-    from openended.evaluate.walker_plots import plot_poet_composition, plot_rose
+    from openended.ued.walker_plots import plot_poet_composition, plot_rose
 
     plots = run_dir / "plots"
     plots.mkdir(exist_ok=True)

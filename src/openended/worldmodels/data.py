@@ -144,7 +144,11 @@ class CollectConfig:
             ("size", self.size >= 2, ">= 2"),
             ("total_steps", self.total_steps >= self.snapshot_every, ">= snapshot_every"),
             ("num_envs", self.num_envs >= 1, ">= 1"),
-            ("snapshot_every", self.snapshot_every >= self.num_envs, ">= num_envs"),
+            (
+                "snapshot_every",
+                self.snapshot_every >= self.num_envs and self.snapshot_every % self.num_envs == 0,
+                "a multiple of num_envs",
+            ),
             ("eval_episodes", self.eval_episodes >= 1, ">= 1"),
             ("medium_fraction", 0 < self.medium_fraction < 1, "in (0, 1)"),
         ]

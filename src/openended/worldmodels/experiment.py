@@ -153,7 +153,11 @@ class OfflineJob(driver.Job):
     """
 
     spec = driver.RunSpec(
-        "mopo", "offline.epochs", "epochs", primary="mean_return", resume_free=("log_every",)
+        "mopo",
+        "offline.epochs",
+        "epochs",
+        primary="mean_return",
+        resume_free=("log_every", "checkpoint_every"),
     )
     watch = ("",)  # every logged number
 

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 
-from openended.evaluate.plots import _new_figure, _save
+from openended.evaluate.plots import new_figure, save_figure
 
 
 def plot_grid(out_png: str | os.PathLike, grids: Mapping[str, Mapping[str, Any]]) -> Path:
@@ -23,7 +23,7 @@ def plot_grid(out_png: str | os.PathLike, grids: Mapping[str, Mapping[str, Any]]
     vals = [np.asarray(grids[n]["returns"], float) for n in names]
     lo = min(float(v.min()) for v in vals)
     hi = max(float(v.max()) for v in vals)
-    fig = _new_figure(4.2 * len(names) + 0.8, 3.8)
+    fig = new_figure(4.2 * len(names) + 0.8, 3.8)
     axes = fig.subplots(1, len(names), squeeze=False)[0]
     im = None
     for ax, name, v in zip(axes, names, vals, strict=True):
@@ -38,12 +38,12 @@ def plot_grid(out_png: str | os.PathLike, grids: Mapping[str, Mapping[str, Any]]
             for j in range(v.shape[1]):
                 ax.text(j, i, f"{v[i, j]:.0f}", ha="center", va="center", fontsize=6, color="w")
     fig.colorbar(im, ax=list(axes), label="return")
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_change(out_png: str | os.PathLike, runs: Mapping[str, Mapping[str, Any]]) -> Path:
     """Figure 6.8: cumulative return and rolling per-step reward when dynamics change mid-way."""
-    fig = _new_figure(10, 3.6)
+    fig = new_figure(10, 3.6)
     ax_c, ax_r = fig.subplots(1, 2)
     cmap = colormaps["tab10"]
     change_at = None
@@ -66,7 +66,7 @@ def plot_change(out_png: str | os.PathLike, runs: Mapping[str, Mapping[str, Any]
     ax_c.set_ylabel("cumulative return")
     ax_r.set_ylabel("rolling mean reward (+- SEM)")
     ax_c.legend(fontsize=8)
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_context(
@@ -77,7 +77,7 @@ def plot_context(
 ) -> Path:
     """The estimated context z over an episode, one line per state dimension."""
     z = np.asarray(contexts, float)
-    fig = _new_figure(6, 3.4)
+    fig = new_figure(6, 3.4)
     ax = fig.subplots()
     for d in range(z.shape[1]):
         ax.plot(z[:, d], label=labels[d] if labels else f"z[{d}]")
@@ -86,7 +86,7 @@ def plot_context(
     ax.set_xlabel("step")
     ax.set_ylabel("estimated context z")
     ax.legend(fontsize=8)
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_lambdas(
@@ -94,7 +94,7 @@ def plot_lambdas(
 ) -> Path:
     """RP1: the lambda chosen each round (dots) and the exponential-weights distribution."""
     probs = np.asarray(probs, float)
-    fig = _new_figure(8, 3.4)
+    fig = new_figure(8, 3.4)
     ax_l, ax_p = fig.subplots(1, 2)
     ax_l.plot(range(1, len(lambdas) + 1), lambdas, "o-", ms=4)
     ax_l.set_xlabel("round")
@@ -104,4 +104,4 @@ def plot_lambdas(
     ax_p.set_xlabel("round")
     ax_p.set_ylabel("sampling probability")
     ax_p.legend(fontsize=7)
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)

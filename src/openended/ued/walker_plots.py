@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from openended.evaluate.plots import _new_figure, _save, x_axis
+from openended.evaluate.plots import new_figure, save_figure, x_axis
 
 CLASSES = ("easy", "challenging", "very_challenging", "extremely_challenging")
 ROSE_AXES = ("stump_high", "pit_high", "roughness", "stump_low", "pit_low")
@@ -23,7 +23,7 @@ def plot_poet_composition(metrics: Mapping[str, np.ndarray], out_png: str | os.P
         raise ValueError(f"no buffer composition to plot: missing {missing}")
     x, xlabel = x_axis(metrics)
     ys = np.nan_to_num(np.stack([np.asarray(metrics[k], float) for k in keys]))
-    fig = _new_figure(7, 4)
+    fig = new_figure(7, 4)
     ax = fig.subplots()
     ax.stackplot(x, ys, labels=[c.replace("_", " ") for c in CLASSES], alpha=0.85)
     ax.set_ylim(0, 1)
@@ -31,7 +31,7 @@ def plot_poet_composition(metrics: Mapping[str, np.ndarray], out_png: str | os.P
     ax.set_ylabel("fraction of buffer levels")
     ax.set_title("POET difficulty of the level buffer")
     ax.legend(fontsize=8, loc="upper left")
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
 
 
 def plot_rose(
@@ -53,7 +53,7 @@ def plot_rose(
         "pit_low": 10,
     }
     angles = np.linspace(0, 2 * np.pi, len(ROSE_AXES), endpoint=False)
-    fig = _new_figure(3 * len(levels), 3.3)
+    fig = new_figure(3 * len(levels), 3.3)
     for i, (lv, label) in enumerate(zip(levels, labels)):
         ax = fig.add_subplot(1, len(levels), i + 1, projection="polar")
         r = np.array([lv[a] / maxima[a] for a in ROSE_AXES])
@@ -63,4 +63,4 @@ def plot_rose(
         ax.set_ylim(0, 1)
         ax.set_yticklabels([])
         ax.set_title(label, fontsize=8)
-    return _save(fig, out_png)
+    return save_figure(fig, out_png)
