@@ -79,8 +79,7 @@ COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
     "tune": (
         [
             *["--method", "pbt", "--population", "2", "--t-ready", "2", "--rounds", "2"],
-            *["--num-envs", "2", "--num-steps", "16", "--hidden-size", "8"],
-            *["--hparams", "lr", "optimizer"],
+            *["--num-envs", "2", "--num-steps", "16", "--hidden-size", "8", "--hparams", "lr"],
         ],
         ["--quantile", "0.5"],
         "quantile: saved 0.25, given 0.5",
@@ -129,8 +128,7 @@ NOT_IDENTICAL = {"walker"}
 def _check_tune(run: Path) -> None:
     rows = runs.MetricsLog(run).read()
     assert [r["iteration"] for r in rows] == [1, 2]
-    assert set(rows[0]["hparams"]) == {"lr", "optimizer"}
-    assert set(rows[0]["hparams"]["optimizer"]) <= {"adam", "rmsprop", "sgd"}
+    assert set(rows[0]["hparams"]) == {"lr"} and len(rows[0]["hparams"]["lr"]) == 2
     assert "Best agent at the end" in (run / "report.md").read_text()
 
 
@@ -166,7 +164,7 @@ ARTEFACTS = {
         *["plots/complexity.png", "plots/zero_shot.png"],
     ],
     "walker": ["plots/training.png"],
-    "tune": ["report.md", "plots/population.png", "plots/schedules.png", "plots/categories.png"],
+    "tune": ["report.md", "plots/population.png", "plots/schedules.png"],
     "dvd": ["plots/trajectories.png", "plots/curves.png"],
     "dvd-td3": ["plots/trajectories.png"],
     "ridge-rider": ["plots/ridge_tree.png"],

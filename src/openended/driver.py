@@ -544,7 +544,7 @@ def _run_locked(
     result = None
     if evaluate:
         result = job.finish(run_dir, state)
-        result = {"primary_metric": spec.primary, spec.budget: done, **result}
+        result = {"primary_metric": spec.primary, budget_key(spec): done, **result}
         runs.write_json(run_dir / EVAL_FILE, result)
         job.after_eval(run_dir, state, result)
     return RunResult(run_dir, "finished", done, budget, result)

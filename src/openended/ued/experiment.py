@@ -15,14 +15,26 @@ from openended import driver, runs
 from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
 
+_TRAINERS: dict[TrainConfig, Any] = {}
+
 
 def make_trainer(cfg: TrainConfig) -> Any:
-    """The trainer for ``cfg.algo``: the buffer curricula or a level-building teacher."""
-    if cfg.algo in TEACHER_ALGOS:
-        from openended.ued.paired import PAIREDTrainer
+    """The trainer for ``cfg.algo``: the buffer curricula or a level-building teacher.
 
-        return PAIREDTrainer(cfg)
-    return UEDTrainer(cfg)
+    A trainer holds only its config and jitted functions (the run state is passed in and out),
+    so one is kept per config: a resumed run, or a second run of the same config in one
+    process (tests, notebooks), reuses its compiled code instead of compiling again.
+    """
+    if cfg not in _TRAINERS:
+        if len(_TRAINERS) >= 8:  # a few configs' compiled code at most
+            _TRAINERS.pop(next(iter(_TRAINERS)))
+        if cfg.algo in TEACHER_ALGOS:
+            from openended.ued.paired import PAIREDTrainer
+
+            _TRAINERS[cfg] = PAIREDTrainer(cfg)
+        else:
+            _TRAINERS[cfg] = UEDTrainer(cfg)
+    return _TRAINERS[cfg]
 
 
 class NonFiniteLossError(driver.NonFiniteError):
@@ -184,6 +196,7 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Re-evaluate a run's latest checkpoint (``openended eval``) and rewrite its eval.json
     (holding the run's lock, so a run still in progress is not raced)."""
+    load_run_config(run_dir)  # a clear error for a directory that holds no run
     with driver.RunLock(Path(run_dir)):
         return _evaluate_run(run_dir, episodes, names)
 
