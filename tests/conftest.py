@@ -1,4 +1,10 @@
-"""Test configuration: a persistent JAX compilation cache keeps the suite fast on 2 cores."""
+"""Test configuration: a persistent JAX compilation cache keeps the suite fast on 2 cores.
+
+JAX writes a cache entry in place (not atomically), so a test process killed while writing one,
+or two suites run at once, can leave a truncated entry that a later run segfaults on while
+reading it (seen on this machine: ``compilation_cache.py ... get_executable_and_time``). Run one
+suite at a time; if that segfault appears, delete the cache folder below.
+"""
 
 import os
 

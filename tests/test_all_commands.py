@@ -292,10 +292,13 @@ def test_command_runs_resumes_and_refuses(name, tmp_path, dataset, job_cache, mo
         EXTRA_CHECKS[name](full)
 
 
-@pytest.mark.parametrize("name", ["train", "tune", "ridge-rider", "rp1"])
+@pytest.mark.parametrize("name", list(COMMANDS))
 def test_nan_in_a_watched_loss_is_one_line_and_exit_1(name, tmp_path, dataset, job_cache, capfd):
-    """One job per chapter: a NaN injected into a watched loss of the second chunk."""
-    flags = COMMANDS[name][0]
+    """A NaN injected into a watched loss of the second chunk (the jobs compiled above are
+    reused, so this costs a chunk or two per command)."""
+    flags, _, _ = COMMANDS[name]
+    if name in ("mopo", "augwm"):
+        flags = [*flags, "--dataset", str(dataset)]
     chunks: list[str] = []
     real = driver._check_finite
 
