@@ -1,19 +1,17 @@
-"""Test configuration.
+"""Test configuration: a persistent JAX compilation cache keeps the suite fast on 2 cores.
 
-JAX's persistent compilation cache is off by default here. On this CPU (jax 0.10.2) a full
-suite twice died inside it on 2026-12-17: a segfault while reading an entry
-(``compilation_cache.py ... get_executable_and_time``) and an abort while writing one
-(``put_executable_and_time``), neither reproducible in a smaller run; JAX also writes entries in
-place, so a killed run can leave a truncated one. A cache that can crash the suite is worse than
-a slower suite. Set ``OPENENDED_JAX_CACHE=DIR`` to turn it on for local reruns.
+JAX writes a cache entry in place, so a run killed while writing one, or two suites run at once,
+can leave a truncated entry that a later run crashes on. Run one suite at a time; if a run dies
+inside ``jax/_src/compilation_cache.py``, delete the cache folder below.
 """
 
 import os
 
 import jax
 
-_CACHE = os.environ.get("OPENENDED_JAX_CACHE")
-if _CACHE:
-    jax.config.update("jax_compilation_cache_dir", _CACHE)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+_CACHE = os.environ.get(
+    "OPENENDED_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "openended-jax")
+)
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

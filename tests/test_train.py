@@ -165,7 +165,6 @@ def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):
         return state, metrics
 
     monkeypatch.setattr(train_mod, "ppo_update", poisoned)
-    monkeypatch.setattr(experiment, "_TRAINERS", {})  # compile afresh, with the poisoned update
     cfg = dataclasses.replace(SMALL, algo="dr")
     with pytest.raises(experiment.NonFiniteLossError, match=r"loss/value is nan at PPO update 2 "):
         experiment.train(cfg, tmp_path / "nan", progress=False, evaluate=False)

@@ -15,26 +15,13 @@ from openended import driver, runs
 from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
 
-_TRAINERS: dict[TrainConfig, Any] = {}
-
-
 def make_trainer(cfg: TrainConfig) -> Any:
-    """The trainer for ``cfg.algo``: the buffer curricula or a level-building teacher.
+    """The trainer for ``cfg.algo``: the buffer curricula or a level-building teacher."""
+    if cfg.algo in TEACHER_ALGOS:
+        from openended.ued.paired import PAIREDTrainer
 
-    A trainer holds only its config and jitted functions (the run state is passed in and out),
-    so one is kept per config: a resumed run, or a second run of the same config in one
-    process (tests, notebooks), reuses its compiled code instead of compiling again.
-    """
-    if cfg not in _TRAINERS:
-        if len(_TRAINERS) >= 8:  # a few configs' compiled code at most
-            _TRAINERS.pop(next(iter(_TRAINERS)))
-        if cfg.algo in TEACHER_ALGOS:
-            from openended.ued.paired import PAIREDTrainer
-
-            _TRAINERS[cfg] = PAIREDTrainer(cfg)
-        else:
-            _TRAINERS[cfg] = UEDTrainer(cfg)
-    return _TRAINERS[cfg]
+        return PAIREDTrainer(cfg)
+    return UEDTrainer(cfg)
 
 
 class NonFiniteLossError(driver.NonFiniteError):
