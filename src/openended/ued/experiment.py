@@ -15,6 +15,7 @@ from openended import driver, runs
 from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
 
+
 def make_trainer(cfg: TrainConfig) -> Any:
     """The trainer for ``cfg.algo``: the buffer curricula or a level-building teacher."""
     if cfg.algo in TEACHER_ALGOS:
