@@ -9,17 +9,37 @@ from pathlib import Path
 
 import tyro
 
-from openended.ued.config import TrainConfig, UEDConfig
+from openended.ued.config import TrainConfig, apply_preset, preset_table
 
 USAGE = "usage: openended COMMAND [options]   (openended COMMAND --help: every flag and default)"
 
 
+def preset_default(args: list[str], preset: str = "thesis", algo: str = "accel") -> TrainConfig:
+    """The defaults the flags start from: ``--preset``'s values for ``--algo`` (both read from
+    ``args`` first), so that every other flag overrides the preset and ``--help`` shows them."""
+    import argparse
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--preset", default=preset)
+    pre.add_argument("--algo", default=algo)
+    known, _ = pre.parse_known_args(args)
+    return apply_preset(TrainConfig(algo=known.algo), known.preset)
+
+
 def _train(args: list[str]) -> int:
-    from openended.commands import run_command
+    from openended.commands import error_exit, run_command
     from openended.ued.experiment import TrainJob
 
-    doc = "Train a curriculum on mazes or lava grids. Every config field is a flag."
-    return run_command("openended train", TrainConfig, TrainConfig(), doc, TrainJob, args)
+    doc = (
+        "Train a curriculum on mazes or lava grids. Every config field is a flag; the defaults"
+        " are --preset's values for --algo (thesis: table B.7), and every other flag overrides"
+        " them. Presets:\n" + preset_table()
+    )
+    try:
+        default = preset_default(args)
+    except ValueError as e:
+        return error_exit("openended train", e)
+    return run_command("openended train", TrainConfig, default, doc, TrainJob, args)
 
 
 @dataclass
@@ -83,15 +103,21 @@ def _compare(args: list[str]) -> int:
 
 
 def demo_config(seed: int = 0) -> TrainConfig:
-    """ACCEL from empty rooms at the peers' rollout size, sized to finish in minutes on 2 cores."""
-    return TrainConfig(
+    """ACCEL from empty rooms with table B.7's PPO (constant learning rate), sized to finish in
+    minutes on 2 cores: a buffer of 1,000 that starts replaying at 10% full (B.7: 4,000 and
+    50%), so that most of a short run's rollouts train the student."""
+    return TrainConfig.from_preset(
+        "thesis",
         algo="accel",
-        total_steps=1_500_000,
+        total_updates=100,
         seed=seed,
         log_every=5,
         checkpoint_every=4,
         eval_episodes=10,
-        ued=UEDConfig(generator="empty", buffer_size=1000, replay_prob=0.8, min_fill=0.1),
+        curve_every=10,
+        curve_episodes=10,
+        ued__buffer_size=1000,
+        ued__min_fill=0.1,
     )
 
 

@@ -51,6 +51,29 @@ def sample_dr(key: jax.Array, height: int = 13, width: int = 13, max_walls: int 
     )
 
 
+def sample_fixed(key: jax.Array, height: int = 13, width: int = 13, n_walls: int = 25) -> MazeLevel:
+    """JaxUED's and minimax's generator: ``n_walls`` wall cells drawn uniformly *with*
+    replacement (so repeats give fewer walls), then goal and agent on free cells."""
+    if n_walls < 0 or n_walls > height * width - 2:
+        raise ValueError(
+            f"n_walls={n_walls} is out of range: allowed 0..{height * width - 2} "
+            f"for a {height}x{width} maze"
+        )
+    k_walls, k_goal, k_agent, k_dir = jax.random.split(key, 4)
+    cells = jax.random.randint(k_walls, (n_walls,), 0, height * width)
+    free = jnp.ones(height * width, bool).at[cells].set(False)
+    goal = jax.random.choice(k_goal, height * width, p=free / free.sum())
+    free_a = free.at[goal].set(False)
+    agent = jax.random.choice(k_agent, height * width, p=free_a / free_a.sum())
+    to_pos = lambda i: jnp.stack([i // width, i % width]).astype(jnp.int32)
+    return MazeLevel(
+        wall_map=~free.reshape(height, width),
+        goal_pos=to_pos(goal),
+        agent_pos=to_pos(agent),
+        agent_dir=jax.random.randint(k_dir, (), 0, 4, dtype=jnp.int32),
+    )
+
+
 def sample_empty(key: jax.Array, height: int = 13, width: int = 13) -> MazeLevel:
     """An empty room with a random goal and agent: ACCEL's simple starting point."""
     walls, goal, agent, agent_dir = _place_agent_and_goal(key, jnp.zeros((height, width), bool))

@@ -22,16 +22,21 @@ from openended.rl.optim import build_optimizer
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters; defaults are the maze peers' (thesis table B.7, JaxUED)."""
+    """PPO hyperparameters; defaults are the thesis' for mazes (table B.7, MiniGrid column)."""
 
     lr: float = 1e-4
-    anneal_lr: bool = True
+    anneal_lr: bool = False
+    """Fall linearly from ``lr`` to 0 over ``anneal_updates`` PPO updates (table B.7 and
+    minimax keep it constant; JaxUED anneals over 30k updates)."""
+    anneal_updates: int = 30_000
+    """The annealing horizon in PPO updates of this policy, not environment steps or the run's
+    budget, so a resumed or extended run follows the schedule it started on."""
     gamma: float = 0.995
-    gae_lambda: float = 0.98
+    gae_lambda: float = 0.95
     clip_eps: float = 0.2
     clip_value: bool = True
     vf_coef: float = 0.5
-    ent_coef: float = 1e-3
+    ent_coef: float = 0.0
     max_grad_norm: float = 0.5
     adam_eps: float = 1e-5
     epochs: int = 5
@@ -47,6 +52,7 @@ class PPOConfig:
             ("ent_coef", self.ent_coef >= 0, ">= 0"),
             ("max_grad_norm", self.max_grad_norm > 0, "> 0"),
             ("adam_eps", self.adam_eps > 0, "> 0"),
+            ("anneal_updates", self.anneal_updates >= 1, ">= 1"),
             ("epochs", self.epochs >= 1, ">= 1"),
             ("minibatches", self.minibatches >= 1, ">= 1"),
         ]
@@ -79,6 +85,20 @@ def set_learning_rate(state: TrainState, lr: jax.Array) -> TrainState:
 
 def get_learning_rate(state: TrainState) -> jax.Array:
     return state.opt_state[1].hyperparams["learning_rate"]
+
+
+def updates_done(state: TrainState, cfg: PPOConfig) -> jax.Array:
+    """PPO updates this policy has had: its optimizer steps over the steps one update takes."""
+    return state.step // (cfg.epochs * cfg.minibatches)
+
+
+def scheduled_lr(cfg: PPOConfig, updates: jax.Array) -> jax.Array:
+    """The learning rate of the next update after ``updates`` updates (constant unless
+    ``anneal_lr``; then linear to 0 at ``anneal_updates``, and 0 after)."""
+    if not cfg.anneal_lr:
+        return jnp.asarray(cfg.lr, jnp.float32)
+    frac = jnp.clip(1.0 - updates.astype(jnp.float32) / cfg.anneal_updates, 0.0, 1.0)
+    return cfg.lr * frac
 
 
 @struct.dataclass
@@ -252,7 +272,13 @@ def ppo_update(
 
     ``loss_fn`` (default :func:`ppo_loss`, same signature) lets other action distributions,
     such as :func:`openended.rl.gaussian.gaussian_ppo_loss`, share this update.
+
+    With ``cfg.anneal_lr`` the learning rate is set here from the policy's own update count
+    (:func:`scheduled_lr`); otherwise it is left as the optimizer state holds it, which is
+    where population schedulers put theirs.
     """
+    if cfg.anneal_lr:
+        state = set_learning_rate(state, scheduled_lr(cfg, updates_done(state, cfg)))
     n = traj.start.shape[1]
     mb = n // cfg.minibatches
     grad_fn = jax.value_and_grad(ppo_loss if loss_fn is None else loss_fn, has_aux=True)

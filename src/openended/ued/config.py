@@ -12,30 +12,35 @@ ALGOS = ("dr", "plr", "robust-plr", "accel", "paired", "minimax")
 TEACHER_ALGOS = ("paired", "minimax")
 ENVS = ("maze", "lava")
 SCORES = ("pvl", "maxmc", "regret")
-GENERATORS = ("dr", "empty")
+GENERATORS = ("dr", "empty", "fixed")
 EDIT_CRITERIA = ("easy", "batch")
 EDITORS = ("random", "learned", "none")
 PRIORITIZATIONS = ("rank", "proportional")
 NETWORKS = ("lstm", "mlp")
 LSTM_CELLS = ("hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized")
+DEFAULT_TOTAL_STEPS = 10_000_000
 
 
 @dataclass(frozen=True)
 class UEDConfig:
-    """Curriculum settings (thesis table B.7; staleness as in JaxUED)."""
+    """Curriculum settings: the values table B.7 shares across algorithms (the presets in
+    :data:`PRESETS` set the per-algorithm ones)."""
 
     replay_prob: float = 0.8
-    """Probability of a replay step once the buffer is filled past ``min_fill``."""
+    """Probability of a replay step once the buffer is filled past ``min_fill`` (B.7: ACCEL
+    0.8, Robust PLR 0.5)."""
     buffer_size: int = 4000
     score: Literal["pvl", "maxmc", "regret"] = "pvl"
     """pvl: positive value loss (eq. 4.1); maxmc; regret: exact optimal return minus return."""
     prioritization: Literal["rank", "proportional"] = "rank"
     temperature: float = 0.3
-    staleness_coef: float = 0.3
+    staleness_coef: float = 0.5
     min_fill: float = 0.5
     """Replay only once this fraction of the buffer is filled."""
-    generator: Literal["dr", "empty"] = "dr"
-    """Level generator for new levels: dr (uniform number of walls in [0, max_walls]) or empty."""
+    generator: Literal["dr", "empty", "fixed"] = "dr"
+    """New levels: dr (a uniform number of walls in [0, max_walls], placed without replacement),
+    empty (ACCEL's empty rooms), or fixed (max_walls cells drawn with replacement: JaxUED's and
+    minimax's generator; mazes only)."""
     max_walls: int = 60
     """DR's most obstacles: walls (maze) or lava tiles (lava); PAIRED's teacher's wall budget."""
     num_edits: int = 5
@@ -75,8 +80,16 @@ class TrainConfig:
     algo: Literal["dr", "plr", "robust-plr", "accel", "paired", "minimax"] = "accel"
     env: Literal["maze", "lava"] = "maze"
     """maze: the partially observable maze; lava: MiniHack-style lava grids (8 moves)."""
-    total_steps: int = 10_000_000
-    """Environment steps, counting every rollout (training, exploratory and editing)."""
+    total_steps: int | None = None
+    """Budget in environment steps, counting every rollout (training, exploratory, editing);
+    10M when neither budget is given."""
+    total_updates: int | None = None
+    """Budget in student PPO updates, as the thesis compares methods (20k in table B.6); the run
+    stops at exactly this many. Give this or ``total_steps``, not both."""
+    preset: Literal["thesis", "jaxued", "minimax", "custom"] = "custom"
+    """The published configuration the defaults came from (see :data:`PRESETS`): ``openended
+    train`` applies ``--preset`` (default thesis) before every other flag; in Python use
+    :meth:`TrainConfig.from_preset`. custom: the dataclass defaults (table B.7's shared values)."""
     seed: int = 0
     num_envs: int = 32
     num_steps: int = 256
@@ -94,6 +107,10 @@ class TrainConfig:
     """Zero-shot episodes per suite level at the end of the run."""
     eval_suite: tuple[str, ...] = ()
     """Suite levels to evaluate on (empty: the default suite)."""
+    curve_every: int = 100
+    """Learning curves: zero-shot solved rate on the eval suite every this many PPO updates (and
+    at update 0 and at the end), ``curve_episodes`` episodes per level; 0 turns them off."""
+    curve_episodes: int = 4
     ppo: PPOConfig = field(default_factory=PPOConfig)
     ued: UEDConfig = field(default_factory=UEDConfig)
     paired: PAIREDConfig = field(default_factory=PAIREDConfig)
@@ -106,8 +123,24 @@ class TrainConfig:
         return students * self.num_envs * self.num_steps
 
     @property
+    def budget_field(self) -> str:
+        return "total_updates" if self.total_updates is not None else "total_steps"
+
+    @property
+    def env_step_budget(self) -> int:
+        return DEFAULT_TOTAL_STEPS if self.total_steps is None else self.total_steps
+
+    @property
     def num_iterations(self) -> int:
-        return -(-self.total_steps // self.steps_per_iteration)
+        """Training steps of an env-step budget (an update budget has no fixed number)."""
+        return -(-self.env_step_budget // self.steps_per_iteration)
+
+    @classmethod
+    def from_preset(cls, preset: str = "thesis", **fields: Any) -> TrainConfig:
+        """A config with ``preset``'s values for ``fields["algo"]`` (default accel), then
+        ``fields`` on top (nested as ``ppo=PPOConfig(...)`` or ``ppo__lr=3e-4``)."""
+        algo = fields.get("algo", cls.algo)
+        return replace_fields(apply_preset(cls(algo=algo), preset), **fields)
 
     def validate(self) -> TrainConfig:
         def bad(name: str, value: Any, allowed: str) -> ValueError:
@@ -125,12 +158,21 @@ class TrainConfig:
             ("ued.edit_criterion", self.ued.edit_criterion, EDIT_CRITERIA),
             ("ued.editor", self.ued.editor, EDITORS),
             ("ued.prioritization", self.ued.prioritization, PRIORITIZATIONS),
+            ("preset", self.preset, (*PRESETS, "custom")),
         ]
         for name, value, allowed in choices:
             if value not in allowed:
                 raise bad(name, value, " | ".join(allowed))
+        if self.total_steps is not None and self.total_updates is not None:
+            raise ValueError(
+                f"total_steps={self.total_steps} and total_updates={self.total_updates} are both "
+                "given: the budget is one of them (env steps or PPO updates)"
+            )
         ints = [
-            ("total_steps", self.total_steps, 1),
+            ("total_steps", self.env_step_budget, 1),
+            ("total_updates", 1 if self.total_updates is None else self.total_updates, 1),
+            ("curve_every", self.curve_every, 0),
+            ("curve_episodes", self.curve_episodes, 1),
             ("num_envs", self.num_envs, 1),
             ("num_steps", self.num_steps, 1),
             ("maze_size", self.maze_size, 3),
@@ -177,6 +219,8 @@ class TrainConfig:
             )
         if self.algo not in ("dr", *TEACHER_ALGOS) and self.ued.buffer_size < self.num_envs:
             raise bad("ued.buffer_size", self.ued.buffer_size, f">= num_envs={self.num_envs}")
+        if self.env != "maze" and self.ued.generator == "fixed":
+            raise bad("ued.generator", "fixed", f"dr | empty on env {self.env!r}")
         if self.env != "maze" and self.algo in TEACHER_ALGOS:
             raise bad("algo", self.algo, f"dr | plr | robust-plr | accel on env {self.env!r}")
         if self.env == "lava":
@@ -220,3 +264,162 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
         else:
             kwargs[k] = v
     return TrainConfig(**kwargs)
+
+
+# -- presets: published configurations, per algorithm -------------------------------------------
+#
+# Each preset maps an algorithm to the fields it sets ("ppo__lr" is ``ppo.lr``); "*" applies to
+# every algorithm the preset defines, the algorithm's own entry on top. Sources:
+# - thesis: table B.7 (MiniGrid column; line ~2355 of the thesis text). Robust PLR's replay rate
+#   0.5 and ACCEL's 0.8; ACCEL starts from empty rooms (the thesis' main maze result); the table
+#   lists no separate PLR column, so PLR takes Robust PLR's values. DR places U{0..60} walls.
+# - jaxued: the defaults of JaxUED's examples/maze_plr.py (and maze_dr.py): GAE 0.98, entropy
+#   1e-3, MaxMC, staleness 0.3, lr annealed per update over 30k updates, 25 walls drawn with
+#   replacement, ACCEL edits the whole replayed batch with 5 edits.
+# - minimax: facebookresearch/minimax src/minimax/config/configs/maze/{dr,plr,accel}.json: DR at
+#   lr 1e-4 and discount 0.995; PLR/ACCEL at lr 3e-4, discount 0.999, entropy 0, MaxMC (both
+#   robust: no gradient on new levels); 60 walls drawn with replacement (ACCEL: 0, empty rooms,
+#   and 20 edits of the whole batch).
+_PPO_B7 = dict(
+    ppo__lr=1e-4,
+    ppo__anneal_lr=False,
+    ppo__gamma=0.995,
+    ppo__gae_lambda=0.95,
+    ppo__epochs=5,
+    ppo__minibatches=1,
+    ppo__clip_eps=0.2,
+    ppo__clip_value=True,
+    ppo__vf_coef=0.5,
+    ppo__ent_coef=0.0,
+    ppo__max_grad_norm=0.5,
+    ppo__adam_eps=1e-5,
+    num_envs=32,
+    num_steps=256,
+)
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "thesis": {
+        "*": dict(
+            **_PPO_B7,
+            ued__buffer_size=4000,
+            ued__score="pvl",
+            ued__prioritization="rank",
+            ued__temperature=0.3,
+            ued__staleness_coef=0.5,
+            ued__generator="dr",
+            ued__max_walls=60,
+            ued__editor="random",
+            ued__edit_criterion="easy",
+            ued__num_edits=5,
+        ),
+        "dr": {},
+        "plr": dict(ued__replay_prob=0.5),
+        "robust-plr": dict(ued__replay_prob=0.5),
+        "accel": dict(ued__replay_prob=0.8, ued__generator="empty"),
+        "paired": {},
+        "minimax": {},
+    },
+    "jaxued": {
+        "*": {
+            **_PPO_B7,
+            "ppo__anneal_lr": True,
+            "ppo__anneal_updates": 30_000,
+            "ppo__gae_lambda": 0.98,
+            "ppo__ent_coef": 1e-3,
+            "ued__buffer_size": 4000,
+            "ued__score": "maxmc",
+            "ued__prioritization": "rank",
+            "ued__temperature": 0.3,
+            "ued__staleness_coef": 0.3,
+            "ued__min_fill": 0.5,
+            "ued__replay_prob": 0.8,
+            "ued__generator": "fixed",
+            "ued__max_walls": 25,
+        },
+        "dr": {},
+        "plr": {},
+        "robust-plr": {},
+        "accel": dict(ued__editor="random", ued__edit_criterion="batch", ued__num_edits=5),
+    },
+    "minimax": {
+        "*": {
+            **_PPO_B7,
+            "ppo__gae_lambda": 0.98,
+            "ued__buffer_size": 4000,
+            "ued__score": "maxmc",
+            "ued__prioritization": "rank",
+            "ued__temperature": 0.3,
+            "ued__min_fill": 0.5,
+            "ued__generator": "fixed",
+            "ued__max_walls": 60,
+        },
+        "dr": dict(ppo__ent_coef=1e-3),
+        "plr": dict(ppo__lr=3e-4, ppo__gamma=0.999, ued__replay_prob=0.5, ued__staleness_coef=0.3),
+        "robust-plr": dict(
+            ppo__lr=3e-4, ppo__gamma=0.999, ued__replay_prob=0.5, ued__staleness_coef=0.3
+        ),
+        "accel": {
+            "ppo__lr": 3e-4,
+            "ppo__gamma": 0.999,
+            "ued__replay_prob": 0.8,
+            "ued__staleness_coef": 0.5,
+            "ued__max_walls": 0,
+            "ued__editor": "random",
+            "ued__edit_criterion": "batch",
+            "ued__num_edits": 20,
+        },
+    },
+}
+
+
+def preset_values(preset: str, algo: str) -> dict[str, Any]:
+    """The fields ``preset`` sets for ``algo`` (dotted names), or a clear error."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset={preset!r} is invalid: allowed {' | '.join(PRESETS)} | custom")
+    table = PRESETS[preset]
+    if algo not in table:
+        algos = " | ".join(a for a in table if a != "*")
+        raise ValueError(f"preset {preset!r} has no values for algo={algo!r}: it defines {algos}")
+    values = {**table["*"], **table[algo]}
+    return {k.replace("__", "."): v for k, v in values.items()}
+
+
+def apply_preset(cfg: TrainConfig, preset: str) -> TrainConfig:
+    """``cfg`` with ``preset``'s values for ``cfg.algo`` and ``preset`` recorded."""
+    if preset == "custom":
+        return dataclasses.replace(cfg, preset="custom")
+    values = preset_values(preset, cfg.algo)
+    return replace_fields(
+        cfg, preset=preset, **{k.replace(".", "__"): v for k, v in values.items()}
+    )
+
+
+def preset_table() -> str:
+    """Every preset's values per algorithm, for ``--help``."""
+    lines = []
+    for name, table in PRESETS.items():
+        lines.append(f"{name}:")
+        lines.append(
+            "  all: " + ", ".join(f"{k.replace('__', '.')}={v}" for k, v in table["*"].items())
+        )
+        for algo, values in table.items():
+            if algo != "*" and values:
+                lines.append(
+                    f"  {algo}: "
+                    + ", ".join(f"{k.replace('__', '.')}={v}" for k, v in values.items())
+                )
+    return "\n".join(lines)
+
+
+def replace_fields(cfg: Any, **kw: Any) -> Any:
+    """``dataclasses.replace`` that also accepts ``ppo__lr=...`` style nested keys."""
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for k, v in kw.items():
+        if "__" in k:
+            a, b = k.split("__", 1)
+            nested.setdefault(a, {})[b] = v
+        else:
+            top[k] = v
+    for a, sub in nested.items():
+        top[a] = dataclasses.replace(top.get(a, getattr(cfg, a)), **sub)
+    return dataclasses.replace(cfg, **top)

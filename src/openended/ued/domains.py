@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from openended.envs import lava as lv
 from openended.envs import maze as mz
-from openended.envs.maze_gen import edit_level, sample_dr, sample_empty
+from openended.envs.maze_gen import edit_level, sample_dr, sample_empty, sample_fixed
 from openended.ued.config import TrainConfig
 
 
@@ -36,6 +36,8 @@ class MazeDomain:
         s, u = self.cfg.maze_size, self.cfg.ued
         if u.generator == "empty":
             gen = partial(sample_empty, height=s, width=s)
+        elif u.generator == "fixed":
+            gen = partial(sample_fixed, height=s, width=s, n_walls=u.max_walls)
         else:
             gen = partial(sample_dr, height=s, width=s, max_walls=u.max_walls)
         return jax.vmap(gen)(jax.random.split(key, n))
@@ -65,6 +67,11 @@ class MazeDomain:
         from openended.ued.zeroshot import evaluate_suite
 
         return evaluate_suite(net, params, key, names, episodes)
+
+    def curve(self, net: Any, params: Any, key: jax.Array, names: Any, episodes: int):
+        from openended.ued.zeroshot import suite_solved_rates
+
+        return suite_solved_rates(net, params, key, names, episodes, "maze")
 
 
 class LavaDomain:
@@ -111,6 +118,11 @@ class LavaDomain:
         from openended.ued.zeroshot import evaluate_lava_suite
 
         return evaluate_lava_suite(net, params, key, names, episodes)
+
+    def curve(self, net: Any, params: Any, key: jax.Array, names: Any, episodes: int):
+        from openended.ued.zeroshot import suite_solved_rates
+
+        return suite_solved_rates(net, params, key, names, episodes, "lava")
 
 
 DOMAINS = {"maze": MazeDomain, "lava": LavaDomain}

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from openended import driver, runs
-from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict
+from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict, replace_fields
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
 
 
@@ -46,11 +46,15 @@ def load_run_config(run_dir: str | Path) -> TrainConfig:
 
 
 def _summarize(m: dict[str, np.ndarray], iteration: int, cfg: TrainConfig) -> dict[str, Any]:
-    """One metrics line per chunk: means over the chunk, losses over the steps that trained."""
+    """One metrics line per chunk: means over the chunk, losses over the steps that trained.
+    Steps skipped because an update budget was reached (``active`` 0) are left out."""
+    if "active" in m:
+        active = m.pop("active") > 0
+        m = {k: v[active] for k, v in m.items()}
     trained = m["trained"] > 0
     row: dict[str, Any] = {"iteration": iteration, "env_steps": iteration * cfg.steps_per_iteration}
     for k, v in m.items():
-        if k in ("trained", "branch"):
+        if k in ("trained", "branch") or not len(v):
             continue
         if k.startswith("editor/"):  # the learned editor trains on EDIT steps only
             edit = m["branch"] == BRANCH_NAMES.index("edit")
@@ -96,12 +100,19 @@ class TrainJob(driver.Job):
         self.cfg = cfg.validate()
         self.trainer = make_trainer(cfg)
         self.spi = cfg.steps_per_iteration
-        self.chunk = cfg.log_every * self.spi
+        # A budget in PPO updates counts progress in updates: a chunk is log_every training
+        # steps, of which some may take no gradient (filling the buffer, editing).
+        self.by_updates = cfg.total_updates is not None
+        if self.by_updates:
+            self.spec = dataclasses.replace(SPEC, budget="total_updates", unit="PPO updates")
+        self.chunk = cfg.log_every if self.by_updates else cfg.log_every * self.spi
         self.checkpoint_every = cfg.checkpoint_every
         self.watch = ("loss/", "editor/loss")
 
     @property
-    def budget(self) -> int:  # whole training steps: the last one may pass total_steps
+    def budget(self) -> int:  # env steps: whole training steps, the last one may pass it
+        if self.by_updates:
+            return int(self.cfg.total_updates)
         return self.cfg.num_iterations * self.spi
 
     def init(self) -> Any:  # UEDState, or PAIRED's TeacherState
@@ -111,19 +122,50 @@ class TrainJob(driver.Job):
         return jax.tree.map(jnp.asarray, tree)
 
     def progress(self, state: UEDState) -> int:
+        if self.by_updates:
+            return int(state.grad_updates)
         return int(state.iteration) * self.spi
 
-    def advance(self, state: UEDState, limit: int) -> tuple[UEDState, dict[str, Any]]:
-        it, n = int(state.iteration), max(1, limit // self.spi)
-        updates_before = int(state.grad_updates)
+    def advance(self, state: UEDState, limit: int) -> tuple[UEDState, list[dict[str, Any]]]:
+        it, updates_before = int(state.iteration), int(state.grad_updates)
+        rows = []
+        if self.cfg.curve_every and it == 0:
+            rows.append(self.curve(state))  # the curve's first point: the untrained policy
         t0 = time.perf_counter()
-        state, m = self.trainer.train_chunk(state, n)
+        if self.by_updates:
+            n = self.cfg.log_every
+            target = jnp.asarray(updates_before + limit, jnp.int32)
+            state, m = self.trainer.train_chunk_to(state, n, target)
+        else:
+            n = max(1, limit // self.spi)
+            state, m = self.trainer.train_chunk(state, n)
         m = jax.device_get(m)  # blocks until the chunk has really run
         dt = time.perf_counter() - t0
         _check_finite(m, it, updates_before, self.spi)
-        row = _summarize(m, it + n, self.cfg)
-        row.update({"steps_per_s": n * self.spi / dt, "grad_updates": int(state.grad_updates)})
-        return state, row
+        steps = int(state.iteration) - it
+        row = _summarize(m, int(state.iteration), self.cfg)
+        row.update({"steps_per_s": steps * self.spi / dt, "grad_updates": int(state.grad_updates)})
+        k, updates = self.cfg.curve_every, int(state.grad_updates)
+        if k and (updates // k > updates_before // k or self.progress(state) >= self.budget):
+            row.update(self.curve(state))
+        return state, [*rows, row]
+
+    def curve(self, state: UEDState) -> dict[str, Any]:
+        """One point of the learning curves: zero-shot solved rate per eval-suite level."""
+        cfg, updates = self.cfg, int(state.grad_updates)
+        key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 7_919 + updates)
+        rates = self.trainer.domain.curve(
+            self.trainer.net,
+            state.train_state.params,
+            key,
+            list(cfg.eval_suite) or None,
+            cfg.curve_episodes,
+        )
+        return {
+            "curve/update": updates,
+            **{f"curve/{name}": r for name, r in rates.items()},
+            "curve/mean": float(np.mean(list(rates.values()))),
+        }
 
     def postfix(self, row: dict[str, Any]) -> dict[str, str]:
         return {
@@ -192,9 +234,10 @@ def evaluate_run(
 def _evaluate_run(run_dir, episodes, names) -> dict[str, Any]:
     cfg, trainer, state = restore_run(run_dir)
     result = eval_result(cfg, trainer, state, episodes, names)
+    job = TrainJob(cfg)
     result = {
         "primary_metric": SPEC.primary,
-        "total_steps": TrainJob(cfg).progress(state),
+        driver.budget_key(job.spec): job.progress(state),
         **result,
     }
     runs.write_json(Path(run_dir) / "eval.json", result)
@@ -302,24 +345,16 @@ def finish_run(run_dir: Path, trainer: UEDTrainer, state: UEDState) -> None:
 
     job = TrainJob(trainer.cfg)
     result = job.finish(run_dir, state)
-    result = {"primary_metric": SPEC.primary, "total_steps": job.progress(state), **result}
+    result = {
+        "primary_metric": SPEC.primary,
+        driver.budget_key(job.spec): job.progress(state),
+        **result,
+    }
     runs.write_json(run_dir / "eval.json", result)
     write_report(run_dir)
 
 
-def replace(cfg: TrainConfig, **kw: Any) -> TrainConfig:
-    """``dataclasses.replace`` that also accepts ``ppo__lr=...`` style nested keys."""
-    top: dict[str, Any] = {}
-    nested: dict[str, dict[str, Any]] = {}
-    for k, v in kw.items():
-        if "__" in k:
-            a, b = k.split("__", 1)
-            nested.setdefault(a, {})[b] = v
-        else:
-            top[k] = v
-    for a, sub in nested.items():
-        top[a] = dataclasses.replace(getattr(cfg, a), **sub)
-    return dataclasses.replace(cfg, **top)
+replace = replace_fields  # the older name
 
 
 __all__ = [

@@ -19,6 +19,7 @@ Nothing is stored between steps except the networks: there is no level buffer. T
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 from typing import Any
 
 import jax
@@ -37,7 +38,6 @@ from openended.rl.ppo import (
     reset_carry,
     rollout,
     rollout_on_levels,
-    set_learning_rate,
 )
 from openended.ued.config import TrainConfig
 from openended.ued.domains import MazeDomain
@@ -47,7 +47,7 @@ from openended.ued.scores import (
     paired_regret,
     true_regret,
 )
-from openended.ued.train import level_complexity
+from openended.ued.train import chunk_to_updates, level_complexity
 
 
 @struct.dataclass
@@ -105,6 +105,9 @@ class PAIREDTrainer:
         self.tx = make_optimizer(cfg.ppo)
         self.teacher_tx = make_optimizer(self.teacher_ppo)
         self.train_chunk = jax.jit(self._train_chunk, static_argnums=1, donate_argnums=0)
+        self.train_chunk_to = jax.jit(
+            partial(chunk_to_updates, self.train_step), static_argnums=1, donate_argnums=0
+        )
 
     # -- state ------------------------------------------------------------------------------
 
@@ -187,9 +190,7 @@ class PAIREDTrainer:
             self.cfg.ppo,
         )
 
-    def _update(self, ts: TrainState, key: jax.Array, batch: tuple, frac: jax.Array, ppo_cfg):
-        if ppo_cfg.anneal_lr:
-            ts = set_learning_rate(ts, ppo_cfg.lr * frac)
+    def _update(self, ts: TrainState, key: jax.Array, batch: tuple, ppo_cfg):
         return ppo_update(key, ts, *batch, ppo_cfg)
 
     def teacher_batch(self, traj: Any, teacher_return: jax.Array) -> tuple:
@@ -204,13 +205,12 @@ class PAIREDTrainer:
     def train_step(self, state: TeacherState) -> tuple[TeacherState, dict[str, jax.Array]]:
         cfg = self.cfg
         key, k_design, k_pro, k_ant, k_u1, k_u2, k_u3 = jax.random.split(state.key, 7)
-        frac = 1.0 - state.iteration.astype(jnp.float32) / cfg.num_iterations
         levels, t_traj = self.design_levels(state.teacher.params, k_design)
 
         pro_batch = self._play(state.train_state.params, levels, k_pro)
         pro_traj = pro_batch[1]
         pro_mean, _ = completed_return_stats(pro_traj.reward, pro_traj.done)
-        pro_ts, pro_losses = self._update(state.train_state, k_u1, pro_batch, frac, cfg.ppo)
+        pro_ts, pro_losses = self._update(state.train_state, k_u1, pro_batch, cfg.ppo)
         metrics: dict[str, jax.Array] = {}
         ant_ts = state.antagonist
         if self.paired:
@@ -224,7 +224,7 @@ class PAIREDTrainer:
                 cfg.paired.antagonist,
             )
             ant_mean, _ = completed_return_stats(ant_traj.reward, ant_traj.done)
-            ant_ts, ant_losses = self._update(ant_ts, k_u2, ant_batch, frac, cfg.ppo)
+            ant_ts, ant_losses = self._update(ant_ts, k_u2, ant_batch, cfg.ppo)
             teacher_return = regret
             metrics.update(_prefixed("antagonist", ant_losses))
             metrics["paired/antagonist_return"] = jnp.mean(ant_mean)
@@ -238,7 +238,7 @@ class PAIREDTrainer:
         t_traj, t_adv, t_targets = self.teacher_batch(t_traj, teacher_return)
         t_hidden0 = self.teacher_net.initial_hidden(cfg.num_envs)
         teacher_ts, t_losses = self._update(
-            state.teacher, k_u3, (t_hidden0, t_traj, t_adv, t_targets), frac, self.teacher_ppo
+            state.teacher, k_u3, (t_hidden0, t_traj, t_adv, t_targets), self.teacher_ppo
         )
 
         cx = level_complexity(levels, cfg.max_episode_steps)

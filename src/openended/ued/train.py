@@ -39,7 +39,6 @@ from openended.rl.ppo import (
     reset_carry,
     rollout,
     rollout_on_levels,
-    set_learning_rate,
 )
 from openended.ued import buffer as lb
 from openended.ued.config import TrainConfig
@@ -79,6 +78,28 @@ def level_complexity(levels: Any, max_steps: int) -> dict[str, jax.Array]:
         "shortest_path": jax.vmap(mz.shortest_path_length)(levels).astype(jnp.float32),
         "optimal_return": jax.vmap(partial(mz.optimal_return, max_steps=max_steps))(levels),
     }
+
+
+def chunk_to_updates(
+    train_step: Any, state: Any, n: int, max_updates: jax.Array
+) -> tuple[Any, dict[str, jax.Array]]:
+    """``n`` training steps, where a step taken once ``state.grad_updates`` reaches
+    ``max_updates`` leaves the state as it is: a run budgeted in PPO updates stops at exactly
+    that many, whatever mix of training and non-training steps its curriculum takes. The
+    metrics' ``active`` is 0 on those steps."""
+
+    def run(s: Any) -> tuple[Any, dict[str, jax.Array]]:
+        s, m = train_step(s)
+        return s, {**m, "active": jnp.ones((), jnp.float32)}
+
+    def skip(s: Any) -> tuple[Any, dict[str, jax.Array]]:
+        shapes = jax.eval_shape(run, s)[1]
+        return s, jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+
+    def body(s: Any, _: Any) -> tuple[Any, dict[str, jax.Array]]:
+        return jax.lax.cond(s.grad_updates < max_updates, run, skip, s)
+
+    return jax.lax.scan(body, state, None, length=n)
 
 
 def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
@@ -125,6 +146,9 @@ class UEDTrainer:
             )
             self.editor_ppo = dataclasses.replace(cfg.ppo, ent_coef=cfg.ued.editor_ent_coef)
         self.train_chunk = jax.jit(self._train_chunk, static_argnums=1, donate_argnums=0)
+        self.train_chunk_to = jax.jit(
+            partial(chunk_to_updates, self.train_step), static_argnums=1, donate_argnums=0
+        )
 
     # -- levels -----------------------------------------------------------------------------
 
@@ -193,11 +217,7 @@ class UEDTrainer:
     def _update(
         self, state: UEDState, key: jax.Array, batch: tuple, ppo: PPOConfig
     ) -> tuple[TrainState, dict]:
-        ts = state.train_state
-        if ppo.anneal_lr:
-            frac = 1.0 - state.iteration.astype(jnp.float32) / self.cfg.num_iterations
-            ts = set_learning_rate(ts, ppo.lr * frac)
-        return ppo_update(key, ts, *batch, ppo)
+        return ppo_update(key, state.train_state, *batch, ppo)
 
     def _no_update(
         self, state: UEDState, key: jax.Array, batch: tuple, ppo: PPOConfig
@@ -324,12 +344,8 @@ class UEDTrainer:
         """PPO on the editor's episodes, paid the children's scores on their last step."""
         traj = traj.replace(reward=traj.reward.at[-1].set(scores))
         adv, targets = compute_advantages(traj, jnp.zeros_like(scores), self.editor_ppo)
-        ts = state.editor
-        if self.editor_ppo.anneal_lr:
-            frac = 1.0 - state.iteration.astype(jnp.float32) / self.cfg.num_iterations
-            ts = set_learning_rate(ts, self.editor_ppo.lr * frac)
         h0 = self.editor_net.initial_hidden(self.cfg.num_envs)
-        ts, losses = ppo_update(key, ts, h0, traj, adv, targets, self.editor_ppo)
+        ts, losses = ppo_update(key, state.editor, h0, traj, adv, targets, self.editor_ppo)
         metrics = {
             "editor/return": jnp.mean(scores),
             "editor/loss_total": losses["loss/total"],

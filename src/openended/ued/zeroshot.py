@@ -168,3 +168,42 @@ def record_episode(
     states = jax.tree.map(lambda s: s[:length, 0], states)
     states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), start, states)
     return states, {k: np.asarray(v[0]).item() for k, v in res.items()}
+
+
+def suite_solved_rates(
+    net: Any,
+    net_params: Any,
+    key: jax.Array,
+    names: list[str] | tuple[str, ...] | None,
+    episodes: int,
+    env_name: str = "maze",
+) -> dict[str, float]:
+    """Solved rate per suite level, cheaply: the levels sharing a horizon and a grid size play
+    as one batch in one jitted call (the learning curves' evaluation, run every few updates)."""
+    if env_name == "lava":
+        from openended.envs import lava
+
+        names = list(names) if names else list(lava.LAVA_SUITE)
+        entries = {n: lava.get_lava_suite_entry(n) for n in names}
+    else:
+        names = list(names) if names else list(DEFAULT_SUITE)
+        _check_names(names)
+        entries = {n: get_suite_entry(n) for n in names}
+    groups: dict[tuple, list[str]] = {}
+    for n in names:
+        shape = jax.eval_shape(entries[n].sample, key).wall_map.shape
+        groups.setdefault((entries[n].max_steps, shape), []).append(n)
+    out: dict[str, float] = {}
+    for (horizon, _), group in groups.items():
+        k_play = jax.random.fold_in(key, names.index(group[0]) + 10_007)
+        levels = [
+            jax.vmap(entries[n].sample)(
+                jax.random.split(jax.random.fold_in(key, names.index(n) + 1), episodes)
+            )
+            for n in group
+        ]
+        batch = jax.tree.map(lambda *xs: jnp.concatenate(xs), *levels)
+        res, _ = _episode_fn(net, horizon, False, env_name)(net_params, batch, k_play)
+        solved = np.asarray(jax.device_get(res["solved"])).reshape(len(group), episodes)
+        out.update({n: float(s.mean()) for n, s in zip(group, solved)})
+    return {n: out[n] for n in names}
