@@ -32,7 +32,7 @@ MAZE = [
     *["--num-envs", "16", "--num-steps", "8", "--maze-size", "5", "--ued.max-walls", "4"],
     *["--max-episode-steps", "16", "--hidden-size", "16", "--network", "mlp"],
     *["--log-every", "1", "--checkpoint-every", "1", "--eval-episodes", "1"],
-    *["--eval-suite", "SixteenRooms", "--total-steps", "256"],
+    *["--eval-suite", "SixteenRooms", "--curve-every", "1", "--curve-episodes", "2"],
 ]
 OFFLINE = [
     *["--ensemble.num-members", "2", "--ensemble.num-elites", "2", "--ensemble.hidden", "8"],
@@ -60,9 +60,13 @@ RP1 = [
 
 # name -> (argv after the command, a non-budget flag change that --resume must refuse)
 COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
-    "train": (["--algo", "dr", *MAZE], ["--ppo.lr", "0.5"], "ppo.lr: saved 0.0001, given 0.5"),
+    "train": (
+        ["--algo", "dr", *MAZE, "--total-steps", "256"],
+        ["--ppo.lr", "0.5"],
+        "ppo.lr: saved 0.0001, given 0.5",
+    ),
     "demo": (
-        [*MAZE, "--ued.buffer-size", "32", "--ued.num-edit-parents", "4"],
+        [*MAZE, "--total-updates", "2", "--ued.buffer-size", "32", "--ued.num-edit-parents", "4"],
         ["--algo", "plr"],
         "algo: saved 'accel', given 'plr'",
     ),
@@ -136,13 +140,17 @@ def _check_train(run: Path) -> None:
     """``eval``, ``report`` and ``compare`` on a finished train run."""
     import shutil
 
+    curve = [r for r in runs.MetricsLog(run).read() if "curve/update" in r]
+    # a point before training, one per update (curve_every 1), each with the level and mean
+    assert [r["curve/update"] for r in curve] == [0, 1, 2]
+    assert all(0 <= r["curve/SixteenRooms"] <= 1 and "curve/mean" in r for r in curve)
     ev = runs.read_json(run / "eval.json")
     assert ev["levels"]["SixteenRooms"]["horizon"] == 250 and "iqm" in ev["aggregate"]
     other = run.with_name("other")
     shutil.copytree(run, other)  # a second "seed" for compare, without another compilation
     out = run.with_name("cmp")
     assert main(["compare", "--runs", f"dr={run}", f"dr={other}", "--out", str(out)]) == 0
-    assert (out / "comparison.md").exists()
+    assert (out / "comparison.md").exists() and (out / "plots" / "learning_curves.png").exists()
     assert main(["eval", str(run)]) == 0
     assert runs.read_json(run / "eval.json")["levels"] == ev["levels"]
     assert main(["eval", str(run), "--episodes", "3", "--levels", "SmallCorridor"]) == 0
@@ -158,7 +166,7 @@ def _check_train(run: Path) -> None:
 EXTRA_CHECKS = {"tune": _check_tune, "train": _check_train}
 # what each command leaves beside config.json, metrics.jsonl, checkpoints/ and eval.json
 ARTEFACTS = {
-    "train": ["report.md", "episode.gif", "plots/zero_shot.png"],
+    "train": ["report.md", "episode.gif", "plots/zero_shot.png", "plots/learning_curves.png"],
     "demo": [
         *["report.md", "buffer_gallery.png", "episode.gif", "plots/training_curves.png"],
         *["plots/complexity.png", "plots/zero_shot.png"],

@@ -129,8 +129,33 @@ def _demo(args: list[str]) -> int:
     doc = "A short ACCEL run on mazes that trains, evaluates and reports in minutes."
     code = run_command("openended demo", TrainConfig, demo_config(), doc, TrainJob, args, out)
     if code == 0:
-        print("  plots, buffer_gallery.png and episode.gif are in the run directory")
+        import argparse
+
+        pre = argparse.ArgumentParser(add_help=False)
+        pre.add_argument("--out", type=Path, default=out)
+        print_before_after(pre.parse_known_args(args)[0].out)
     return code
+
+
+def print_before_after(run_dir: Path) -> None:
+    """The demo's closing table: solved rate per held-out level before training (update 0)
+    and at the end, from the run's learning curve."""
+    from openended.evaluate.plots import curve_points, read_metrics
+
+    if not (run_dir / "metrics.jsonl").is_file():
+        return
+    updates, levels = curve_points(read_metrics(run_dir))
+    if len(updates) < 2:
+        return
+    width = max(len(n) for n in levels)
+    print(f"\n  zero-shot solved rate ({run_dir.name}, trained from scratch in this demo)")
+    print(f"  {'level':<{width}}  update {int(updates[0]):>4}  update {int(updates[-1]):>4}")
+    for name, v in levels.items():
+        print(f"  {name:<{width}}  {v[0]:>11.2f}  {v[-1]:>11.2f}")
+    print(
+        f"\n  pictures: {run_dir}/plots/learning_curves.png, buffer_gallery.png, episode.gif;"
+        f" report: {run_dir}/report.md"
+    )
 
 
 # name -> (module, function, one-line help). Each function takes the remaining argv and returns

@@ -429,3 +429,106 @@ def plot_aggregate(
         ax.spines[["top", "right", "left"]].set_visible(False)
     fig.supxlabel("solved rate (optimality gap: lower is better)", fontsize=9)
     return save_figure(fig, out_png)
+
+
+# --------------------------------------------------------------------------- learning curves
+
+
+def curve_points(metrics: Mapping[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The learning-curve points of a run: PPO updates and the solved rate per level at each
+    (the ``curve/*`` columns written every ``curve_every`` updates; ``mean`` included)."""
+    if "curve/update" not in metrics:
+        return np.zeros(0), {}
+    rows = np.isfinite(metrics["curve/update"])
+    updates = metrics["curve/update"][rows]
+    levels = {
+        k.removeprefix("curve/"): v[rows]
+        for k, v in metrics.items()
+        if k.startswith("curve/") and k != "curve/update"
+    }
+    return updates, levels
+
+
+def plot_learning_curves(metrics: Mapping[str, np.ndarray], out_png: str | os.PathLike) -> Path:
+    """Zero-shot solved rate per eval-suite level (thin) and their mean (thick) against PPO
+    updates, for one run."""
+    updates, levels = curve_points(metrics)
+    fig = new_figure(9, 5)
+    ax = fig.subplots()
+    if not len(updates):
+        _no_data(ax, "learning curve")
+        return save_figure(fig, out_png)
+    names = [n for n in levels if n != "mean"]
+    for name, color in zip(names, _colors(len(names)), strict=True):
+        ax.plot(updates, levels[name], color=color, linewidth=1.1, alpha=0.8, label=name)
+    ax.plot(updates, levels["mean"], color="black", linewidth=2.4, label="mean")
+    ax.set_xlabel("PPO updates")
+    ax.set_ylabel("zero-shot solved rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="upper left")
+    return save_figure(fig, out_png)
+
+
+def curve_bands(
+    runs: Sequence[tuple[np.ndarray, np.ndarray]],
+    reps: int = 2000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over runs and a percentile-bootstrap CI over runs, at the updates every run
+    reached (each run's curve linearly interpolated onto the first run's points)."""
+    end = min(u[-1] for u, _ in runs)
+    grid = np.asarray(runs[0][0], np.float64)
+    grid = grid[grid <= end]
+    ys = np.stack([np.interp(grid, u, y) for u, y in runs])
+    mean = ys.mean(0)
+    if len(runs) == 1:
+        return grid, mean, mean, mean
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(runs), (reps, len(runs)))
+    boot = ys[idx].mean(1)
+    alpha = (1 - confidence) / 2
+    lo, hi = np.quantile(boot, [alpha, 1 - alpha], axis=0)
+    return grid, mean, lo, hi
+
+
+def plot_curve_comparison(
+    groups: Mapping[str, Sequence[Mapping[str, np.ndarray]]],
+    out_png: str | os.PathLike,
+    levels: Sequence[str] | None = None,
+    reps: int = 2000,
+    seed: int = 0,
+) -> Path:
+    """Learning curves of several algorithms (several seeds each): the mean over seeds of the
+    suite-mean solved rate with a 95% bootstrap band, then one small panel per level."""
+    curves = {algo: [curve_points(m) for m in ms] for algo, ms in groups.items()}
+    curves = {a: [c for c in cs if len(c[0])] for a, cs in curves.items()}
+    names = list(levels or [])
+    if not names:
+        for cs in curves.values():
+            for _, lv in cs:
+                names += [n for n in lv if n != "mean" and n not in names]
+    panels = ["mean", *names]
+    cols = min(4, len(panels))
+    nrows = -(-len(panels) // cols)
+    fig = new_figure(3.6 * cols, 2.8 * nrows)
+    axes = np.atleast_1d(fig.subplots(nrows, cols, sharex=True, sharey=True)).ravel()
+    for ax, panel in zip(axes, panels, strict=False):
+        ax.set_title("suite mean" if panel == "mean" else panel, fontsize=9)
+        for (algo, cs), color in zip(curves.items(), _colors(len(curves)), strict=True):
+            runs = [(u, lv[panel]) for u, lv in cs if panel in lv]
+            if not runs:
+                continue
+            x, mean, lo, hi = curve_bands(runs, reps, seed)
+            ax.plot(x, mean, color=color, label=f"{algo} ({len(runs)})", linewidth=1.6)
+            ax.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0)
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    for ax in axes[len(panels) :]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=7)
+    for ax in axes[(nrows - 1) * cols :]:
+        ax.set_xlabel("PPO updates")
+    axes[0].set_ylabel("zero-shot solved rate")
+    return save_figure(fig, out_png)

@@ -147,8 +147,10 @@ def write_report(run_dir: str | os.PathLike[str], reps: int = 2000, seed: int = 
     cfg = cfg_file.get("config", cfg_file)
 
     algo, run_seed, total = _find(cfg, "algo"), _find(cfg, "seed"), _find(cfg, "total_steps")
+    updates = _find(cfg, "total_updates")
+    budget = f"{_steps(updates)} PPO updates" if updates else f"{_steps(total)} env steps"
     if cfg_file:
-        title = f"# {algo or 'unknown algorithm'} — seed {run_seed}, {_steps(total)} env steps"
+        title = f"# {algo or 'unknown algorithm'} — seed {run_seed}, {budget}"
     else:
         title = f"# Run report: {run.name}"
     lines = [title, "", f"Run directory: `{run.resolve()}`"]
@@ -199,6 +201,21 @@ def _training_section(metrics: dict[str, np.ndarray] | None, plot_dir: Path) -> 
     if any(k.startswith(("complexity/train_", "complexity/buffer_")) for k in metrics):
         plots.plot_complexity(metrics, plot_dir / "complexity.png")
         lines += ["![Level complexity](plots/complexity.png)", ""]
+    updates, levels = plots.curve_points(metrics)
+    if len(updates):
+        lines += ["## Learning curves", ""]
+        lines += [
+            f"Zero-shot solved rate on the eval suite at {len(updates)} points, from update "
+            f"{int(updates[0])} to {int(updates[-1])} (``curve_episodes`` episodes per level "
+            "each; the final evaluation below uses ``eval_episodes``).",
+            "",
+        ]
+        lines += _table(
+            ["level", f"update {int(updates[0])}", f"update {int(updates[-1])}"],
+            [[n, _num(v[0], 2), _num(v[-1], 2)] for n, v in levels.items()],
+        )
+        plots.plot_learning_curves(metrics, plot_dir / "learning_curves.png")
+        lines += ["", "![Learning curves](plots/learning_curves.png)", ""]
     return lines
 
 
@@ -370,6 +387,15 @@ def write_comparison_report(
 
     plots.plot_aggregate(agg, out / "plots" / "aggregate.png")
     plots.plot_zero_shot(per_level, out / "plots" / "zero_shot.png", aggregate=agg)
+    run_metrics = {
+        a: [plots.read_metrics(p) for p in map(Path, dirs) if (p / "metrics.jsonl").is_file()]
+        for a, dirs in runs.items()
+    }
+    has_curves = any("curve/update" in m for ms in run_metrics.values() for m in ms)
+    if has_curves:
+        plots.plot_curve_comparison(
+            run_metrics, out / "plots" / "learning_curves.png", level_names, reps, seed
+        )
 
     result = {
         "score": "solved_rate",
@@ -432,7 +458,18 @@ def write_comparison_report(
         ["level"] + algos,
         [[lv] + [_est(per_level[a][lv]) for a in algos] for lv in level_names],
     )
-    lines += ["", "![Zero-shot solved rate per level](plots/zero_shot.png)", "", "## Runs", ""]
+    lines += ["", "![Zero-shot solved rate per level](plots/zero_shot.png)", ""]
+    if has_curves:
+        lines += [
+            "## Learning curves",
+            "",
+            "Mean over runs with a 95% percentile-bootstrap band over runs; the first panel is "
+            "the mean over levels.",
+            "",
+            "![Learning curves](plots/learning_curves.png)",
+            "",
+        ]
+    lines += ["## Runs", ""]
     for a in algos:
         for info in run_info[a]:
             lines.append(f"- {a}, seed {info['seed']}: `{info['path']}`")
