@@ -181,14 +181,17 @@ LAVA = TrainConfig(
     checkpoint_every=2,
     eval_episodes=2,
     eval_suite=("LavaGapS7", "DiagonalEscape"),
+    curve_episodes=1,
     ued=UEDConfig(buffer_size=48, min_fill=0.3, max_walls=10, generator="empty"),
 )
 
 
 def test_accel_on_lava_end_to_end(tmp_path):
     run = experiment.train(LAVA, tmp_path / "lava", progress=False)
-    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
-    assert len(rows) == 4
+    curve, *rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    # the learning curve's point before training, then one line per chunk (and its last point)
+    assert curve["curve/update"] == 0 and set(curve) >= {"curve/LavaGapS7", "curve/mean"}
+    assert len(rows) == 4 and rows[-1]["curve/update"] == rows[-1]["grad_updates"]
     assert all("complexity/buffer_lava" in r and "complexity/train_lava" in r for r in rows)
     assert sum(r["steps/edit"] for r in rows) > 0
     # Edits from empty rooms are the only source of lava here: the buffer must hold some.

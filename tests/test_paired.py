@@ -181,6 +181,8 @@ def paired_run(tmp_path_factory):
         "32",
         "--paired.noise-dim",
         "4",
+        "--curve-every",
+        "0",
         "--no-progress",
     ]
     assert main(argv) == 0
@@ -246,7 +248,7 @@ def test_teacher_learns_from_its_return():
         ret = (levels.goal_pos[:, 0] == 0).astype(jnp.float32)
         batch = tr.teacher_batch(traj, ret)
         h0 = tr.teacher_net.initial_hidden(cfg.num_envs)
-        ts, _ = tr._update(ts, k2, (h0, *batch), jnp.ones(()), tr.teacher_ppo)
+        ts, _ = tr._update(ts, k2, (h0, *batch), tr.teacher_ppo)
         return ts, ret.mean()
 
     ts, rates = state.teacher, []

@@ -129,8 +129,8 @@ class TrainJob(driver.Job):
     def advance(self, state: UEDState, limit: int) -> tuple[UEDState, list[dict[str, Any]]]:
         it, updates_before = int(state.iteration), int(state.grad_updates)
         rows = []
-        if self.cfg.curve_every and it == 0:
-            rows.append(self.curve(state))  # the curve's first point: the untrained policy
+        if self.cfg.curve_every and it == 0:  # the curve's first point: the untrained policy
+            rows.append({"iteration": 0, "env_steps": 0, "grad_updates": 0, **self.curve(state)})
         t0 = time.perf_counter()
         if self.by_updates:
             n = self.cfg.log_every
