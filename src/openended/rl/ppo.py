@@ -41,6 +41,11 @@ class PPOConfig:
     adam_eps: float = 1e-5
     epochs: int = 5
     minibatches: int = 1
+    bptt_chunk: int = 0
+    """Truncated backpropagation through time: the update splits each rollout sequence into
+    chunks of this many steps, each starting from the recurrent state the rollout stored there
+    (as large-scale PPO implementations do), cutting the update's sequential loop by
+    num_steps / bptt_chunk. 0: whole sequences, the exact gradient."""
 
     def validate(self, num_envs: int | None = None) -> None:
         checks = [
@@ -55,6 +60,7 @@ class PPOConfig:
             ("anneal_updates", self.anneal_updates >= 1, ">= 1"),
             ("epochs", self.epochs >= 1, ">= 1"),
             ("minibatches", self.minibatches >= 1, ">= 1"),
+            ("bptt_chunk", self.bptt_chunk >= 0, ">= 0 (0: whole sequences)"),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -111,6 +117,7 @@ class Transition:
     reward: jax.Array
     done: jax.Array  # bool[N]: the episode ended with this step
     solved: jax.Array
+    hidden: Any = None  # the recurrent state before this step (kept for truncated BPTT)
 
 
 @struct.dataclass
@@ -144,8 +151,10 @@ def rollout(
     env_params: Any,
     carry: RolloutCarry,
     num_steps: int,
+    keep_hidden: bool = False,
 ) -> tuple[RolloutCarry, Transition, jax.Array]:
-    """Run ``num_steps`` steps in every environment; returns the last value for bootstrapping."""
+    """Run ``num_steps`` steps in every environment; returns the last value for bootstrapping.
+    ``keep_hidden`` stores each step's incoming recurrent state in the trajectory."""
     n = carry.start.shape[0]
 
     def step(c: RolloutCarry, k: jax.Array) -> tuple[RolloutCarry, Transition]:
@@ -166,6 +175,7 @@ def rollout(
             reward=reward,
             done=done,
             solved=info["solved"],
+            hidden=c.hidden if keep_hidden else None,
         )
         return RolloutCarry(obs=obs, env_state=env_state, start=done, hidden=hidden), trans
 
@@ -192,7 +202,9 @@ def rollout_on_levels(
     k_reset, k_roll = jax.random.split(key)
     hidden0 = net.initial_hidden(jax.tree.leaves(levels)[0].shape[0])
     carry = reset_carry(k_reset, env, env_params, levels, hidden0)
-    _, traj, last_value = rollout(k_roll, params, net.apply, env, env_params, carry, num_steps)
+    _, traj, last_value = rollout(
+        k_roll, params, net.apply, env, env_params, carry, num_steps, cfg.bptt_chunk > 0
+    )
     adv, targets = compute_advantages(traj, last_value, cfg)
     return hidden0, traj, adv, targets
 
@@ -258,6 +270,28 @@ def ppo_loss(
     )
 
 
+def chunk_sequences(
+    length: int, traj: Transition, advantages: jax.Array, targets: jax.Array
+) -> tuple[Any, Transition, jax.Array, jax.Array]:
+    """Cut time-major ``[T, N]`` sequences into ``T / length`` chunks per environment: a
+    ``[length, (T / length) N]`` batch (index chunk x N + env) whose initial recurrent states
+    are the ones the rollout stored at each chunk's first step."""
+    t = traj.start.shape[0]
+    if traj.hidden is None:
+        raise ValueError("bptt_chunk needs a rollout that kept its recurrent states")
+    if t % length:
+        raise ValueError(f"ppo.bptt_chunk={length} must divide the rollout length {t}")
+    k = t // length
+
+    def cut(x: jax.Array) -> jax.Array:
+        x = x.reshape(k, length, *x.shape[1:])
+        return jnp.swapaxes(x, 0, 1).reshape(length, k * x.shape[2], *x.shape[3:])
+
+    init_hidden = jax.tree.map(lambda h: h[::length].reshape(-1, *h.shape[2:]), traj.hidden)
+    chunked = jax.tree.map(cut, traj.replace(hidden=None))
+    return init_hidden, chunked, cut(advantages), cut(targets)
+
+
 def ppo_update(
     key: jax.Array,
     state: TrainState,
@@ -279,6 +313,10 @@ def ppo_update(
     """
     if cfg.anneal_lr:
         state = set_learning_rate(state, scheduled_lr(cfg, updates_done(state, cfg)))
+    if cfg.bptt_chunk:
+        init_hidden, traj, advantages, targets = chunk_sequences(
+            cfg.bptt_chunk, traj, advantages, targets
+        )
     n = traj.start.shape[1]
     mb = n // cfg.minibatches
     grad_fn = jax.value_and_grad(ppo_loss if loss_fn is None else loss_fn, has_aux=True)

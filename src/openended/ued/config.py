@@ -233,6 +233,12 @@ class TrainConfig:
         unknown = [n for n in self.eval_suite if n not in SUITE and n not in ALIASES]
         if unknown:
             raise bad("eval_suite", unknown, f"names from {sorted(SUITE)}")
+        if self.ppo.bptt_chunk and self.num_steps % self.ppo.bptt_chunk:
+            raise bad(
+                "ppo.bptt_chunk",
+                self.ppo.bptt_chunk,
+                f"0 or a divisor of num_steps={self.num_steps}",
+            )
         self.ppo.validate(self.num_envs)
         return self
 
