@@ -99,6 +99,9 @@ class TrainConfig:
     network: Literal["lstm", "mlp"] = "lstm"
     hidden_size: int = 256
     lstm_cell: Literal["hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized"] = "hoisted"
+    shard_envs: bool = True
+    """With several local devices, split the environment batch across them (data parallel;
+    gradients all-reduced). No effect on one device."""
     log_every: int = 10
     """Training steps per jitted chunk; one metrics line per chunk."""
     checkpoint_every: int = 10

@@ -39,6 +39,7 @@ from openended.rl.ppo import (
     rollout,
     rollout_on_levels,
 )
+from openended.rl.sharding import shard_envs
 from openended.ued.config import TrainConfig
 from openended.ued.domains import MazeDomain
 from openended.ued.scores import (
@@ -179,6 +180,8 @@ class PAIREDTrainer:
         return design_to_level(carry.env_state), traj
 
     def _play(self, params: Any, levels: mz.MazeLevel, key: jax.Array):
+        if self.cfg.shard_envs:
+            levels = shard_envs(levels)
         return rollout_on_levels(
             key,
             params,

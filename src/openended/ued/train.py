@@ -40,6 +40,7 @@ from openended.rl.ppo import (
     rollout,
     rollout_on_levels,
 )
+from openended.rl.sharding import shard_envs
 from openended.ued import buffer as lb
 from openended.ued.config import TrainConfig
 from openended.ued.scores import episode_returns, max_mc, positive_value_loss, true_regret
@@ -203,6 +204,8 @@ class UEDTrainer:
     # -- one step ---------------------------------------------------------------------------
 
     def _rollout(self, params: Any, levels: Any, key: jax.Array, ppo: PPOConfig | None = None):
+        if self.cfg.shard_envs:  # data parallel over local devices (a no-op on one)
+            levels = shard_envs(levels)
         return rollout_on_levels(
             key,
             params,
