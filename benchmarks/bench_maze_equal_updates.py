@@ -1,0 +1,97 @@
+"""DR vs PLR vs Robust PLR vs ACCEL on mazes at an equal number of PPO updates (thesis B.1).
+
+The thesis compares the curricula at equal gradient updates (20k, table B.6), not equal
+environment steps: Robust PLR and ACCEL spend rollouts on new and edited levels without taking a
+gradient. Every run uses ``--preset`` (default: the thesis' table B.7, constant learning rate),
+stops at exactly ``--total-updates`` PPO updates and writes a learning curve (zero-shot solved
+rate on the held-out suite every ``--curve-every`` updates).
+
+Each (algorithm, seed) is an ordinary run directory under ``--root``; checkpoints are not kept
+in git, everything else is. A run with ``eval.json`` is complete and skipped; a run with a
+checkpoint is resumed; a run whose checkpoint is gone (a fresh work tree) starts again. So the
+comparison is built up over sittings: rerun the same command. It then writes
+``ROOT/comparison/`` (IQM, probability of improvement, bootstrap CIs, learning curves with
+bands) from the runs complete so far, and prints the aggregate.
+
+    .venv/bin/python benchmarks/bench_maze_equal_updates.py --total-updates 500 --seeds 0 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from openended import runs
+from openended.ued.config import TrainConfig
+from openended.ued.experiment import train
+
+ALGOS = ("dr", "plr", "robust-plr", "accel")
+
+
+def run_dir(root: Path, algo: str, seed: int, updates: int) -> Path:
+    return root / f"{algo}-s{seed}-u{updates}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--root", type=Path, default=Path("benchmarks/results/maze_equal_updates"))
+    ap.add_argument("--total-updates", type=int, default=500)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
+    ap.add_argument("--preset", default="thesis", choices=["thesis", "jaxued", "minimax"])
+    ap.add_argument("--curve-every", type=int, default=25)
+    ap.add_argument("--curve-episodes", type=int, default=4)
+    ap.add_argument("--eval-episodes", type=int, default=50)
+    ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--report-only", action="store_true", help="compare the complete runs only")
+    args = ap.parse_args()
+
+    groups: dict[str, list[Path]] = {a: [] for a in args.algos}
+    for seed in args.seeds:  # seed-major: a partial sitting covers every algorithm
+        for algo in args.algos:
+            run = run_dir(args.root, algo, seed, args.total_updates)
+            if (run / "eval.json").exists():
+                groups[algo].append(run)
+                print(f"[skip] {run} is complete", flush=True)
+                continue
+            if args.report_only:
+                continue
+            resume = runs.latest_checkpoint(run) is not None
+            if run.exists() and not resume:  # its checkpoint went with an old work tree
+                shutil.rmtree(run)
+            cfg = TrainConfig.from_preset(
+                args.preset,
+                algo=algo,
+                seed=seed,
+                total_updates=args.total_updates,
+                curve_every=args.curve_every,
+                curve_episodes=args.curve_episodes,
+                eval_episodes=args.eval_episodes,
+                log_every=10,
+                checkpoint_every=2,
+            )
+            print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
+            t = time.time()
+            train(cfg, run, resume=resume, progress=args.progress)
+            print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
+            groups[algo].append(run)
+
+    from openended.ued.report import write_comparison_report
+
+    groups = {a: rs for a, rs in groups.items() if rs}
+    if not groups:
+        print("no complete runs yet")
+        return 0
+    out = write_comparison_report(groups, args.root / "comparison")
+    summary = json.loads((args.root / "comparison" / "comparison.json").read_text())
+    print(f"comparison: {out}")
+    print(json.dumps(summary["aggregate"], indent=1)[:3000])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
