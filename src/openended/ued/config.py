@@ -406,7 +406,7 @@ def preset_table() -> str:
     """Every preset's values per algorithm, for ``--help``."""
     lines = []
     for name, table in PRESETS.items():
-        lines.append(f"{name}:")
+        lines.append(f"\n{name}:")
         lines.append(
             "  all: " + ", ".join(f"{k.replace('__', '.')}={v}" for k, v in table["*"].items())
         )
