@@ -333,3 +333,19 @@ def test_capacity_4000_in_one_jitted_step():
     assert np.all(np.asarray(w)[32:] == 0)
     buf, idx, w = step(buf, jax.random.key(1), 0)  # the same 32 levels: all duplicates
     assert np.all(np.asarray(idx) == -1) and int(buf.size) == 32
+
+
+def test_insert_refreshes_a_duplicate_when_asked():
+    """dcd / JaxUED: a level already buffered takes the new score and is stamped as fresh."""
+    buf = empty(4)
+    buf, _ = insert_jit(buf, batch([1, 2, 3]), jnp.array([0.1, 0.2, 0.3]))
+    refresh = jax.jit(functools.partial(lb.insert, refresh_duplicates=True))
+    buf, idx = refresh(buf, batch([2, 9]), jnp.array([0.7, 0.5]))
+    np.testing.assert_array_equal(idx, [1, 3])  # 2 refreshed in its slot, 9 inserted
+    np.testing.assert_allclose(buf.scores, [0.1, 0.7, 0.3, 0.5])
+    np.testing.assert_array_equal(buf.last_sampled, [1, 4, 3, 5])
+    assert int(buf.size) == 4 and int(buf.clock) == 5
+    # a NaN score or a masked entry refreshes nothing
+    buf2, idx = refresh(buf, batch([1, 3]), jnp.array([jnp.nan, 0.9]), None, jnp.array([1, 0]))
+    np.testing.assert_array_equal(idx, [-1, -1])
+    np.testing.assert_array_equal(buf2.scores, buf.scores)

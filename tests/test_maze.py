@@ -110,6 +110,7 @@ def test_parse_format_round_trip():
         (">..\n...", r"no goal"),
         ("..G\n...", r"no agent"),
         ("", r"empty level"),
+        (123, r"a level is a string of rows .*; got int 123"),
     ],
 )
 def test_parse_errors_name_row_column_and_char(text, message):

@@ -310,6 +310,11 @@ class LavaFormatError(ValueError):
 
 
 def parse_level(text: str) -> LavaLevel:
+    if not isinstance(text, str):
+        raise LavaFormatError(
+            f"a level is a string of rows of '#', 'L', '.', 'G', '@'; got {type(text).__name__} "
+            f"{text!r}"
+        )
     lines = [ln.strip() for ln in text.strip("\n").splitlines() if ln.strip()]
     if not lines:
         raise LavaFormatError("empty level string: expected rows of '#', 'L', '.', 'G', '@'")

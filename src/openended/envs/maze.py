@@ -239,6 +239,11 @@ class LevelFormatError(ValueError):
 
 def parse_level(text: str) -> MazeLevel:
     """Parse the text format into a :class:`MazeLevel` (numpy-backed, host side)."""
+    if not isinstance(text, str):
+        raise LevelFormatError(
+            f"a level is a string of rows of '#', '.', 'G', '>v<^'; got {type(text).__name__} "
+            f"{text!r}"
+        )
     lines = [ln.strip() for ln in text.strip("\n").splitlines()]
     lines = [ln for ln in lines if ln]
     if not lines:

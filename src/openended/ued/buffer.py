@@ -295,6 +295,7 @@ def insert(
     scores: jax.Array,
     extras: Mapping[str, jax.Array] | None = None,
     mask: jax.Array | None = None,
+    refresh_duplicates: bool = False,
 ) -> tuple[LevelBuffer, jax.Array]:
     """Offer a batch of ``n`` levels to the buffer, one after the other in batch order.
 
@@ -307,7 +308,12 @@ def insert(
     Each inserted level advances the clock by one and its slot is stamped with the new clock.
     Extras not given reset to their fresh value (see :func:`buffer_init`).
 
-    Returns ``(buffer, idx i32[n])`` with the slot each level went to, or -1.
+    With ``refresh_duplicates`` an eligible level already in the buffer is not skipped: its
+    slot takes the new score and is stamped with the advanced clock (as if just replayed; its
+    extras are kept), as JaxUED's duplicate check and dcd's per-seed score updates do.
+
+    Returns ``(buffer, idx i32[n])`` with the slot each level went to (or was refreshed in),
+    or -1.
     """
     _check_level_structure(buf, levels, "insert")
     n = _batch_size(levels, "insert")
@@ -340,7 +346,10 @@ def insert(
 
     def offer(b: LevelBuffer, x: tuple[Any, ...]) -> tuple[LevelBuffer, jax.Array]:
         level, score, ex, ok = x
-        in_buffer = jnp.any(_match(b.levels, level) & b.filled)
+        matches = _match(b.levels, level) & b.filled
+        in_buffer = jnp.any(matches)
+        if refresh_duplicates:
+            b, refreshed = _refresh(b, jnp.argmax(matches), score, ok & in_buffer)
         has_free = ~jnp.all(b.filled)
         free_slot = jnp.argmax(~b.filled)
         lowest_slot = jnp.argmin(jnp.where(b.filled, b.scores, jnp.inf))
@@ -361,9 +370,26 @@ def insert(
             extras={name: put(b.extras[name], ex[name]) for name in b.extras},
             clock=clock,
         )
-        return b, jnp.where(do, slot, -1).astype(jnp.int32)
+        out = jnp.where(do, slot, -1)
+        if refresh_duplicates:
+            out = jnp.where(refreshed >= 0, refreshed, out)
+        return b, out.astype(jnp.int32)
 
     return lax.scan(offer, buf, (levels, scores, new_extras, candidate))
+
+
+def _refresh(
+    b: LevelBuffer, slot: jax.Array, score: jax.Array, do: jax.Array
+) -> tuple[LevelBuffer, jax.Array]:
+    """A duplicate's slot takes the new score and the next clock tick (when ``do``)."""
+    clock = b.clock + do.astype(jnp.int32)
+    target = jnp.where(do, slot, b.capacity)
+    b = b.replace(
+        scores=b.scores.at[target].set(score, mode="drop"),
+        last_sampled=b.last_sampled.at[target].set(clock, mode="drop"),
+        clock=clock,
+    )
+    return b, jnp.where(do, slot, -1)
 
 
 def _last_valid_occurrence(idx: jax.Array, valid: jax.Array) -> jax.Array:

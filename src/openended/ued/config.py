@@ -37,6 +37,9 @@ class UEDConfig:
     staleness_coef: float = 0.5
     min_fill: float = 0.5
     """Replay only once this fraction of the buffer is filled."""
+    refresh_duplicates: bool = True
+    """A new or edited level identical to a buffered one refreshes that slot's score and
+    staleness (dcd, JaxUED) instead of being dropped."""
     generator: Literal["dr", "empty", "fixed"] = "dr"
     """New levels: dr (a uniform number of walls in [0, max_walls], placed without replacement),
     empty (ACCEL's empty rooms), or fixed (max_walls cells drawn with replacement: JaxUED's and

@@ -296,7 +296,9 @@ class UEDTrainer:
         )
         buffer = state.buffer
         if self.uses_buffer:
-            buffer, _ = lb.insert(buffer, levels, scores, extras)
+            buffer, _ = lb.insert(
+                buffer, levels, scores, extras, refresh_duplicates=self.cfg.ued.refresh_duplicates
+            )
         return state.replace(train_state=ts, buffer=buffer), m
 
     def _branch_replay(self, state: UEDState, key: jax.Array, ppo: PPOConfig):
@@ -370,7 +372,13 @@ class UEDTrainer:
         else:
             children = self.domain.edit(k_edit, parents, self.cfg.ued.num_edits)
         ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None, ppo)
-        buffer, _ = lb.insert(state.buffer, children, scores, extras)
+        buffer, _ = lb.insert(
+            state.buffer,
+            children,
+            scores,
+            extras,
+            refresh_duplicates=self.cfg.ued.refresh_duplicates,
+        )
         state = state.replace(train_state=ts, buffer=buffer)
         if editor == "learned":
             e_ts, e_metrics = self._update_editor(state, k_upd, e_traj, scores)
