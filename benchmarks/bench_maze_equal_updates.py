@@ -77,6 +77,9 @@ def main() -> int:
             print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
             t = time.time()
             train(cfg, run, resume=resume, progress=args.progress)
+            if not (run / "eval.json").exists():  # Ctrl-C: checkpointed; stop the sitting
+                print(f"[stopped] {run}; rerun the same command to resume", flush=True)
+                return 130
             print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
             groups[algo].append(run)
 
