@@ -222,3 +222,21 @@ def test_config_json_round_trip_and_unknown_keys():
         driver.config_from_json(ToyConfig, {"inner": {"colour": 1}})
     assert driver.replace_field(cfg, "inner.scale", 9.0).inner.scale == 9.0
     assert dataclasses.asdict(driver.replace_field(cfg, "seed", 1))["seed"] == 1
+
+
+def test_a_field_added_since_the_run_was_saved_compares_at_its_default(tmp_path):
+    """A run saved by an older version lacks the new field: resuming with the field at its
+    default goes on; resuming with it changed is refused like any other change."""
+    run = tmp_path / "old"
+    driver.run(ToyJob(ToyConfig(total_steps=4)), run, progress=False, log=_quiet([]))
+    doc = runs.read_json(run / "config.json")
+    del doc["config"]["inner"]["scale"]  # as if saved before ``scale`` existed
+    runs.write_json(run / "config.json", doc)
+    res = driver.run(ToyJob(ToyConfig(total_steps=6)), run, True, False, log=_quiet([]))
+    assert res.status == "finished" and res.progress == 6
+    doc = runs.read_json(run / "config.json")
+    del doc["config"]["inner"]["scale"]
+    runs.write_json(run / "config.json", doc)
+    changed = ToyConfig(total_steps=8, inner=Inner(scale=3.0))
+    with pytest.raises(runs.RunDirError, match="inner.scale: saved 1.0, given 3.0"):
+        driver.run(ToyJob(changed), run, True, False, log=_quiet([]))
