@@ -52,7 +52,9 @@ def test_reward_at_goal_and_timeout():
     out = play(lv, path)
     assert all(r == 0.0 and not d for _, r, d, _ in out[:-1])
     s, r, d, solved = out[-1]
-    assert d and solved and s.agent_pos.tolist() == [0, 3]
+    # the goal is at [0, 3]; as in JaxUED's maze, walking into it solves the level and the
+    # agent stays in front of it
+    assert d and solved and s.agent_pos.tolist() == [1, 3]
     assert r == pytest.approx(1.0 - 0.9 * 10 / 250)
     assert float(mz.optimal_return(lv, 250)) == pytest.approx(r)
     short = mz.MazeParams(max_steps=3)

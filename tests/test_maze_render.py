@@ -121,7 +121,7 @@ def _rollout() -> tuple[object, MazeParams]:
     env, params = Maze(), MazeParams(max_steps=50, view_size=5)
     level = jax.tree.map(jnp.asarray, SMALL)
     actions = jnp.array(
-        [ACTION_RIGHT, ACTION_LEFT, ACTION_FORWARD, ACTION_FORWARD, ACTION_LEFT, ACTION_FORWARD]
+        [ACTION_RIGHT, ACTION_LEFT, ACTION_FORWARD, ACTION_FORWARD, ACTION_LEFT, ACTION_RIGHT]
     )
 
     @jax.jit

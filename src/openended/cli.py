@@ -114,7 +114,7 @@ def demo_config(seed: int = 0) -> TrainConfig:
         log_every=5,
         checkpoint_every=4,
         eval_episodes=10,
-        curve_every=10,
+        curve_every=20,
         curve_episodes=10,
         ued__buffer_size=1000,
         ued__min_fill=0.1,
@@ -144,16 +144,31 @@ def print_before_after(run_dir: Path) -> None:
 
     if not (run_dir / "metrics.jsonl").is_file():
         return
-    updates, levels = curve_points(read_metrics(run_dir))
+    import numpy as np
+
+    metrics = read_metrics(run_dir)
+    updates, levels = curve_points(metrics)
     if len(updates) < 2:
         return
+
+    def first_last(key: str) -> tuple[float, float]:
+        v = metrics.get(key, np.array([np.nan]))
+        v = v[np.isfinite(v)]
+        return (float(v[0]), float(v[-1])) if len(v) else (float("nan"), float("nan"))
+
+    (s0, s1), (e0, e1) = first_last("train/solved_rate"), first_last("loss/entropy")
+    print(
+        f"\n  training levels: solved rate {s0:.2f} in the first chunk, {s1:.2f} in the last;"
+        f" policy entropy {e0:.2f} -> {e1:.2f} (uniform: {np.log(3):.2f})"
+    )
     width = max(len(n) for n in levels)
-    print(f"\n  zero-shot solved rate ({run_dir.name}, trained from scratch in this demo)")
+    print(f"  held-out levels, zero-shot solved rate ({run_dir.name}, trained from scratch here)")
     print(f"  {'level':<{width}}  update {int(updates[0]):>4}  update {int(updates[-1]):>4}")
     for name, v in levels.items():
         print(f"  {name:<{width}}  {v[0]:>11.2f}  {v[-1]:>11.2f}")
     print(
-        f"\n  pictures: {run_dir}/plots/learning_curves.png, buffer_gallery.png, episode.gif;"
+        "  (a run this short learns its training levels, not the held-out mazes)\n"
+        f"  pictures: {run_dir}/plots/learning_curves.png, buffer_gallery.png, episode.gif;"
         f" report: {run_dir}/report.md"
     )
 

@@ -99,10 +99,13 @@ class Maze:
             jnp.where(action == ACTION_RIGHT, (state.agent_dir + 1) % 4, state.agent_dir),
         )
         target = state.agent_pos + jnp.asarray(DIR_TO_VEC)[state.agent_dir]
-        can_move = (action == ACTION_FORWARD) & ~_is_wall(state.level.wall_map, target)
+        forward = action == ACTION_FORWARD
+        # Moving into the goal solves the level; the agent stays in front of it, as in the
+        # published maze (JaxUED, minimax), so the last frame shows agent and goal.
+        at_goal = forward & jnp.all(target == state.level.goal_pos)
+        can_move = forward & ~_is_wall(state.level.wall_map, target) & ~at_goal
         new_pos = jnp.where(can_move, target, state.agent_pos)
         time = state.time + 1
-        at_goal = jnp.all(new_pos == state.level.goal_pos)
         reward = jnp.where(at_goal, 1.0 - 0.9 * time / params.max_steps, 0.0).astype(jnp.float32)
         done = at_goal | (time >= params.max_steps)
         state = state.replace(agent_pos=new_pos, agent_dir=new_dir, time=time, done=done)
