@@ -68,12 +68,24 @@ class RidgeRiderConfig:
     improve_tol: float = 0.0
     """A step must lower the loss by more than this to count as an improvement."""
     neg_tol: float = 1e-6
-    """Eigenvalues below -neg_tol count as negative curvature."""
+    """Eigenvalues below -max(neg_tol, neg_tol_rel * scale) count as negative curvature."""
+    neg_tol_rel: float = 1e-3
+    """The curvature tolerance relative to the problem's scale: `scale` is |most negative
+    eigenvalue| at theta_start (the MIS). An absolute 1e-6 never fits a sigmoid policy, whose
+    curvature only decays like exp(-|logit|) towards a deterministic optimum: on the tree MDP no
+    end point was ever a minimum, so every ride branched again and the archive grew to thousands
+    of ridges. Scaling by the start's curvature makes the test invariant to the loss' units."""
     max_ride_steps: int = 500
     iterations: int = 100_000
     """Total iterations (one per tried step, i.e. per Hessian + eigh, and per GetRidges)."""
     archive: str = "bfs"
     max_depth: int = 64
+    max_archive: int = 10_000
+    """Keep at most this many unexplored ridges (0: unbounded); beyond it, the entries that
+    ChooseFromArchive would pop last are dropped (BFS: the newest, DFS: the oldest, best-first:
+    the highest loss) and counted in `SearchState.dropped`. Each entry is a parameter vector, so
+    this bounds a search's memory (the thesis has no bound; BFS pushes ~12 ridges per ride and
+    pops one)."""
     """Do not branch below this many branching points."""
     end_on_positive_curvature: bool = False
     descent_only: bool = True
@@ -133,7 +145,16 @@ class RidgeRiderConfig:
                 f"need 0 < alpha_min <= alpha_max, got {self.alpha_min}, {self.alpha_max}"
             )
         if self.iterations < 1 or self.max_ride_steps < 1:
-            raise ValueError("iterations and max_ride_steps must be >= 1")
+            raise ValueError(
+                f"iterations ({self.iterations}) and max_ride_steps ({self.max_ride_steps}) "
+                "must be >= 1"
+            )
+        if self.max_archive < 0:
+            raise ValueError(f"max_archive must be >= 0 (0: unbounded), got {self.max_archive}")
+        if self.neg_tol < 0 or self.neg_tol_rel < 0:
+            raise ValueError(
+                f"neg_tol ({self.neg_tol}) and neg_tol_rel ({self.neg_tol_rel}) must be >= 0"
+            )
 
 
 @dataclass
@@ -156,7 +177,8 @@ class Ride:
     theta_solution: np.ndarray
     """theta_end after `polish_steps` of gradient descent (theta_end itself when 0)."""
     is_minimum: bool = False
-    """No negative curvature left at the end point (a local minimum or flat region)."""
+    """No eigenvalue below the curvature tolerance at the end point (a local minimum or a flat
+    region); False when the budget ran out before the end point's spectrum was computed."""
     path: np.ndarray | None = None
 
 
@@ -165,6 +187,7 @@ class RidgeRiderResult:
     rides: list[Ride] = field(default_factory=list)
     iterations: int = 0
     archive_left: int = 0
+    archive_dropped: int = 0
 
     @property
     def end_points(self) -> list[np.ndarray]:
@@ -446,6 +469,19 @@ class _Archive:
             self._q.append(entry)
         self._n += 1
 
+    def truncate(self, cap: int) -> int:
+        """Drop the entries that would be popped last until at most `cap` remain."""
+        extra = len(self._q) - cap
+        if cap <= 0 or extra <= 0:
+            return 0
+        if self.kind == "best":
+            self._q = heapq.nsmallest(cap, self._q)  # sorted, hence already a heap
+        else:
+            for _ in range(extra):
+                # BFS pops from the left, so the newest (right) come last; DFS the reverse.
+                self._q.pop() if self.kind == "bfs" else self._q.popleft()
+        return extra
+
     def pop(self) -> Any:
         if self.kind == "best":
             return heapq.heappop(self._q)[2]
@@ -477,19 +513,24 @@ class SearchState:
     rides: list[Ride]
     iterations: int
     rng: np.random.Generator
+    curvature_tol: float = 0.0
+    """Eigenvalues below -curvature_tol are negative curvature (see `neg_tol_rel`)."""
+    dropped: int = 0
+    """Archived ridges dropped by `max_archive`."""
 
     def finished(self) -> bool:
         return not len(self.archive) or self.iterations >= self.config.iterations
 
     def result(self) -> RidgeRiderResult:
-        return RidgeRiderResult(list(self.rides), self.iterations, len(self.archive))
+        return RidgeRiderResult(list(self.rides), self.iterations, len(self.archive), self.dropped)
 
 
 class _Problem(NamedTuple):
     """The jitted pieces of one search, with the loss' extra arguments bound."""
 
     ride: Callable
-    ridges_at: Callable[[jax.Array, np.random.Generator], list]
+    ridges_at: Callable[[jax.Array, np.random.Generator, float], tuple[list, float]]
+    """GetRidges at theta: (ridges, the smallest eigenvalue found; NaN for random ridges)."""
     polish: Callable[[jax.Array], jax.Array]
     loss: Callable[[jax.Array], jax.Array]
 
@@ -497,24 +538,28 @@ class _Problem(NamedTuple):
 def _problem(loss_fn: Callable[..., jax.Array], cfg: RidgeRiderConfig, dim: int, args: tuple):
     # iterations, seed and archive never enter the compiled code: one compilation for all values.
     ride_c, hess_c, grad_c, loss_c, polish_c = _compiled(
-        loss_fn, replace(cfg, iterations=1, seed=0, archive="bfs"), dim
+        loss_fn,
+        replace(cfg, iterations=1, seed=0, archive="bfs", max_archive=0, neg_tol=0, neg_tol_rel=0),
+        dim,
     )
 
-    def ridges_at(theta, rng):
+    def ridges_at(theta, rng, tol):
+        w_min = float("nan")
         if cfg.ridges == "random":
             out = _random_ridges(rng, dim, cfg.n_ridges)
         elif cfg.hessian == "lanczos":
             v0 = jnp.asarray(rng.normal(size=(dim, cfg.n_ridges)), jnp.float32)
             w, v = (np.asarray(x) for x in hess_c(theta, v0, *args))
-            out = ritz_ridges(w, v, cfg.n_ridges, cfg.neg_tol)
+            out, w_min = ritz_ridges(w, v, cfg.n_ridges, tol), float(w[0])
         else:
-            out = get_ridges(hess_c(theta, *args), cfg.n_ridges, cfg.neg_tol)
+            w, v = (np.asarray(x) for x in jnp.linalg.eigh(hess_c(theta, *args)))
+            out, w_min = ritz_ridges(w, v, cfg.n_ridges, tol), float(w[0])
         if cfg.descent_only:
             # The step is theta - alpha * e, which descends to first order iff <g, e> >= 0.
             g = np.asarray(grad_c(theta, *args))
             out = [r for r in out if float(g @ r[2]) >= -cfg.descent_tol]
         # Rides run in float32; casting here keeps every archived ridge in one dtype.
-        return [(rank, sign, np.asarray(e, np.float32), lam) for rank, sign, e, lam in out]
+        return [(rank, sign, np.asarray(e, np.float32), lam) for rank, sign, e, lam in out], w_min
 
     return _Problem(
         ride=lambda th, e, lam, budget: ride_c(th, e, lam, budget, args),
@@ -538,9 +583,19 @@ def init_search(
     rng = np.random.default_rng(cfg.seed)
     start_loss = float(prob.loss(theta_start))
     archive = _Archive(cfg.archive)
-    for rank, sign, e, lam in prob.ridges_at(theta_start, rng):
+    # The curvature scale is the start's (the MIS is where the search's curvature is largest);
+    # the ridges kept here use the absolute floor, which the relative tolerance only raises.
+    ridges, w_min = prob.ridges_at(theta_start, rng, cfg.neg_tol)
+    tol = cfg.neg_tol
+    if np.isfinite(w_min):
+        tol = max(cfg.neg_tol, cfg.neg_tol_rel * abs(min(w_min, 0.0)))
+        ridges = [r for r in ridges if r[3] < -tol]
+    for rank, sign, e, lam in ridges:
         archive.push(start_loss, (e, lam, ((rank, sign),), None))
-    return SearchState(cfg, np.asarray(theta_start), start_loss, archive, [], 1, rng)
+    dropped = archive.truncate(cfg.max_archive)
+    return SearchState(
+        cfg, np.asarray(theta_start), start_loss, archive, [], 1, rng, tol, dropped
+    )
 
 
 def ride_next(loss_fn: Callable[..., jax.Array], state: SearchState, args: tuple = ()) -> Ride:
@@ -557,10 +612,11 @@ def ride_next(loss_fn: Callable[..., jax.Array], state: SearchState, args: tuple
     if cfg.polish_steps:
         theta_sol = prob.polish(theta_end)
         state.iterations += cfg.polish_steps
-    children = []
+    children, is_minimum = [], False
     if state.iterations < cfg.iterations:
-        children = prob.ridges_at(theta_end, state.rng)
+        children, w_min = prob.ridges_at(theta_end, state.rng, state.curvature_tol)
         state.iterations += 1
+        is_minimum = cfg.ridges == "hessian" and bool(w_min >= -state.curvature_tol)
     ride = Ride(
         ride_id=len(state.rides),
         parent=parent,
@@ -573,13 +629,14 @@ def ride_next(loss_fn: Callable[..., jax.Array], state: SearchState, args: tuple
         reason=END_REASONS.get(int(reason), "?"),
         theta_end=np.asarray(theta_end),
         theta_solution=np.asarray(theta_sol),
-        is_minimum=cfg.ridges == "hessian" and not children and state.iterations < cfg.iterations,
+        is_minimum=is_minimum,
         path=np.asarray(path[: int(steps)]) if cfg.record_paths else None,
     )
     state.rides.append(ride)
     if len(fp) < cfg.max_depth:
         for rank, sign, e_c, lam_c in children:
             state.archive.push(ride.end_loss, (e_c, lam_c, (*fp, (rank, sign)), ride.ride_id))
+        state.dropped += state.archive.truncate(cfg.max_archive)
     return ride
 
 

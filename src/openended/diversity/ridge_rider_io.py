@@ -108,6 +108,8 @@ def _index(state: SearchState, chunks: list[str]) -> dict:
         "iterations": state.iterations,
         "rides": len(state.rides),
         "rng": state.rng.bit_generator.state,
+        "curvature_tol": state.curvature_tol,
+        "dropped": state.dropped,
         "archive_kind": state.archive.kind,
         "archive_pushed": state.archive.pushed,
         "chunks": chunks,
@@ -163,6 +165,9 @@ def _restore(index: dict, chunks: list[dict]) -> SearchState:
         rides=rides,
         iterations=meta["iterations"],
         rng=rng,
+        # states saved before these existed: the absolute tolerance, nothing dropped
+        curvature_tol=meta.get("curvature_tol", cfg.neg_tol),
+        dropped=meta.get("dropped", 0),
     )
 
 

@@ -64,16 +64,49 @@ def policy_entropy(theta: jax.Array) -> jax.Array:
 
 
 def reached_leaf(theta: jax.Array, depth: int) -> jax.Array:
-    """The most probable leaf of a policy (the one a near-deterministic policy reaches)."""
+    """The most probable leaf of a policy. For logging only: a diffuse policy's most probable
+    leaf can have probability 0.02, so this is not what counts as finding it (see
+    `positive_leaves_found`)."""
     return jnp.argmax(leaf_probs(theta, depth))
 
 
-def positive_leaves_found(thetas, rewards: np.ndarray) -> tuple[int, int]:
-    """(distinct positive leaves reached by any of `thetas`, positive leaves in the tree)."""
-    depth = int(np.log2(rewards.shape[0]))
+FOUND_THRESHOLD = 0.5
+"""A leaf counts as found by a policy that reaches it with at least this probability."""
+
+
+def _check_threshold(threshold: float) -> None:
+    # Above 0.5 at most one leaf per policy can pass; below it a policy could "find" several
+    # leaves at once without solving the task, which is the lenient reading this replaces.
+    if not 0.5 <= threshold <= 1.0:
+        raise ValueError(
+            f"the found-leaf threshold must be in [0.5, 1] (a policy reaching a leaf with "
+            f"at least that probability solves the task), got {threshold}"
+        )
+
+
+def leaves_found(thetas, depth: int, threshold: float = FOUND_THRESHOLD) -> np.ndarray:
+    """Per policy, the leaf it reaches with probability >= `threshold`, or -1 if none.
+
+    `thetas` is [n, 2^depth - 1] (or one policy). With threshold >= 0.5 at most one leaf can
+    pass, so each policy finds at most one leaf: a solution is a policy that solves the task."""
+    _check_threshold(threshold)
     thetas = jnp.asarray(np.asarray(thetas, np.float32).reshape(-1, n_nodes(depth)))
-    leaves = np.asarray(jax.vmap(lambda t: reached_leaf(t, depth))(thetas))
-    found = {int(i) for i in leaves if rewards[int(i)] > 0}
+    if thetas.shape[0] == 0:
+        return np.zeros((0,), np.int64)
+    probs = jax.vmap(lambda t: leaf_probs(t, depth))(thetas)
+    best = np.asarray(jnp.argmax(probs, axis=1))
+    top = np.asarray(jnp.max(probs, axis=1))
+    return np.where(top >= threshold, best, -1).astype(np.int64)
+
+
+def positive_leaves_found(
+    thetas, rewards: np.ndarray, threshold: float = FOUND_THRESHOLD
+) -> tuple[int, int]:
+    """(distinct positive leaves some policy in `thetas` reaches with probability at least
+    `threshold`, positive leaves in the tree)."""
+    depth = int(np.log2(rewards.shape[0]))
+    leaves = leaves_found(thetas, depth, threshold)
+    found = {int(i) for i in leaves if i >= 0 and rewards[int(i)] > 0}
     return len(found), int((rewards > 0).sum())
 
 
