@@ -323,7 +323,9 @@ def main() -> None:
                 run_tree(depth, tree, cfg, dirs[depth])
     summary = {d: summarise(dirs[d]) for d in args.depths}
     root = dirs[args.depths[0]].parent
-    prev = json.loads((root / "summary.json").read_text()) if (root / "summary.json").exists() else {}
+    prev = (
+        json.loads((root / "summary.json").read_text()) if (root / "summary.json").exists() else {}
+    )
     merged = {**prev.get("summary", {}), **{str(d): s for d, s in summary.items()}}
     atomic_write_text(
         root / "summary.json",

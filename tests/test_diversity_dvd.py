@@ -1,11 +1,13 @@
 """DvD core: kernel, det / log det against numpy, gradients against finite differences, and the
 tabular example of thesis fig. 5.2."""
 
+import functools
 import itertools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from openended.diversity import dvd
@@ -87,21 +89,146 @@ def test_embed_is_actions_on_shared_states():
     np.testing.assert_allclose(np.asarray(emb[1]), [2.0, 3.0, 5.0])
 
 
-def test_fig_5_2_only_phi_star_has_positive_determinant():
-    """Thesis sec. 5.3.3: among populations of five optimal policies (multisets of the five
-    optimal embeddings), only phi* has det K > 0, while the mean pairwise distance is larger for
-    another population, e.g. phi' = {[-1,-1], [-1,1], [1,-1], [1,1], [1,1]}."""
-    optimal = [(-1, -1), (-1, 1), (0, 0), (1, -1), (1, 1)]
-    phi_star = tuple(optimal)
-    pops = list(itertools.combinations_with_replacement(optimal, 5))
-    assert len(pops) == 126
-    embs = jnp.asarray(np.array(pops, np.float32))
+# -- thesis fig. 5.2 ------------------------------------------------------------------------
+#
+# The MDP of fig. 5.2 as the text describes it: from s0, actions -1, 0, 1 (left, down, right)
+# lead to s1, s2, s3 at positions x = -1, 0, 1; from there one more action a lands on the
+# terminal at x + a in {-2, ..., 2}. Three of the five terminals (x = -2, 0, 2) pay the maximum
+# +1, the other two 0, so the deterministic optimal policies are exactly the thesis' phi*
+# (embedding [a at s0, a at the second state]). A policy is a softmax over actions at each of
+# the four states; its embedding is the expected action at each of the two steps, which is
+# [a0, a1] for a deterministic policy.
+
+PHI_STAR = {(-1, -1), (-1, 1), (0, 0), (1, -1), (1, 1)}
+_ACTIONS = jnp.array([-1.0, 0.0, 1.0])
+_TERMINAL_REWARD = jnp.array([1.0, 0.0, 1.0, 0.0, 1.0])  # x = -2, -1, 0, 1, 2
+LAMBDAS = (0.0, 0.1, 1.0, 5.0)
+STARTS = 8
+
+
+def _policy(theta):
+    """theta [4, 3] logits -> (expected return, embedding [2], P(terminal) [5])."""
+    p = jax.nn.softmax(theta, axis=-1)
+    mean_action = p @ _ACTIONS
+    # P(terminal x + a) = P(second state at x) * P(a | that state): a 3 x 3 outer product
+    # laid onto the 5 terminals by x + a.
+    joint = p[0][:, None] * p[1:]
+    p_term = jnp.zeros(5).at[jnp.arange(3)[:, None] + jnp.arange(3)[None, :]].add(joint)
+    emb = jnp.stack([mean_action[0], p[0] @ mean_action[1:]])
+    return p_term @ _TERMINAL_REWARD, emb, p_term
+
+
+MODES = (False, True, "frozen")  # dvd.STANDARDISE, in the order _ascend stacks them
+
+
+def _objective(thetas, lam, standardise):
+    ret, emb, _ = jax.vmap(_policy)(thetas)
+    return ret.sum() + lam * dvd.diversity(emb, 1.0, standardise)
+
+
+@functools.cache
+def _ascend():
+    """Adam ascent of sum_i J(theta_i) + lam det K from `STARTS` random populations, for every
+    standardisation and lambda: [mode, lambda, start] populations and objectives. One jitted
+    call for all of them (the mode is a traced index into the three kernels)."""
+    opt = optax.adam(0.1)
+
+    def objective(th, lam, mode):
+        objs = jnp.stack([_objective(th, lam, m) for m in MODES])
+        return objs[mode]
+
+    grad = jax.grad(lambda th, lam, mode: -objective(th, lam, mode))
+
+    def run(key, lam, mode):
+        th = jax.random.normal(key, (5, 4, 3))
+
+        def step(c, _):
+            th, s = c
+            upd, s = opt.update(grad(th, lam, mode), s, th)
+            return (optax.apply_updates(th, upd), s), None
+
+        (th, _), _ = jax.lax.scan(step, (th, opt.init(th)), None, length=1000)
+        return th, objective(th, lam, mode)
+
+    keys = jax.random.split(jax.random.PRNGKey(0), STARTS)
+    over_starts = jax.vmap(run, (0, None, None))
+    over_lams = jax.vmap(over_starts, (None, 0, None))
+    over_modes = jax.vmap(over_lams, (None, None, 0))
+    return jax.jit(over_modes)(keys, jnp.asarray(LAMBDAS), jnp.arange(len(MODES)))
+
+
+def _best_population(standardise, lam):
+    """The end population of the start with the highest objective, as (embedding rounded to
+    the action grid, embedding, each policy's probability of an optimal terminal)."""
+    thetas, objs = _ascend()
+    m, i = MODES.index(standardise), LAMBDAS.index(lam)
+    best = thetas[m, i, int(jnp.argmax(objs[m, i]))]
+    _, emb, p_term = jax.vmap(_policy)(best)
+    emb = np.asarray(emb)
+    rounded = {tuple(int(v) for v in np.round(e)) for e in emb}
+    return rounded, emb, np.asarray(p_term @ _TERMINAL_REWARD)
+
+
+def test_fig_5_2_det_maximiser_among_grid_populations():
+    """Unstandardised, phi* is the unique det-maximiser of all 126 five-subsets of {-1,0,1}^2;
+    with per-coordinate z-scores it ties with the '+' shape (a population of suboptimal
+    policies), which the optimiser tests below resolve."""
+    grid = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)]
+    subsets = list(itertools.combinations(grid, 5))
+    embs = jnp.asarray(np.array(subsets, np.float32))
+    for standardise, top in ((False, 0.5387), (True, 0.7004)):
+        dets = np.asarray(jax.vmap(lambda e: dvd.diversity(e, 1.0, standardise))(embs))
+        order = np.argsort(-dets)
+        assert set(subsets[order[0]]) == PHI_STAR or set(subsets[order[1]]) == PHI_STAR
+        assert dets[order[0]] == pytest.approx(top, abs=2e-4)
     dets = np.asarray(jax.vmap(lambda e: dvd.diversity(e, 1.0, False))(embs))
-    dists = np.asarray(jax.vmap(dvd.mean_pairwise_distance)(embs))
-    positive = [p for p, d in zip(pops, dets) if d > 1e-4]
-    assert positive == [phi_star]
-    assert dets.max() > 0.1 and np.sort(dets)[-2] < 1e-5
-    i_star = pops.index(phi_star)
-    phi_prime = ((-1, -1), (-1, 1), (1, -1), (1, 1), (1, 1))
-    assert dists[pops.index(phi_prime)] > dists[i_star] + 0.1
-    assert pops[int(np.argmax(dists))] != phi_star
+    assert set(subsets[int(np.argmax(dets))]) == PHI_STAR and np.sort(dets)[-2] < 0.33
+
+
+@pytest.mark.parametrize("lam", [x for x in LAMBDAS if x > 0])
+def test_fig_5_2_optimiser_ends_at_the_five_optimal_policies(lam):
+    """reward + lam det(K) (the thesis' kernel, no standardisation), optimised from random
+    starts, ends at phi*: five distinct deterministic optimal policies."""
+    rounded, emb, p_opt = _best_population(False, lam)
+    assert rounded == PHI_STAR
+    assert np.abs(emb - np.round(emb)).max() < 0.05 and p_opt.min() > 0.99
+    assert float(dvd.diversity(jnp.asarray(emb), 1.0, False)) == pytest.approx(0.539, abs=0.01)
+
+
+def test_fig_5_2_without_diversity_the_optimiser_ends_at_duplicates():
+    """lam = 0: every start still solves the task, never as phi*, with det K far below phi*'s
+    0.539; in several starts two policies are the same (others mix two optimal policies,
+    which the expected-action embedding puts between grid points)."""
+    thetas, _ = _ascend()
+    duplicated = 0
+    for th in thetas[MODES.index(False), LAMBDAS.index(0.0)]:
+        _, emb, p_term = jax.vmap(_policy)(th)
+        assert np.asarray(p_term @ _TERMINAL_REWARD).min() > 0.99
+        rounded = {tuple(int(v) for v in np.round(e)) for e in np.asarray(emb)}
+        assert rounded != PHI_STAR and float(dvd.diversity(emb, 1.0, False)) < 0.1
+        duplicated += len(rounded) < 5
+    assert duplicated >= 3
+
+
+def test_fig_5_2_zscored_kernel_misleads_the_optimiser_frozen_statistics_fix_it():
+    """Per-coordinate z-scoring makes det(K) invariant to rescaling each coordinate, so its
+    gradient never rewards spreading out: the optimiser ends at stochastic optimal policies
+    whose z-scored det beats phi*'s 0.7004. With the statistics held constant under
+    differentiation (standardise="frozen", same values), it ends at phi* again."""
+    phi = jnp.asarray(np.array(sorted(PHI_STAR), np.float32))
+    det_phi = float(dvd.diversity(phi, 1.0, True))
+    assert det_phi == pytest.approx(0.7004, abs=2e-4)
+    for lam in (1.0,):
+        rounded, emb, p_opt = _best_population(True, lam)
+        assert p_opt.min() > 0.99 and rounded != PHI_STAR
+        assert float(dvd.diversity(jnp.asarray(emb), 1.0, True)) > det_phi + 0.02
+        rounded, emb, p_opt = _best_population("frozen", lam)
+        assert rounded == PHI_STAR and p_opt.min() > 0.99
+        assert float(dvd.diversity(jnp.asarray(emb), 1.0, True)) == pytest.approx(det_phi, abs=0.01)
+    # frozen changes gradients only, never the value
+    x = jnp.asarray(np.random.default_rng(5).normal(size=(5, 3)), jnp.float32)
+    assert float(dvd.diversity(x, 1.0, "frozen")) == pytest.approx(
+        float(dvd.diversity(x, 1.0, True))
+    )
+    with pytest.raises(ValueError, match="standardise must be one of"):
+        dvd.diversity(x, 1.0, "global")

@@ -33,15 +33,37 @@ def embed(
     return acts.reshape(acts.shape[0], -1)
 
 
-def zscore(emb: jax.Array, eps: float = 1e-8) -> jax.Array:
+STANDARDISE = (False, True, "frozen")
+"""Embedding standardisation before the kernel: none, per-coordinate z-scores, or the same
+z-scores with the population's mean and variance held constant under differentiation."""
+
+
+def zscore(emb: jax.Array, eps: float = 1e-8, frozen: bool = False) -> jax.Array:
     """Standardise each embedding coordinate across the population (as the original DvD-ES).
 
     Coordinates on which every member agrees carry no information about diversity; dividing by
     `sqrt(var + eps)` sends them to zero instead of dividing by zero.
+
+    `frozen`: the same values, but gradients treat the mean and variance as constants. The
+    z-scored determinant is invariant to rescaling each coordinate, so its own gradient never
+    rewards spreading the population out; on the MDP of thesis fig. 5.2 a gradient ascent of
+    reward + lambda det(K) then ends at a population of stochastic policies whose z-scored det
+    (0.73) beats the thesis' five distinct optimal policies (0.70), while with frozen
+    statistics it ends at those five (tests/test_diversity_dvd.py).
     """
     mu = emb.mean(axis=0, keepdims=True)
     var = emb.var(axis=0, keepdims=True)
+    if frozen:
+        mu, var = jax.lax.stop_gradient(mu), jax.lax.stop_gradient(var)
     return (emb - mu) / jnp.sqrt(var + eps)
+
+
+def _standardised(emb: jax.Array, standardise: bool | str) -> jax.Array:
+    if isinstance(standardise, str):
+        if standardise != "frozen":
+            raise ValueError(f"standardise must be one of {STANDARDISE}, got {standardise!r}")
+        return zscore(emb, frozen=True)
+    return zscore(emb) if standardise else emb
 
 
 def sq_dists(emb: jax.Array) -> jax.Array:
@@ -66,16 +88,16 @@ def logdet_psd(k: jax.Array, jitter: float = DEFAULT_JITTER) -> jax.Array:
 
 
 def population_kernel(
-    emb: jax.Array, length_scale: float | jax.Array = 1.0, standardise: bool = True
+    emb: jax.Array, length_scale: float | jax.Array = 1.0, standardise: bool | str = True
 ) -> jax.Array:
-    """K of def. 6: the RBF kernel of (optionally z-scored) embeddings [M, l]."""
-    return rbf_kernel(zscore(emb) if standardise else emb, length_scale)
+    """K of def. 6: the RBF kernel of (optionally z-scored, see `STANDARDISE`) embeddings."""
+    return rbf_kernel(_standardised(emb, standardise), length_scale)
 
 
 def log_diversity(
     emb: jax.Array,
     length_scale: float | jax.Array = 1.0,
-    standardise: bool = True,
+    standardise: bool | str = True,
     jitter: float = DEFAULT_JITTER,
 ) -> jax.Array:
     """log Div = log det K (the objective DvD-TD3 ascends, lemma 7)."""
@@ -85,7 +107,7 @@ def log_diversity(
 def diversity(
     emb: jax.Array,
     length_scale: float | jax.Array = 1.0,
-    standardise: bool = True,
+    standardise: bool | str = True,
     jitter: float = DEFAULT_JITTER,
 ) -> jax.Array:
     """Div = det K (eq. 5.4), in [0, 1] for an RBF kernel (Hadamard's inequality)."""

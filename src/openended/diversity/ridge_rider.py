@@ -593,9 +593,7 @@ def init_search(
     for rank, sign, e, lam in ridges:
         archive.push(start_loss, (e, lam, ((rank, sign),), None))
     dropped = archive.truncate(cfg.max_archive)
-    return SearchState(
-        cfg, np.asarray(theta_start), start_loss, archive, [], 1, rng, tol, dropped
-    )
+    return SearchState(cfg, np.asarray(theta_start), start_loss, archive, [], 1, rng, tol, dropped)
 
 
 def ride_next(loss_fn: Callable[..., jax.Array], state: SearchState, args: tuple = ()) -> Ride:
