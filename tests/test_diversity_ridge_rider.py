@@ -109,6 +109,72 @@ def test_tree_loss_and_leaf_accounting():
     assert total == int((rewards > 0).sum()) and found == int(rewards[5] > 0)
 
 
+def test_a_leaf_is_found_only_by_a_policy_that_reaches_it():
+    """Strict scoring: a leaf counts when a policy reaches it with probability >= 0.5 (0.9
+    side by side). The old rule credited each policy with its most probable leaf, however
+    diffuse: the uniform policy (every leaf 1/8) then "found" leaf 0."""
+    rewards = np.full(8, tm.NEG_REWARD, np.float32)
+    rewards[[0, 5]] = tm.POS_REWARD
+    uniform = np.zeros(7, np.float32)
+    assert int(tm.reached_leaf(jnp.asarray(uniform), 3)) == 0  # the old rule's pick
+    assert tm.positive_leaves_found([uniform], rewards) == (0, 2)
+    # towards leaf 5 (right, left, right) with logits of size 1.5: P(leaf 5) = 0.818^3 = 0.55
+    soft = np.zeros(7, np.float32)
+    soft[0], soft[2], soft[5] = -1.5, 1.5, -1.5
+    p5 = float(tm.leaf_probs(jnp.asarray(soft), 3)[5])
+    assert 0.5 < p5 < 0.9
+    assert tm.positive_leaves_found([uniform, soft], rewards) == (1, 2)
+    assert tm.positive_leaves_found([uniform, soft], rewards, threshold=0.9) == (0, 2)
+    assert list(tm.leaves_found([uniform, soft, 4 * soft], 3, 0.9)) == [-1, -1, 5]
+    with pytest.raises(ValueError, match=r"threshold must be in \[0.5, 1\].*got 0.2"):
+        tm.positive_leaves_found([soft], rewards, threshold=0.2)
+
+
+def test_curvature_tolerance_fits_the_tree_scale():
+    """At a near-deterministic optimal policy (|logit| = 6 towards the better subtree at every
+    node) the tree's Hessian still has eigenvalues around -1e-4 (unreached subtrees), which the
+    old absolute tolerance 1e-6 called negative curvature, so no tree end point was ever a
+    minimum; the tolerance scaled by the start's curvature calls it flat."""
+    depth = 4
+    rewards = tm.random_tree(np.random.default_rng(7), depth)
+    n = tm.n_nodes(depth)
+    value = np.concatenate([np.zeros(n), rewards])
+    best = np.zeros(n, np.float32)
+    for i in reversed(range(n)):
+        value[i] = max(value[2 * i + 1], value[2 * i + 2])
+        best[i] = 6.0 if value[2 * i + 1] >= value[2 * i + 2] else -6.0
+    hess = jax.jit(jax.hessian(tm.tree_loss(rewards)))
+    # The scale is taken where the search starts: here the uniform policy (the MIS of a
+    # symmetric tree; the benchmark's MIS gives the same order, 0.61 on this tree).
+    start = jnp.zeros(n)
+    cfg = rr.RidgeRiderConfig(hessian="exact")
+    state = rr.init_search(tm.tree_loss_fn, start, cfg, args=(jnp.asarray(rewards),))
+    w_start = np.linalg.eigvalsh(np.asarray(hess(start)))
+    assert state.curvature_tol == pytest.approx(1e-3 * abs(w_start[0]), rel=1e-3)
+    w_best = np.linalg.eigvalsh(np.asarray(hess(jnp.asarray(best))))
+    assert -state.curvature_tol < w_best[0] < -1e-6
+
+
+def test_archive_cap_drops_what_would_be_popped_last():
+    """BFS with max_archive=3 drops the newest ridges: the first rides are the uncapped
+    search's, the archive never holds more than 3, and every drop is counted."""
+    full = rr.ridge_rider(quartic, jnp.zeros(2), rr.replace(CFG, max_archive=0))
+    sizes = []
+    capped = rr.ridge_rider(
+        quartic,
+        jnp.zeros(2),
+        rr.replace(CFG, max_archive=3),
+        after_ride=lambda st: sizes.append(len(st.archive)),
+    )
+    assert max(sizes) <= 3 and capped.archive_dropped > 0 and full.archive_dropped == 0
+    assert len(capped.rides) < len(full.rides)  # a dropped ridge takes its subtree with it
+    for a, b in zip(capped.rides[:3], full.rides[:3], strict=True):
+        assert a.fingerprint == b.fingerprint
+        np.testing.assert_allclose(a.theta_end, b.theta_end, atol=1e-6)
+    with pytest.raises(ValueError, match="max_archive must be >= 0.*got -1"):
+        rr.RidgeRiderConfig(max_archive=-1)
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="archive"):
         rr.RidgeRiderConfig(archive="random-walk")
