@@ -107,7 +107,7 @@ COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
             *["--checkpoint-every", "2"],
         ],
         ["--delta-break", "0.9"],
-        "ridge_rider.delta_break: saved 0.5, given 0.9",
+        "ridge_rider.delta_break: saved 0.95, given 0.9",
     ),
     "data collect": (
         [

@@ -195,7 +195,7 @@ def test_cli_resume_after_kill_matches_uninterrupted(tmp_path, monkeypatch, caps
 
     # A changed config is refused, naming what changed; --checkpoint-every may change.
     assert main([*CLI, "--out", str(a), "--resume", "--delta-break", "0.9"]) == 2
-    assert "ridge_rider.delta_break: saved 0.5, given 0.9" in capsys.readouterr().err
+    assert "ridge_rider.delta_break: saved 0.95, given 0.9" in capsys.readouterr().err
 
     assert main([*CLI, "--out", str(a), "--resume", "--checkpoint-every", "5"]) == 0
     strip = lambda rows: [{k: v for k, v in r.items() if k != "progress"} for r in rows]  # noqa: E731

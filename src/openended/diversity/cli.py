@@ -23,5 +23,8 @@ def dvd_td3_main(argv: list[str]) -> int:
 
 def ridge_rider_main(argv: list[str]) -> int:
     cfg = ex.RidgeRiderRunConfig
-    doc = cfg.__doc__ + " The budget is --iterations; --seed seeds the tree and random ridges."
+    doc = cfg.__doc__ + (
+        " The budget is --iterations; --seed draws the tree's rewards (another seed is another"
+        " tree) and seeds the random ridges and the matrix-free GetRidges."
+    )
     return run_command("openended ridge-rider", cfg, cfg(), doc, ex.RidgeRiderJob, argv)

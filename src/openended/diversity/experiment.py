@@ -214,25 +214,36 @@ class RidgeRiderRunConfig:
     """Entropy weight of the MIS objective |grad L| - lambda H (tree only)."""
     checkpoint_every: int = 50
     """Rides per chunk: one checkpoint of the whole search per chunk (and one at the end)."""
+    found_threshold: float = tm.FOUND_THRESHOLD
+    """A positive leaf counts as found when a ride's solution reaches it with at least this
+    probability (tree only; in [0.5, 1]). The summary also reports 0.9."""
     ridge_rider: Annotated[rr.RidgeRiderConfig, tyro.conf.arg(name="")] = field(
         default_factory=lambda: rr.RidgeRiderConfig(
+            # the thesis' setting (sec. 5.4.2): T = 10^5, delta_break 0.95, N = 6, step
+            # halving, EndRide on a lost ridge or no improvement. The project's earlier
+            # variant, reported as an ablation: --delta-break 0.5 --degenerate-tol 0.05.
             alpha_max=8.0,
             alpha_min=1e-2,
             improve_tol=1e-4,
             descent_only=False,
-            iterations=3000,
-            delta_break=0.5,
-            degenerate_tol=0.05,
+            iterations=100_000,
+            delta_break=0.95,
+            degenerate_tol=0.0,
         )
     )
     """The budget is --iterations (one per tried step and per GetRidges); --seed seeds the
-    tree's rewards and the random ridges."""
+    tree's rewards, the random ridges and the matrix-free GetRidges."""
 
     def __post_init__(self) -> None:
         if self.problem == "tree" and not 1 <= self.depth <= 12:
             raise ValueError(f"--depth must be in 1..12 for the exact Hessian, got {self.depth}")
         if self.checkpoint_every < 1:
             raise ValueError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
+        if not 0.5 <= self.found_threshold <= 1.0:
+            raise ValueError(
+                f"--found-threshold must be in [0.5, 1] (a policy reaching the leaf with at "
+                f"least that probability), got {self.found_threshold}"
+            )
 
 
 class RidgeRiderJob(driver.Job):
@@ -336,8 +347,12 @@ class RidgeRiderJob(driver.Job):
             "is_minimum": r.is_minimum,
         }
         if self.rewards is not None:
-            row["leaf"] = int(tm.reached_leaf(jnp.asarray(r.theta_solution), self.cfg.depth))
+            probs = tm.leaf_probs(jnp.asarray(r.theta_solution), self.cfg.depth)
+            row["leaf"] = int(jnp.argmax(probs))
+            row["leaf_prob"] = float(probs[row["leaf"]])
             row["leaf_reward"] = float(self.rewards[row["leaf"]])
+            # the leaf counts only if the solution actually reaches it (see found_threshold)
+            row["found"] = row["leaf_reward"] > 0 and row["leaf_prob"] >= self.cfg.found_threshold
         else:
             row["theta_end"] = r.theta_end.tolist()
         if not math.isfinite(r.end_loss):
@@ -356,13 +371,20 @@ class RidgeRiderJob(driver.Job):
             "rides": len(res.rides),
             "iterations": res.iterations,
             "archive_left": res.archive_left,
+            "archive_dropped": res.archive_dropped,
             "minima": len(res.minima),
             "best_loss": min((r.end_loss for r in res.rides), default=None),
         }
         if self.rewards is not None:
-            found, total = tm.positive_leaves_found(res.solutions, self.rewards)
+            t = self.cfg.found_threshold
+            found, total = tm.positive_leaves_found(res.solutions, self.rewards, t)
+            found_09, _ = tm.positive_leaves_found(res.solutions, self.rewards, 0.9)
             summary.update(
-                positive_leaves_found=found, positive_leaves=total, fraction_found=found / total
+                found_threshold=t,
+                positive_leaves_found=found,
+                positive_leaves=total,
+                fraction_found=found / total,
+                fraction_found_at_0_9=found_09 / total,
             )
         plots.plot_ridge_tree(res.rides, run_dir / "plots" / "ridge_tree.png")
         if self.rewards is None:

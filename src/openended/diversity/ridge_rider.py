@@ -121,7 +121,9 @@ class RidgeRiderConfig:
     record_paths: bool = False
     """Keep every accepted point of every ride (for pictures of low-dimensional problems)."""
     seed: int = 0
-    """For ridges="random"."""
+    """Seeds the random ridges (ridges="random") and the start vectors of the matrix-free
+    GetRidges. `openended ridge-rider --problem tree` also draws the tree's leaf rewards from
+    it: another seed is another tree."""
 
     def __post_init__(self) -> None:
         if self.archive not in ARCHIVES:
