@@ -191,14 +191,34 @@ def run_cell(
     return out
 
 
-def cell_dir(variant: str, budget: int, polish: int, depth: int) -> Path:
-    return OUT / f"{variant}-b{budget}-p{polish}" / f"d{depth}"
+def cell_dir(variant: str, budget: int, polish: int, depth: int, overrides: dict) -> Path:
+    extra = "".join(
+        f"-{k}{v:g}" if isinstance(v, float) else f"-{k}{v}" for k, v in overrides.items()
+    )
+    return OUT / f"{variant}-b{budget}-p{polish}{extra}" / f"d{depth}"
 
 
-def run_tree(depth: int, tree: int, cfg: rr.RidgeRiderConfig, d: Path) -> dict[str, dict]:
+def parse_overrides(items: list[str]) -> dict:
+    """KEY=VALUE pairs for RidgeRiderConfig fields (ablations), typed like the field."""
+    fields = {f.name: f for f in dataclasses.fields(rr.RidgeRiderConfig)}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in fields:
+            raise SystemExit(
+                f"--set takes FIELD=VALUE with FIELD one of {sorted(fields)}, got {item!r}"
+            )
+        kind = type(getattr(BASE_CFG, key))
+        out[key] = (value.lower() in ("1", "true")) if kind is bool else kind(value)
+    return out
+
+
+def run_tree(
+    depth: int, tree: int, cfg: rr.RidgeRiderConfig, d: Path, methods=METHODS
+) -> dict[str, dict]:
     d.mkdir(parents=True, exist_ok=True)
     cells: dict[str, dict] = {}
-    for method in METHODS:
+    for method in methods:
         path = d / f"t{tree:02d}-{method}.json"
         if not path.exists():
             used = cells["rr"]["iterations"] if method != "rr" else None
@@ -228,11 +248,12 @@ def summarise(d: Path) -> dict:
     for p in sorted(d.glob("t*-*.json")):
         row = json.loads(p.read_text())
         by_tree[row["tree"]][row["method"]] = row
-    done = [t for t, c in sorted(by_tree.items()) if len(c) == len(METHODS)]
+    methods = [m for m in METHODS if any(m in c for c in by_tree.values())]
+    done = [t for t, c in sorted(by_tree.items()) if len(c) == len(methods)]
     out: dict = {"trees": len(done), "tree_ids": done}
     if not done:
         return out
-    for m in METHODS:
+    for m in methods:
         rows = [by_tree[t][m] for t in done]
         frac = lambda stage, key: [x[stage][key] / x["positive_leaves"] for x in rows]
         out[m] = {
@@ -295,6 +316,14 @@ def main() -> None:
     ap.add_argument("--trees-at", default="", help="per-depth tree counts, e.g. 8:5,10:3")
     ap.add_argument("--budget", type=int, default=BASE_CFG.iterations)
     ap.add_argument("--polish", type=int, default=50, help="GD steps applied to every candidate")
+    ap.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override RidgeRiderConfig fields (ablations), e.g. archive=dfs improve_tol=0",
+    )
+    ap.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     ap.add_argument("--time-depth", type=int, default=0, help="only time this depth and exit")
     ap.add_argument("--time-iters", type=int, default=20)
     args = ap.parse_args()
@@ -305,8 +334,15 @@ def main() -> None:
         raise SystemExit(f"--polish must be >= 0, got {args.polish}")
     if bad := [d for d in args.depths if not 2 <= d <= 12]:
         raise SystemExit(f"--depths must be in 2..12, got {bad}")
+    if "rr" not in args.methods:
+        raise SystemExit("--methods must include rr (the baselines get RR's iterations)")
+    overrides = parse_overrides(args.set)
     cfg = rr.replace(
-        BASE_CFG, **VARIANTS[args.variant], iterations=args.budget, polish_steps=args.polish
+        BASE_CFG,
+        **VARIANTS[args.variant],
+        iterations=args.budget,
+        polish_steps=args.polish,
+        **overrides,
     )
     if args.time_depth:
         row = time_depth(args.time_depth, args.time_iters, cfg)
@@ -316,11 +352,11 @@ def main() -> None:
         return
     trees_at = {int(k): int(v) for k, v in (x.split(":") for x in args.trees_at.split(",") if x)}
     n_trees = {d: trees_at.get(d, args.trees) for d in args.depths}
-    dirs = {d: cell_dir(args.variant, args.budget, args.polish, d) for d in args.depths}
+    dirs = {d: cell_dir(args.variant, args.budget, args.polish, d, overrides) for d in args.depths}
     for tree in range(max(n_trees.values())):
         for depth in args.depths:
             if tree < n_trees[depth]:
-                run_tree(depth, tree, cfg, dirs[depth])
+                run_tree(depth, tree, cfg, dirs[depth], args.methods)
     summary = {d: summarise(dirs[d]) for d in args.depths}
     root = dirs[args.depths[0]].parent
     prev = (
@@ -347,7 +383,8 @@ def main() -> None:
             continue
         print(f"depth {depth}, {s['trees']} trees")
         for m in METHODS:
-            print(f"  {m:>10s} " + "  ".join(f"{c} {_fmt(s[m][c])}" for c in cols))
+            if m in s:
+                print(f"  {m:>10s} " + "  ".join(f"{c} {_fmt(s[m][c])}" for c in cols))
 
 
 if __name__ == "__main__":
