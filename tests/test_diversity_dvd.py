@@ -104,6 +104,7 @@ _ACTIONS = jnp.array([-1.0, 0.0, 1.0])
 _TERMINAL_REWARD = jnp.array([1.0, 0.0, 1.0, 0.0, 1.0])  # x = -2, -1, 0, 1, 2
 LAMBDAS = (0.0, 0.1, 1.0, 5.0)
 STARTS = 8
+STEPS = 1000
 
 
 def _policy(theta):
@@ -147,14 +148,15 @@ def _ascend():
             upd, s = opt.update(grad(th, lam, mode), s, th)
             return (optax.apply_updates(th, upd), s), None
 
-        (th, _), _ = jax.lax.scan(step, (th, opt.init(th)), None, length=1000)
+        (th, _), _ = jax.lax.scan(step, (th, opt.init(th)), None, length=STEPS)
         return th, objective(th, lam, mode)
 
-    keys = jax.random.split(jax.random.PRNGKey(0), STARTS)
-    over_starts = jax.vmap(run, (0, None, None))
-    over_lams = jax.vmap(over_starts, (None, 0, None))
-    over_modes = jax.vmap(over_lams, (None, None, 0))
-    return jax.jit(over_modes)(keys, jnp.asarray(LAMBDAS), jnp.arange(len(MODES)))
+    # one flat batch over (mode, lambda, start), reshaped back
+    shape = (len(MODES), len(LAMBDAS), STARTS)
+    mode, lam, start = (x.reshape(-1) for x in np.indices(shape))
+    keys = jax.random.split(jax.random.PRNGKey(0), STARTS)[start]
+    th, obj = jax.jit(jax.vmap(run))(keys, jnp.asarray(LAMBDAS)[lam], jnp.asarray(mode))
+    return th.reshape(*shape, *th.shape[1:]), obj.reshape(shape)
 
 
 def _best_population(standardise, lam):
