@@ -6,12 +6,13 @@ gradient. Every run uses ``--preset`` (default: the thesis' table B.7, constant 
 stops at exactly ``--total-updates`` PPO updates and writes a learning curve (zero-shot solved
 rate on the held-out suite every ``--curve-every`` updates).
 
-Each (algorithm, seed) is an ordinary run directory under ``--root``; checkpoints are not kept
-in git, everything else is. A run with ``eval.json`` is complete and skipped; a run with a
-checkpoint is resumed; a run whose checkpoint is gone (a fresh work tree) starts again. So the
-comparison is built up over sittings: rerun the same command. It then writes
-``ROOT/comparison/`` (IQM, probability of improvement, bootstrap CIs, learning curves with
-bands) from the runs complete so far, and prints the aggregate.
+Each (algorithm, seed) is an ordinary run directory, trained under ``--work`` (ignored by git)
+and copied, once finished, without its checkpoints to ``--root`` (committed). A run complete in
+``--root`` is skipped; a run with a checkpoint under ``--work`` is resumed; a run whose
+checkpoint is gone (a fresh work tree) starts again. So the comparison is built up over
+sittings: rerun the same command. It then writes ``ROOT/comparison/`` (IQM, probability of
+improvement, bootstrap CIs, learning curves with bands) from the runs complete so far, and
+prints the aggregate.
 
     .venv/bin/python benchmarks/bench_maze_equal_updates.py --total-updates 500 --seeds 0 1 2
 """
@@ -39,6 +40,7 @@ def run_dir(root: Path, algo: str, seed: int, updates: int) -> Path:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--root", type=Path, default=Path("benchmarks/results/maze_equal_updates"))
+    ap.add_argument("--work", type=Path, default=Path("runs/maze_equal_updates"))
     ap.add_argument("--total-updates", type=int, default=500)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
@@ -53,10 +55,11 @@ def main() -> int:
     groups: dict[str, list[Path]] = {a: [] for a in args.algos}
     for seed in args.seeds:  # seed-major: a partial sitting covers every algorithm
         for algo in args.algos:
-            run = run_dir(args.root, algo, seed, args.total_updates)
-            if (run / "eval.json").exists():
-                groups[algo].append(run)
-                print(f"[skip] {run} is complete", flush=True)
+            done = run_dir(args.root, algo, seed, args.total_updates)
+            run = run_dir(args.work, algo, seed, args.total_updates)
+            if (done / "eval.json").exists():
+                groups[algo].append(done)
+                print(f"[skip] {done} is complete", flush=True)
                 continue
             if args.report_only:
                 continue
@@ -81,7 +84,9 @@ def main() -> int:
                 print(f"[stopped] {run}; rerun the same command to resume", flush=True)
                 return 130
             print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
-            groups[algo].append(run)
+            ignore = shutil.ignore_patterns("checkpoints", "run.lock")
+            shutil.copytree(run, done, ignore=ignore, dirs_exist_ok=True)
+            groups[algo].append(done)
 
     from openended.ued.report import write_comparison_report
 
