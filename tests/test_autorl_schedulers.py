@@ -212,3 +212,14 @@ def test_pending_points_from_other_calls_push_the_next_choice_away():
     _, second = sch._gp_continuous(st, jax.random.key(1), np.array([0]), no_cats, pending)
     assert first[0, 0] > 0.4
     assert abs(second[0, 0] - first[0, 0]) > 0.1
+
+
+def test_validate_accepts_negative_bounds_and_rejects_just_outside():
+    # The slack used to scale the bounds by 1 -+ 1e-6, which moves a negative bound inward:
+    # Continuous("bias", -1, -0.5) rejected -1 and -0.5 themselves.
+    sp = SearchSpace.from_dict({"bias": (-1.0, -0.5), "w": (-2.0, 3.0)})
+    sp.validate({"bias": np.array([-1.0, -0.5]), "w": np.array([-2.0, 3.0])})
+    sp.validate({"bias": np.float32([-1.0, -0.5]), "w": np.float32([-2.0, 3.0])})
+    for bad in (-1.001, -0.499):
+        with pytest.raises(ValueError, match="'bias'="):
+            sp.validate({"bias": np.array([bad]), "w": np.array([0.0])})

@@ -72,7 +72,15 @@ class TuneConfig:
     hparams: tuple[str, ...] = ()
     """Hyperparameters to tune (default: per trainer, see DEFAULT_HPARAMS)."""
     bounds: tuple[str, ...] = ()
-    """Overrides: 'lr=1e-5:1e-3:log', 'clip_eps=0.1:0.3', 'optimizer=adam,sgd'."""
+    """Overrides: 'lr=1e-5:1e-3:log', 'clip_eps=0.1:0.3', 'optimizer=adam,sgd'. A continuous
+    hyperparameter takes LOW:HIGH[:log|:linear], a categorical one a comma list of choices."""
+    gp_noise: tuple[float, float] = SchedulerConfig.gp_noise
+    """PB2 family: bounds of the GP's learned noise variance (y standardised); a floor near 0
+    lets the GP interpolate its data as Ray's PB2 does."""
+    perturb: tuple[float, float] = SchedulerConfig.perturb
+    """PBT: the two factors a continuous hyperparameter is multiplied by on explore."""
+    resample_prob: float = SchedulerConfig.resample_prob
+    """PBT: probability of resampling a hyperparameter from the space instead of perturbing."""
     num_envs: int = 8
     num_steps: int = 64
     hidden_size: int = 64
@@ -92,7 +100,22 @@ class TuneConfig:
             if v < 1:
                 raise ValueError(f"--{name.replace('_', '-')}={v} must be >= 1")
         self.space()
+        try:
+            self.scheduler_config().validate()
+        except ValueError as e:  # name the flag, not the config field
+            raise ValueError(f"{e} (flags --gp-noise, --perturb, --resample-prob)") from None
         return self
+
+    def scheduler_config(self) -> SchedulerConfig:
+        return SchedulerConfig(
+            method=self.method,
+            population=self.population,
+            quantile=self.quantile,
+            num_rounds=self.rounds,
+            perturb=tuple(self.perturb),
+            resample_prob=self.resample_prob,
+            gp_noise=tuple(self.gp_noise),
+        )
 
     def space(self) -> SearchSpace:
         table = DEFAULT_BOUNDS[self.trainer]
@@ -112,14 +135,33 @@ class TuneConfig:
                     f"--bounds {item!r}: expected NAME=LOW:HIGH[:log] or NAME=a,b,c with NAME "
                     f"one of the tuned hyperparameters {list(spec)}"
                 )
-            if ":" in value:
+            # The kind (continuous or categorical) is the trainer's, not the flag's: a trainer
+            # reads a categorical as a choice index, so ent_coef=0.0,0.05 would train with
+            # ent_coef in {0, 1}.
+            continuous = not isinstance(table[name], list)
+            if continuous:
                 parts = value.split(":")
+                if len(parts) not in (2, 3):
+                    raise ValueError(
+                        f"--bounds {item!r}: {name} is continuous; expected "
+                        f"{name}=LOW:HIGH[:log|:linear], e.g. {name}=0.1:0.3"
+                    )
                 try:
                     lo, hi = float(parts[0]), float(parts[1])
-                except (ValueError, IndexError):
+                except ValueError:
                     raise ValueError(f"--bounds {item!r}: LOW and HIGH must be numbers") from None
-                spec[name] = Continuous(name, lo, hi, len(parts) > 2 and parts[2] == "log")
+                scale = parts[2] if len(parts) == 3 else "linear"
+                if scale not in ("log", "linear"):
+                    raise ValueError(
+                        f"--bounds {item!r}: scale {scale!r} must be 'log' or 'linear'"
+                    )
+                spec[name] = Continuous(name, lo, hi, scale == "log")
             else:
+                if ":" in value:
+                    raise ValueError(
+                        f"--bounds {item!r}: {name} is categorical; expected {name}=a,b,c "
+                        f"with choices from {table[name]}"
+                    )
                 spec[name] = Categorical(name, tuple(value.split(",")))
         if self.trainer == "ppo" and "optimizer" in spec:
             known = DEFAULT_BOUNDS["ppo"]["optimizer"]
@@ -162,15 +204,7 @@ def build(cfg: TuneConfig) -> PopulationRunner:
                 ued=ued,
             )
         )
-    sched = Scheduler(
-        space,
-        SchedulerConfig(
-            method=cfg.method,
-            population=cfg.population,
-            quantile=cfg.quantile,
-            num_rounds=cfg.rounds,
-        ),
-    )
+    sched = Scheduler(space, cfg.scheduler_config())
     return PopulationRunner(trainer, sched, cfg.t_ready)
 
 

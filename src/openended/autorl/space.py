@@ -178,7 +178,10 @@ class SearchSpace:
         self.batch_size(hp)
         for p in self.continuous:
             v = np.asarray(hp[p.name], np.float64)
-            bad = ~np.isfinite(v) | (v < p.low * (1 - 1e-6)) | (v > p.high * (1 + 1e-6))
+            # An absolute slack on the bounds' scale: a relative factor like low * (1 - 1e-6)
+            # moves a negative bound inward and would reject the bound itself.
+            tol = 1e-6 * max(abs(p.low), abs(p.high))
+            bad = ~np.isfinite(v) | (v < p.low - tol) | (v > p.high + tol)
             if np.any(bad):
                 raise ValueError(
                     f"hyperparameter {p.name!r}={v[bad][0]} outside [{p.low}, {p.high}]"
