@@ -1,51 +1,32 @@
-"""Our schedulers inside Ray Tune: a checkpointing trainable, exploit restores, log bounds and
-categories. Skipped when Ray is not installed (it is the optional extra ``openended[ray]``)."""
+"""Our schedulers inside Ray Tune: the drop-in classes in a real ``tune.Tuner`` (metric and mode
+in TuneConfig, Ray domains, exploit restores, bounds), their argument checks, and the adapter's
+bookkeeping on hand-made result sequences (rows, time-normalised changes, the bandit's rounds,
+compiled shapes)."""
 
 from __future__ import annotations
 
-import json
 import os
-import tempfile
+import sys
 
+import jax
 import numpy as np
 import pytest
 
-ray = pytest.importorskip("ray", reason="Ray Tune is optional: pip install 'openended[ray]'")
+ray = pytest.importorskip("ray", reason="Ray Tune: pip install 'ray[tune]' (in the dev extra)")
 from ray import tune  # noqa: E402
 
-from openended.autorl.ray_tune import make_ray_scheduler  # noqa: E402
-from openended.autorl.space import SearchSpace  # noqa: E402
-
-SPACE = SearchSpace.from_dict({"lr": (1e-4, 1e-1, "log"), "opt": ["a", "b"]})
-STEPS = 12
-
-
-def trainable(config):
-    """Ray's pbt_function idea: accuracy grows fastest when lr tracks a moving optimum."""
-    state = {"step": 0, "acc": 0.0, "owner": tune.get_context().get_trial_id(), "restores": 0}
-    ckpt = tune.get_checkpoint()
-    if ckpt is not None:
-        with ckpt.as_directory() as d, open(os.path.join(d, "state.json")) as f:
-            loaded = json.load(f)
-        state.update(loaded, restores=loaded["restores"] + 1)
-    while state["step"] < STEPS:
-        state["step"] += 1
-        target = 0.01 * (1 + state["step"] / STEPS)
-        bonus = 0.3 if config["opt"] == "b" else 0.0
-        state["acc"] += max(0.0, 1.0 - abs(np.log10(config["lr"] / target))) + bonus
-        with tempfile.TemporaryDirectory() as d:
-            with open(os.path.join(d, "state.json"), "w") as f:
-                json.dump(state, f)
-            tune.report(
-                {
-                    "score": state["acc"],
-                    "owner": state["owner"],
-                    "restores": state["restores"],
-                    "lr": config["lr"],
-                    "opt": config["opt"],
-                },
-                checkpoint=tune.Checkpoint.from_directory(d),
-            )
+# The trainable lives in a module that imports only numpy and Ray: Tune's actors unpickle it by
+# module, and importing this one (JAX, openended) in every restarted actor cost seconds each.
+from _ray_trainable import STEPS, trainable  # noqa: E402
+from openended.autorl import bandits as bd  # noqa: E402
+from openended.autorl.ray_tune import (  # noqa: E402
+    PB2,
+    PBT,
+    PB2Mix,
+    make_ray_scheduler,
+    space_from_ray,
+)
+from openended.autorl.space import Categorical, Continuous  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +34,7 @@ def local_ray():
     # Workers unpickle the trainable from this module and need our sources: put both on their
     # path (the project may be installed elsewhere, e.g. an editable install of another tree).
     here = os.path.dirname(os.path.abspath(__file__))
+    sys.path.insert(0, here)
     src = os.path.join(os.path.dirname(here), "src")
     path = os.pathsep.join([here, src, os.environ.get("PYTHONPATH", "")])
     ray.init(
@@ -65,75 +47,199 @@ def local_ray():
     ray.shutdown()
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("method", ["pb2-mix"])
-def test_ray_tune_runs_our_scheduler_with_exploit_restores(method, local_ray, tmp_path):
-    sched = make_ray_scheduler(
-        method,
-        SPACE,
-        metric="score",
-        mode="max",
-        perturbation_interval=3,
-        population=4,
-        num_rounds=4,
-        seed=0,
-    )
+def _fit(sched, tmp_path, name: str, **tune_config):
     tuner = tune.Tuner(
-        trainable,
+        # All four trials at once on 2 CPUs: no pausing and resuming between them.
+        tune.with_resources(trainable, {"cpu": 0.5}),
+        # Ray domains in the param space; "mom" is left out: the scheduler fills it in.
         param_space={"lr": tune.loguniform(1e-4, 1e-1), "opt": tune.choice(["a", "b"])},
-        tune_config=tune.TuneConfig(scheduler=sched, num_samples=4),
-        run_config=tune.RunConfig(storage_path=str(tmp_path), name="t", verbose=0),
+        tune_config=tune.TuneConfig(
+            scheduler=sched, num_samples=4, reuse_actors=True, **tune_config
+        ),
+        run_config=tune.RunConfig(
+            storage_path=str(tmp_path), name=name, verbose=0, stop={"training_iteration": STEPS}
+        ),
     )
     results = tuner.fit()
-    dfs = [r.metrics_dataframe for r in results]
+    assert not results.errors, results.errors
+    return [r.metrics_dataframe for r in results]
+
+
+def _check_run(dfs, sched):
     assert all(df["training_iteration"].max() == STEPS for df in dfs)
     # Exploits happened and restored another trial's checkpoint (owner changes, restores > 0).
     assert any((df["restores"] > 0).any() for df in dfs)
-    assert any(df["owner"].nunique() > 1 for df in dfs)
+    assert any(df["owner"].nunique() > 1 for df in dfs) and sched._num_perturbations > 0
+    # Explored values stayed inside the bounds (and were explored: more than the 4 initial).
     lrs = np.concatenate([df["lr"].to_numpy() for df in dfs])
-    assert np.all((lrs >= 1e-4) & (lrs <= 1e-1))
+    moms = np.concatenate([df["mom"].to_numpy() for df in dfs])
+    assert np.all((lrs >= 1e-4) & (lrs <= 1e-1)) and np.all((moms >= 0.0) & (moms <= 0.9))
+    assert len(np.unique(lrs)) > 4
     assert set(np.concatenate([df["opt"].to_numpy() for df in dfs])) <= {"a", "b"}
+    # The population and horizon came from Tune: 4 trials, stop at 12 / interval 3 = 4 rounds.
+    assert sched.core.cfg.population == 4 and sched.core.cfg.num_rounds == 4
     assert len(sched._rows) > 4 and sched._calls > 0
 
 
-def test_ray_scheduler_validates_input():
+def test_tuner_runs_our_pb2_given_the_ray_way(local_ray, tmp_path):
+    # A Ray PB2 script with one import changed: metric and mode in TuneConfig, [low, high]
+    # bounds and Ray domains, no population or horizon given.
+    sched = PB2(
+        time_attr="training_iteration",
+        perturbation_interval=3,
+        hyperparam_bounds={
+            "lr": tune.loguniform(1e-4, 1e-1),
+            "mom": [0.0, 0.9],
+            "opt": tune.choice(["a", "b"]),
+        },
+        max_data=128,  # one padded size to compile: keeps the test short
+    )
+    dfs = _fit(sched, tmp_path, "pb2", metric="score", mode="max")
+    _check_run(dfs, sched)
+
+
+@pytest.mark.slow
+def test_tuner_runs_pb2_mix_with_metric_on_the_scheduler(local_ray, tmp_path):
+    sched = PB2Mix(
+        time_attr="training_iteration",
+        metric="score",
+        mode="max",
+        perturbation_interval=3,
+        hyperparam_bounds={
+            "lr": tune.loguniform(1e-4, 1e-1),
+            "mom": tune.uniform(0.0, 0.9),
+            "opt": tune.choice(["a", "b"]),
+        },
+        seed=1,
+    )
+    dfs = _fit(sched, tmp_path, "mix")
+    _check_run(dfs, sched)
+    assert sched._exp3 is not None and int(sched._exp3.t) >= 1
+
+
+# -- arguments ---------------------------------------------------------------------------------
+
+
+def test_spaces_read_the_ray_way():
+    sp = space_from_ray(
+        {
+            "a": [1e-4, 1e-2],  # Ray PB2's hyperparam_bounds: a range, not two choices
+            "b": tune.uniform(0.1, 0.5),
+            "c": tune.loguniform(1e-5, 1e-3),
+            "d": tune.choice(["adam", "sgd"]),
+            "e": (1e-3, 1e-1, "log"),
+            "f": Continuous("f", -1.0, -0.5),
+        }
+    )
+    a, b, c, d, e, f = sp.params
+    assert (a.low, a.high, a.log) == (1e-4, 1e-2, False) and isinstance(a, Continuous)
+    assert (b.low, b.high, b.log) == (0.1, 0.5, False)
+    assert c.log and e.log and (f.low, f.high) == (-1.0, -0.5)
+    assert isinstance(d, Categorical) and d.choices == ("adam", "sgd")
+    # Ray PBT's hyperparam_mutations: a list is the set of choices.
+    (g,) = space_from_ray({"g": [16, 32, 64]}, lists_are_choices=True).params
+    assert isinstance(g, Categorical) and g.choices == (16, 32, 64)
+
+
+@pytest.mark.parametrize(
+    "bounds, match",
+    [
+        ({"x": [1, 2, 3]}, r"\[1, 2, 3\] is not \[low, high\]; for a categorical use tune.choice"),
+        ({"x": ["a", "b"]}, "is not \\[low, high\\]"),
+        ({"x": tune.randint(0, 4)}, "Ray domain .* is not supported"),
+        ({"x": tune.quniform(0, 1, 0.1)}, "is not supported"),
+        ({"x": {"y": [0, 1]}}, "nested hyperparameter dicts are not supported"),
+        ({"x": lambda: 1}, "callables are not supported"),
+        ({"x": [1.0, 0.5]}, "low=1.0 must be < high=0.5"),
+        ({}, "non-empty dict"),
+    ],
+)
+def test_bad_spaces_get_clear_errors(bounds, match):
+    with pytest.raises(ValueError, match=match):
+        PB2(hyperparam_bounds=bounds, warmup=False)
+
+
+def test_bad_settings_get_clear_errors():
+    hb = {"lr": [1e-4, 1e-2]}
+    for kw, match in [
+        ({"mode": "up"}, "mode='up' must be 'max' or 'min'"),
+        ({"perturbation_interval": 0}, "perturbation_interval=0 must be > 0"),
+        ({"quantile_fraction": 0.7}, "quantile=0.7 must lie in"),
+        ({"population": 1}, "population=1 must be >= 2"),
+        ({"num_rounds": 0}, "num_rounds=0 must be >= 1"),
+        ({"query_context": "now"}, "query_context='now'"),
+        ({"gp_noise": (0.5, 0.1)}, "gp_noise=\\(0.5, 0.1\\)"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            PB2(hyperparam_bounds=hb, warmup=False, **kw)
+    with pytest.raises(TypeError, match="unexpected arguments \\['gp_stepz'\\]"):
+        PB2(hyperparam_bounds=hb, warmup=False, gp_stepz=3)
+    with pytest.raises(ValueError, match="needs hyperparam_bounds"):
+        PB2(warmup=False)
     with pytest.raises(ValueError, match="unknown Ray method"):
-        make_ray_scheduler("asha", SPACE, metric="score")
-    with pytest.raises(ValueError, match="mode"):
-        make_ray_scheduler("pb2", SPACE, metric="score", mode="up")
+        make_ray_scheduler("asha", hb, metric="score")
     with pytest.raises(ValueError, match="log-scale bounds must be > 0"):
-        make_ray_scheduler("pb2", {"lr": (0.0, 1.0, "log")}, metric="score")
+        make_ray_scheduler("pb2", {"lr": (0.0, 1.0, "log")}, metric="score", warmup=False)
 
 
-def test_ray_scheduler_state_without_categoricals():
-    # A purely continuous space has no category columns; the data arrays must still be 2-D.
-    sched = make_ray_scheduler("pb2", {"lr": (1e-4, 1e-2)}, metric="score")
-    for t in (1.0, 2.0):
-        sched._rows.append((np.array([0.5]), np.zeros(0, np.int32), 1.0, t, 0.1))
-    st = sched._state(1.0, 2)
-    assert st.data_u.shape == (2, 1) and st.data_c.shape == (2, 0)
-    assert st.data_t.tolist() == [1.0, 2.0]
+def test_metric_and_mode_from_the_scheduler_or_tuneconfig():
+    hb = {"lr": [1e-4, 1e-2]}
+    s = PB2(hyperparam_bounds=hb, warmup=False)  # Ray's docs: metric/mode in TuneConfig only
+    assert s.set_search_properties("score", "min") and (s._metric, s._metric_op) == ("score", -1)
+    s = PB2(metric="score", mode="max", hyperparam_bounds=hb, warmup=False)
+    assert s.set_search_properties("score", "max")  # both places, agreeing: accepted
+    assert s.set_search_properties(None, None) and s._metric == "score"
+    with pytest.raises(ValueError, match="TuneConfig\\(metric='loss'\\) conflicts with .*'score'"):
+        s.set_search_properties("loss", None)
+    with pytest.raises(ValueError, match="TuneConfig\\(mode='min'\\) conflicts"):
+        s.set_search_properties(None, "min")
+
+
+# -- the adapter's bookkeeping on hand-made result sequences -----------------------------------
 
 
 class _Trial:
     """The few attributes of a Tune trial that PBT's bookkeeping reads (no Tune run needed)."""
 
-    def __init__(self, tid: str, lr: float):
+    def __init__(self, tid: str, config: dict, stop: dict | None = None):
         self.trial_id = self.experiment_tag = tid
-        self.config = {"lr": lr}
+        self.config = dict(config)
         self.evaluated_params: dict = {}
+        self.stopping_criterion = stop or {}
         ckpt = type("C", (), {"checkpoint_config": type("K", (), {"num_to_keep": None})()})()
         self.run_metadata = type("M", (), {"checkpoint_manager": ckpt})()
 
+    def is_finished(self) -> bool:
+        return False
+
+
+_CTRL = type("Ctrl", (), {"search_alg": None})()
+
+
+def _add(sched, trials):
+    sched.set_search_properties("score", "max")
+    for t in trials:
+        sched.on_trial_add(_CTRL, t)
+
+
+def _report(sched, trial, time, score):
+    sched._save_trial_state(sched._trial_state[trial], time, {"score": score}, trial)
+
 
 @pytest.mark.parametrize("query_context", ["last-start", "clone-score"])
-def test_ray_scheduler_rows_and_query_from_a_known_result_sequence(query_context, monkeypatch):
+def test_rows_and_query_from_a_known_result_sequence(query_context, monkeypatch):
     # Two trials, ready every 5 iterations; A is exploited from B at iteration 10. Rows are
-    # (unit x, categories, start score, round, improvement); a trial's first interval has no
-    # start score and gives no row; after the exploit A's interval starts from B's score.
-    sched = make_ray_scheduler(
-        "pb2", {"lr": (0.0, 1.0)}, metric="score", query_context=query_context
+    # (unit x, categories, start score, round, change per iteration); a trial's first interval
+    # has no start score and gives no row; after the exploit A's interval starts from B's score.
+    sched = PB2(
+        time_attr="training_iteration",
+        perturbation_interval=5,
+        hyperparam_bounds={"lr": [0.0, 1.0]},
+        query_context=query_context,
+        warmup=False,
     )
+    a, b = _Trial("A", {"lr": 0.2}), _Trial("B", {"lr": 0.8})
+    _add(sched, [a, b])
     seen = []
 
     def record(st, key, parents, cats, pending=None):
@@ -141,18 +247,11 @@ def test_ray_scheduler_rows_and_query_from_a_known_result_sequence(query_context
         return st, np.array([[0.5]])
 
     monkeypatch.setattr(sched.core, "_gp_continuous", record)
-    ctrl = type("Ctrl", (), {"search_alg": None})()
-    a, b = _Trial("A", 0.2), _Trial("B", 0.8)
-    for t in (a, b):
-        sched.on_trial_add(ctrl, t)
-
-    def report(trial, it, score):
-        sched._save_trial_state(sched._trial_state[trial], it, {"score": score}, trial)
-
-    report(a, 5, 1.0)
-    report(b, 5, 3.0)
-    report(a, 10, 2.0)
-    report(b, 10, 6.0)
+    assert sched.core.cfg.population == 2  # read from the trials Tune added
+    _report(sched, a, 5, 1.0)
+    _report(sched, b, 5, 3.0)
+    _report(sched, a, 10, 2.0)
+    _report(sched, b, 10, 6.0)
     config, _ = sched._get_new_config(a, b)
     assert config["lr"] == 0.5
     (st,) = seen
@@ -160,15 +259,214 @@ def test_ray_scheduler_rows_and_query_from_a_known_result_sequence(query_context
     np.testing.assert_allclose(st.data_u[:, 0], [0.2, 0.8])
     np.testing.assert_allclose(st.data_ctx, [1.0, 3.0])
     np.testing.assert_allclose(st.data_t, [2.0, 2.0])
-    np.testing.assert_allclose(st.data_y, [1.0, 3.0])
+    np.testing.assert_allclose(st.data_y, [1.0 / 5, 3.0 / 5])
     # last-start: B's last row started at 3.0, inside the data; clone-score: B's 6.0, beyond it.
     assert st.scores.tolist() == ([3.0] if query_context == "last-start" else [6.0])
     a.config = config  # Tune's exploit: A continues from B's checkpoint with the new config
-    report(a, 15, 8.0)
+    sched._trial_state[a].last_train_time = 10
+    _report(sched, a, 15, 8.0)
     u, c, start, t, y = sched._rows[-1]
-    assert (u.tolist(), c.shape, start, t, y) == ([0.5], (0,), 6.0, 3.0, 2.0)
+    assert (u.tolist(), c.shape, start, t, y) == ([0.5], (0,), 6.0, 3.0, 2.0 / 5)
 
 
-def test_ray_scheduler_rejects_unknown_query_context():
-    with pytest.raises(ValueError, match="query_context='now'"):
-        make_ray_scheduler("pb2", SPACE, metric="score", query_context="now")
+def test_change_is_divided_by_the_elapsed_time():
+    # Uneven reporting: A reports after 4 and then 12 more iterations, B after 4 and 6. The
+    # row is the change per iteration, as in Ray's PB2 (it used to be the raw change).
+    sched = PB2(
+        time_attr="training_iteration",
+        perturbation_interval=4,
+        hyperparam_bounds={"lr": [0.0, 1.0]},
+        warmup=False,
+    )
+    a, b = _Trial("A", {"lr": 0.2}), _Trial("B", {"lr": 0.8})
+    _add(sched, [a, b])
+    _report(sched, a, 4, 1.0)
+    _report(sched, b, 4, 1.0)
+    _report(sched, a, 16, 7.0)  # +6 over 12 iterations
+    _report(sched, b, 10, 4.0)  # +3 over 6 iterations
+    assert [r[4] for r in sched._rows] == [0.5, 0.5]
+    _report(sched, b, 10, 5.0)  # no time elapsed: no row (Ray drops these too)
+    assert len(sched._rows) == 2
+
+
+def _bandit_setup(population: int, monkeypatch):
+    # 4 joint arms; population 8 with quantile 0.25 gives k = 2 arms per round.
+    sched = PB2Mix(
+        time_attr="training_iteration",
+        perturbation_interval=5,
+        hyperparam_bounds={"lr": [0.0, 1.0], "opt": tune.choice(["a", "b", "c", "d"])},
+        num_rounds=10,
+        warmup=False,
+    )
+    trials = [_Trial(f"T{i}", {"lr": 0.1 * i, "opt": "abcd"[i % 4]}) for i in range(population)]
+    _add(sched, trials)
+    monkeypatch.setattr(
+        sched.core,
+        "_gp_continuous",
+        lambda st, key, par, cats, pending=None: (st, np.zeros((1, 1))),
+    )
+    draws = []
+    real_select = bd.exp3_select
+
+    def select(key, state, cfg):
+        draws.append(real_select(key, state, cfg))
+        return draws[-1]
+
+    monkeypatch.setattr(bd, "exp3_select", select)
+    for i, t in enumerate(trials):
+        _report(sched, t, 5, float(i))
+    for i, t in enumerate(trials):
+        _report(sched, t, 10, 2.0 * i)  # improvements i / 5 per iteration
+    return sched, trials, draws
+
+
+def test_bandit_draws_and_updates_once_per_round(monkeypatch):
+    sched, trials, draws = _bandit_setup(8, monkeypatch)
+    cfg = sched.core.exp3_cfg
+    assert (cfg.num_arms, cfg.plays) == (4, 2)
+    w0 = sched._exp3
+    # Two explorers in round 2 share one DepRound draw and get its two distinct arms.
+    c0, _ = sched._get_new_config(trials[0], trials[7])
+    c1, _ = sched._get_new_config(trials[1], trials[6])
+    assert len(draws) == 1 and c0["opt"] != c1["opt"]
+    mask, p, s0 = draws[0]
+    arms = ["abcd".index(c0["opt"]), "abcd".index(c1["opt"])]
+    assert sorted(arms) == sorted(np.flatnonzero(np.asarray(mask)).tolist())
+    for t, c in zip(trials[:2], (c0, c1)):
+        t.config = c
+        sched._trial_state[t].last_train_time = 10
+    gains = np.zeros(4, np.float32)
+    for t, score, arm in zip(trials[:2], (20.0, 16.0), arms):
+        assert int(sched._exp3.t) == 0  # waits for all of the round's explorers
+        _report(sched, t, 15, score)
+        # Each gain is min-max scaled over the recent changes as its explorer reports.
+        lo, hi = min(sched._recent_y), max(sched._recent_y)
+        gains[arm] = (sched._rows[-1][4] - lo) / (hi - lo)
+    assert int(sched._exp3.t) == 1  # one update for the round (it used to be one per explore)
+    # Both drawn arms were played, each with probability p_c (k plays per round).
+    want = bd.exp3_update(w0, cfg, np.asarray(mask), gains, np.asarray(p), np.asarray(s0))
+    np.testing.assert_allclose(np.asarray(sched._exp3.weights), np.asarray(want.weights), 1e-6)
+
+
+def test_bandit_arm_drawn_for_no_explorer_is_not_played(monkeypatch):
+    sched, trials, draws = _bandit_setup(8, monkeypatch)
+    cfg = sched.core.exp3_cfg
+    w0 = sched._exp3
+    updates = []
+    real_update = bd.exp3_update
+    monkeypatch.setattr(bd, "exp3_update", lambda *a: updates.append(a) or real_update(*a))
+    # One explorer in round 2: of the k = 2 drawn arms only the one it gets is played, with
+    # probability p_c / 2 (it used to be p_c, and each explore its own draw and update).
+    c0, _ = sched._get_new_config(trials[0], trials[7])
+    trials[0].config = c0
+    sched._trial_state[trials[0]].last_train_time = 10
+    _report(sched, trials[0], 15, 20.0)  # round 2 complete: its update is applied
+    # The next round draws again (one draw per round).
+    sched._trial_state[trials[7]].last_train_time = 15
+    sched._get_new_config(trials[1], trials[7])
+    assert len(updates) == 1 and len(draws) == 2
+    (_, _, played, gains, p_used, _) = updates[0]
+    arm = "abcd".index(c0["opt"])
+    assert np.flatnonzero(played).tolist() == [arm]
+    mask, p, s0 = draws[0]
+    assert int(np.asarray(mask).sum()) == 2
+    np.testing.assert_allclose(p_used, np.asarray(p) / 2, 1e-6)
+    want = real_update(w0, cfg, played, gains, np.asarray(p) / 2, np.asarray(s0))
+    np.testing.assert_allclose(np.asarray(sched._exp3.weights), np.asarray(want.weights), 1e-6)
+
+
+def test_population_and_horizon_are_read_from_tune_and_checked():
+    hb = {"lr": [0.0, 1.0]}
+    stop = {"training_iteration": 100}
+    s = PB2(
+        time_attr="training_iteration", perturbation_interval=5, hyperparam_bounds=hb, warmup=False
+    )
+    _add(s, [_Trial(f"T{i}", {"lr": 0.5}, stop) for i in range(6)])
+    assert (s.core.cfg.population, s.core.cfg.num_rounds) == (6, 20)
+    s = PB2(perturbation_interval=5, hyperparam_bounds=hb, population=4, warmup=False)
+    with pytest.raises(ValueError, match="population=4\\) but Tune creates more trials"):
+        _add(s, [_Trial(f"T{i}", {"lr": 0.5}) for i in range(5)])
+    s = PB2(perturbation_interval=5, hyperparam_bounds=hb, population=4, warmup=False)
+    _add(s, [_Trial(f"T{i}", {"lr": 0.5}) for i in range(3)])
+    with pytest.raises(ValueError, match="population=4\\) but Tune created 3 trials"):
+        s.core  # noqa: B018
+    s = PB2(
+        time_attr="training_iteration",
+        perturbation_interval=5,
+        hyperparam_bounds=hb,
+        num_rounds=50,
+        warmup=False,
+    )
+    _add(s, [_Trial(f"T{i}", {"lr": 0.5}, stop) for i in range(4)])
+    with pytest.raises(ValueError, match="num_rounds=50\\) but RunConfig\\(stop=.* gives 20"):
+        s.core  # noqa: B018
+
+
+def test_missing_hyperparameters_are_sampled_into_the_config():
+    s = PB2(
+        hyperparam_bounds={"lr": [1e-4, 1e-2], "opt": tune.choice(["a", "b"])}, warmup=False, seed=3
+    )
+    t = _Trial("A", {"lr": 1e-3})
+    _add(s, [t])
+    assert t.config["lr"] == 1e-3 and t.config["opt"] in ("a", "b")
+    assert t.evaluated_params == {"opt": t.config["opt"]}
+
+
+def test_warmup_compiles_every_shape_before_the_decisions():
+    # After the warm-up no decision compiles anything, whatever the data size or the number
+    # of pending points (data padded to 64 and 128 rows, pending points to 8).
+    from openended.autorl import gp, ucb
+
+    s = PB2(
+        time_attr="training_iteration",
+        perturbation_interval=5,
+        hyperparam_bounds={"lr": [0.0, 1.0], "clip": [0.1, 0.3]},
+        population=8,
+        max_data=128,
+        gp_min_capacity=64,
+    )
+    s._wait_for_warmup()
+    sizes = (gp._fit._cache_size(), ucb.select_batch._cache_size())
+    rng = np.random.default_rng(0)
+    for n, n_pend in ((30, 0), (70, 3), (128, 7)):
+        s._rows = [
+            (rng.uniform(size=2), np.zeros(0, np.int32), float(i), i // 8 + 1.0, rng.normal())
+            for i in range(n)
+        ]
+        chosen = [(rng.uniform(size=2), 1.0, np.zeros(0, np.int32)) for _ in range(n_pend)]
+        s._round_batch = (20, chosen)
+        st, unit = s._explore_batch(s._state(1.0, 20), jax.random.key(n), np.zeros((1, 0)), 20)
+        s._warm = st.gp_warm
+        assert unit.shape == (1, 2) and np.all((unit >= 0) & (unit <= 1))
+    assert (gp._fit._cache_size(), ucb.select_batch._cache_size()) == sizes
+
+
+def test_scheduler_pickles_mid_run():
+    # Tune pickles its scheduler with the experiment state (a warm-up thread must not stop it).
+    import pickle
+
+    s = PB2(perturbation_interval=5, hyperparam_bounds={"lr": [0.0, 1.0]}, warmup=False)
+    a, b = _Trial("A", {"lr": 0.2}), _Trial("B", {"lr": 0.8})
+    _add(s, [a, b])
+    _report(s, a, 5, 1.0)
+    _report(s, b, 5, 3.0)
+    s._warm_thread = __import__("threading").Thread(target=lambda: None)
+    s2 = pickle.loads(pickle.dumps(s))
+    assert s2._last == {"A": 1.0, "B": 3.0} and s2._warm_thread is None
+    s2._wait_for_warmup(10)  # returns at once
+
+
+def test_pbt_takes_ray_pbt_arguments():
+    s = PBT(
+        time_attr="training_iteration",
+        perturbation_interval=5,
+        hyperparam_mutations={"lr": tune.loguniform(1e-4, 1e-1), "bs": [16, 32, 64]},
+        resample_probability=0.0,
+        perturbation_factors=(1.2, 0.8),
+    )
+    a, b = _Trial("A", {"lr": 0.01, "bs": 32}), _Trial("B", {"lr": 0.02, "bs": 64})
+    _add(s, [a, b])
+    _report(s, a, 5, 1.0)
+    _report(s, b, 5, 2.0)
+    config, _ = s._get_new_config(a, b)
+    assert config["bs"] == 64 and config["lr"] in (pytest.approx(0.024), pytest.approx(0.016))

@@ -17,6 +17,7 @@ the share term is proportional to their sum), so this changes nothing but avoids
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -42,6 +43,7 @@ def check_marginals(p: np.ndarray) -> int:
     return int(round(k))
 
 
+@jax.jit
 def depround(key: jax.Array, p: jax.Array) -> jax.Array:
     """Dependent rounding: a boolean mask with ``sum(p)`` entries set, ``P(mask_i) = p_i``.
 
@@ -159,12 +161,14 @@ def exp3_probabilities(state: Exp3State, cfg: Exp3Config) -> tuple[jax.Array, ja
     return jnp.clip(p, 0.0, 1.0), s0
 
 
+@partial(jax.jit, static_argnames="cfg")
 def exp3_select(key: jax.Array, state: Exp3State, cfg: Exp3Config):
     """Step 2: ``k`` distinct arms by DepRound. Returns ``(arms mask, p, S0)``."""
     p, s0 = exp3_probabilities(state, cfg)
     return depround(key, p), p, s0
 
 
+@partial(jax.jit, static_argnames="cfg")
 def exp3_update(
     state: Exp3State,
     cfg: Exp3Config,
@@ -183,3 +187,12 @@ def exp3_update(
     grow = jnp.where(s0, 1.0, jnp.exp(cfg.plays * g * ghat / c))
     w = w * grow + share
     return Exp3State(weights=w / jnp.sum(w), t=state.t + 1)
+
+
+def played_probability(p: np.ndarray, n_played: int, cfg: Exp3Config) -> np.ndarray:
+    """Probability that each arm was *played* when ``n_played`` of the ``k`` arms DepRound drew
+    (a uniformly random subset of them) went to agents: ``p_c * n_played / k``. With every
+    drawn arm played that is ``p_c``; with one agent per draw, ``p_c / k``."""
+    if not 0 <= n_played <= cfg.plays:
+        raise ValueError(f"n_played={n_played} must lie in 0..k={cfg.plays}")
+    return np.asarray(p, np.float64) * (max(n_played, 1) / cfg.plays)

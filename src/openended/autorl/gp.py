@@ -306,8 +306,10 @@ def make_data(
     capacity: int | None = None,
 ) -> GPData:
     """Pad host arrays into a :class:`GPData` (``capacity`` defaults to :func:`capacity_for`)."""
-    x = np.asarray(x, np.float32).reshape(len(y), -1)
     n = len(y)
+    x = np.asarray(x, np.float32)
+    # (n, d) kept as is: reshape(0, -1) cannot infer d for an empty set of points.
+    x = x if x.ndim == 2 and x.shape[0] == n else x.reshape(n, -1)
     c = np.zeros((n, 0), np.int32) if c is None else np.asarray(c, np.int32).reshape(n, -1)
     cap = capacity_for(n) if capacity is None else capacity
     if cap < n:

@@ -67,6 +67,20 @@ class SchedulerConfig:
     """Give the GP each interval's starting score as an input (the clone's context)."""
     gp_starts: int = 4
     gp_steps: int = 60
+    gp_refit_starts: int | None = None
+    """Starts and Adam steps of a fit that has the previous fit as its warm start (``None``:
+    ``gp_starts`` and ``gp_steps``). The Ray adapter refits cheaply: the data grow by a few rows
+    per decision, so the previous optimum is close."""
+    gp_refit_steps: int | None = None
+    gp_fit_window: int | None = None
+    """Fit the kernel hyperparameters to the most recent this-many rows only (``None``: all);
+    the posterior still conditions on every row. The fit's cost (Adam steps through a
+    Cholesky) then stops growing with the data, as Ray's PB2 bounds its own with a window."""
+    gp_min_capacity: int = 64
+    """Smallest padded GP data size (sizes are powers of two, each compiled once)."""
+    pending_capacity: int = 0
+    """Pad points pending from other calls (the Ray adapter) to a multiple of this, so their
+    number does not change shapes; 0 pads nothing."""
     gp_noise: tuple[float, float] = (1e-3, 2.0)
     """Bounds of the GP's learned noise variance (``y`` standardised). A high floor models a
     noisy objective; a floor near 0 lets the GP interpolate the data, as Ray's PB2 does."""
@@ -91,6 +105,17 @@ class SchedulerConfig:
             raise ValueError(f"gp_noise={self.gp_noise} must be (low, high) with 0 < low < high")
         if self.max_data < 4:
             raise ValueError(f"max_data={self.max_data} must be >= 4")
+        for name in ("gp_starts", "gp_steps", "gp_refit_starts", "gp_refit_steps"):
+            v = getattr(self, name)
+            if v is not None and v < (1 if name.endswith("starts") else 0):
+                raise ValueError(f"{name}={v} must be >= {1 if name.endswith('starts') else 0}")
+        if self.gp_fit_window is not None and self.gp_fit_window < 4:
+            raise ValueError(f"gp_fit_window={self.gp_fit_window} must be >= 4 (or None)")
+        if self.gp_min_capacity < 1 or self.pending_capacity < 0:
+            raise ValueError(
+                f"gp_min_capacity={self.gp_min_capacity} must be >= 1 and "
+                f"pending_capacity={self.pending_capacity} >= 0"
+            )
         if self.asha_eta < 2 or self.asha_min_rounds < 1:
             raise ValueError("asha_eta must be >= 2 and asha_min_rounds >= 1")
         return self
@@ -225,12 +250,16 @@ class Scheduler:
             tot[arm] += g[agent]
             cnt[arm] += 1
         gains = np.where(cnt > 0, tot / np.maximum(cnt, 1), 0.0)
+        # Only the arms given to an agent were played; with fewer explorers than drawn arms
+        # the played ones are a uniform subset, so each arm's probability of being played is
+        # p_c * (distinct arms used) / k, and the importance weight uses that.
+        played = np.asarray(pend["played"]) & (cnt > 0)
         return bd.exp3_update(
             exp3,
             self.exp3_cfg,
-            jnp.asarray(pend["played"]),
+            jnp.asarray(played),
             jnp.asarray(gains, jnp.float32),
-            jnp.asarray(pend["p"]),
+            jnp.asarray(bd.played_probability(pend["p"], int(played.sum()), self.exp3_cfg)),
             jnp.asarray(pend["s0"]),
         )
 
@@ -376,37 +405,62 @@ class Scheduler:
         for g, (arm, rows, qs) in enumerate(groups):
             if rows.sum() < 2 or np.std(yn[rows]) == 0:
                 continue
+            yg = yn[rows] - yn[rows].mean()
             data = gp.make_data(
                 x[rows],
                 state.data_t[rows],
-                yn[rows] - yn[rows].mean(),
+                yg,
                 c_data[rows],
-                capacity=gp.capacity_for(int(rows.sum())),
+                capacity=gp.capacity_for(int(rows.sum()), cfg.gp_min_capacity),
             )
+            fit_data = data
+            w = cfg.gp_fit_window
+            if w is not None and rows.sum() > w:
+                # Rows are in time order: the window is the most recent w.
+                fit_data = gp.make_data(
+                    x[rows][-w:],
+                    state.data_t[rows][-w:],
+                    yg[-w:],
+                    c_data[rows][-w:],
+                    capacity=gp.capacity_for(w, cfg.gp_min_capacity),
+                )
             wkey = f"{kind}:{arm}:{x.shape[1]}"
+            prev = warm.get(wkey)
+            refit = prev is not None
             params, _ = gp.fit(
                 jax.random.fold_in(k_fit, g),
-                data,
+                fit_data,
                 kind,
-                warm=warm.get(wkey),
-                n_starts=cfg.gp_starts,
-                steps=cfg.gp_steps,
+                warm=prev,
+                n_starts=(cfg.gp_refit_starts or cfg.gp_starts) if refit else cfg.gp_starts,
+                steps=(
+                    cfg.gp_steps if not refit or cfg.gp_refit_steps is None else cfg.gp_refit_steps
+                ),
                 bounds=gp.GPBounds(noise_var=tuple(cfg.gp_noise)),
             )
             warm[wkey] = params
             pend = None
-            if pending is not None and len(pending[0]):
+            pcap = cfg.pending_capacity
+            if (pending is not None and len(pending[0])) or pcap:
+                if pending is None:
+                    pending = (np.zeros((0, sp.dim)), np.zeros(0), np.zeros((0, cats.shape[1])))
                 pu, ps, pc = pending
+                pc = np.asarray(pc, np.int32).reshape(len(pu), cats.shape[1])
                 pick = np.ones(len(pu), bool) if arm is None else sp.joint_index(pc) == arm
-                if pick.any():
-                    pctx = scale(ps[pick])[:, None] if cfg.context else np.zeros((pick.sum(), 0))
+                npick = int(pick.sum())
+                if npick or pcap:
+                    pctx = scale(ps[pick])[:, None] if cfg.context else np.zeros((npick, 0))
+                    # Padded to a fixed multiple, masked off: the count of pending points
+                    # changes from call to call and would otherwise recompile select_batch.
                     pend = gp.make_data(
                         np.concatenate([pu[pick], np.nan_to_num(pctx)], 1),
-                        np.full(pick.sum(), float(state.round + 1)),
-                        np.zeros(pick.sum()),
+                        np.full(npick, float(state.round + 1)),
+                        np.zeros(npick),
                         pc[pick] if kind == "tv_mixed" else None,
-                        capacity=int(pick.sum()),
+                        capacity=max(1, -(-npick // pcap)) * pcap if pcap else npick,
                     )
+                    if kind != "tv_mixed":
+                        pend = pend._replace(c=jnp.zeros((pend.y.shape[0], 0), jnp.int32))
             sel, _ = select_batch(
                 jax.random.fold_in(k_sel, g),
                 params,
