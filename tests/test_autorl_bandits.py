@@ -111,3 +111,34 @@ def test_exp3_config_validation():
         bd.Exp3Config(num_arms=3, plays=3, horizon=10).validate()
     with pytest.raises(ValueError, match="2 arms"):
         bd.Exp3Config(num_arms=1, plays=1, horizon=10).validate()
+
+
+def test_exp3_feedback_counts_only_the_arms_given_to_explorers():
+    # k = 2 arms drawn, one explorer: only its arm is played, with probability p_c * 1/2.
+    # (The unused arm used to be recorded as played with gain 0, and p_c used unscaled.)
+    from openended.autorl.schedulers import Scheduler, SchedulerConfig
+    from openended.autorl.space import SearchSpace
+
+    sp = SearchSpace.from_dict({"lr": (0.0, 1.0), "opt": ["a", "b", "c"]})
+    sch = Scheduler(sp, SchedulerConfig(method="pb2-mix", population=8, num_rounds=10))
+    cfg = sch.exp3_cfg
+    assert (cfg.num_arms, cfg.plays) == (3, 2)
+    st = bd.exp3_init(cfg)
+    p, s0 = bd.exp3_probabilities(st, cfg)
+    drawn = np.array([True, False, True])
+    y = np.linspace(0.0, 1.0, 8)
+    pend = {"played": drawn, "p": np.asarray(p), "s0": np.asarray(s0), "assign": [(5, 2)]}
+    got = sch._exp3_feedback(st, pend, y)
+    gains = np.zeros(3, np.float32)
+    gains[2] = (y[5] - y.min()) / (y.max() - y.min())
+    want = bd.exp3_update(
+        st, cfg, np.array([False, False, True]), gains, np.asarray(p) / 2, np.asarray(s0)
+    )
+    np.testing.assert_allclose(np.asarray(got.weights), np.asarray(want.weights), rtol=1e-6)
+    assert int(got.t) == 1
+    # With both drawn arms given out, both are played with probability p_c.
+    pend["assign"] = [(5, 2), (6, 0)]
+    got = sch._exp3_feedback(st, pend, y)
+    gains[0] = (y[6] - y.min()) / (y.max() - y.min())
+    want = bd.exp3_update(st, cfg, drawn, gains, np.asarray(p), np.asarray(s0))
+    np.testing.assert_allclose(np.asarray(got.weights), np.asarray(want.weights), rtol=1e-6)

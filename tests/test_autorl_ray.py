@@ -198,6 +198,13 @@ def test_metric_and_mode_from_the_scheduler_or_tuneconfig():
 # -- the adapter's bookkeeping on hand-made result sequences -----------------------------------
 
 
+class _NS:
+    """A picklable attribute bag (the scheduler, trials included, is pickled by Tune)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
 class _Trial:
     """The few attributes of a Tune trial that PBT's bookkeeping reads (no Tune run needed)."""
 
@@ -206,8 +213,8 @@ class _Trial:
         self.config = dict(config)
         self.evaluated_params: dict = {}
         self.stopping_criterion = stop or {}
-        ckpt = type("C", (), {"checkpoint_config": type("K", (), {"num_to_keep": None})()})()
-        self.run_metadata = type("M", (), {"checkpoint_manager": ckpt})()
+        ckpt = _NS(checkpoint_config=_NS(num_to_keep=None))
+        self.run_metadata = _NS(checkpoint_manager=ckpt)
 
     def is_finished(self) -> bool:
         return False
