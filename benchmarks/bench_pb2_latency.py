@@ -90,7 +90,7 @@ def ours_decision(sched, d: dict[str, np.ndarray], i: int) -> float:  # noqa: AN
     chosen = [(d["pending_u"][j], d["before"][-1], np.zeros(0, np.int32)) for j in range(PENDING)]
     cats = np.zeros((1, 0), np.int32)
     t0 = time.perf_counter()
-    sched._wait_for_warmup(n)
+    sched._wait_for_warmup()
     sched._round_batch = (round_, chosen)
     st = sched._state(d["before"][-1], round_)
     st, unit = sched._explore_batch(st, jax.random.key(i), cats, round_)

@@ -421,7 +421,8 @@ def test_missing_hyperparameters_are_sampled_into_the_config():
 
 def test_warmup_compiles_every_shape_before_the_decisions():
     # After the warm-up no decision compiles anything, whatever the data size or the number
-    # of pending points (data padded to 64 and 128 rows, pending points to 8).
+    # of pending points (data padded to 128 rows, pending points to 8). The shapes are the
+    # Tuner test's, so in a full run this one finds them compiled already.
     from openended.autorl import gp, ucb
 
     s = PB2(
@@ -430,7 +431,6 @@ def test_warmup_compiles_every_shape_before_the_decisions():
         hyperparam_bounds={"lr": [0.0, 1.0], "clip": [0.1, 0.3]},
         population=8,
         max_data=128,
-        gp_min_capacity=64,
     )
     s._wait_for_warmup()
     sizes = (gp._fit._cache_size(), ucb.select_batch._cache_size())
@@ -460,7 +460,7 @@ def test_scheduler_pickles_mid_run():
     s._warm_thread = __import__("threading").Thread(target=lambda: None)
     s2 = pickle.loads(pickle.dumps(s))
     assert s2._last == {"A": 1.0, "B": 3.0} and s2._warm_thread is None
-    s2._wait_for_warmup(10)  # returns at once
+    s2._wait_for_warmup()  # returns at once
 
 
 def test_pbt_takes_ray_pbt_arguments():

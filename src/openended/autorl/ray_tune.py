@@ -33,8 +33,9 @@ explorers in turn; it is updated once per round, with each arm's probability of 
 Speed: every shape the GP meets is compiled once per process. The data are padded to powers of
 two from ``gp_min_capacity`` to ``max_data``, pending points to a multiple of
 ``pending_capacity``, and with ``warmup=True`` a background thread compiles all of them when
-the scheduler is made, while Tune starts the trials (the first decision waits for it). After the
-first fit a decision refits from the previous optimum with fewer starts and steps.
+the scheduler is made, while Tune starts the trials; the first decision waits for it to
+finish. After the first fit a decision refits from the previous optimum with fewer starts and
+steps, and the kernel is fitted to the most recent ``gp_fit_window`` rows.
 
 Query context (``query_context``): the GP's inputs include each interval's starting score. A
 clone's new interval starts from the clone's current score (``"clone-score"``, the default);
@@ -259,7 +260,6 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
         self._round_batch: tuple[int, list[tuple[np.ndarray, float, np.ndarray]]] = (-1, [])
         self._warm_thread: threading.Thread | None = None
         self._warm_error: BaseException | None = None
-        self._ready = {c: threading.Event() for c in self._capacities()}
         if warmup and self._method != "pbt" and sp.dim:
             self._warm_thread = threading.Thread(target=self._warmup, daemon=True)
             self._warm_thread.start()
@@ -268,17 +268,14 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        # A thread, its events and a typed PRNG key do not pickle; a restored scheduler
-        # compiles on use and rebuilds its key from the seed (decisions fold in the call count).
-        state.update(_warm_thread=None, _ready=None, _key=None, _warm_error=None)
+        # A thread and a typed PRNG key do not pickle; a restored scheduler compiles on use
+        # and rebuilds its key from the seed (decisions fold in the call count).
+        state.update(_warm_thread=None, _key=None, _warm_error=None)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._key = jax.random.key(self._seed)
-        self._ready = {c: threading.Event() for c in self._capacities()}
-        for ev in self._ready.values():
-            ev.set()
 
     # -- Tune's side ----------------------------------------------------------------------
 
@@ -391,8 +388,7 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
         return caps
 
     def _warmup(self) -> None:
-        """Compile every shape a decision will meet, smallest data size first, marking each
-        size ready as it is done (see the module docstring)."""
+        """Compile every shape a decision will meet (see the module docstring)."""
         try:
             sp = self.space
             core = Scheduler(sp, SchedulerConfig(population=4, num_rounds=10, **self._opts))
@@ -426,25 +422,20 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
                     warm = st.gp_warm
                 # A warm-started refit: every later decision's shapes at this size.
                 core._gp_continuous(st, key, np.array([0]), cats, pending)
-                self._ready[cap].set()
         except BaseException as e:  # noqa: BLE001 - reported at the first decision
             self._warm_error = e
-        finally:
-            for ev in self._ready.values():
-                ev.set()
 
-    def _wait_for_warmup(self, n_rows: int | None = None) -> None:
-        """Block until the shapes for ``n_rows`` data rows are compiled (all if ``None``)."""
+    def _wait_for_warmup(self) -> None:
+        """Block until the warm-up has compiled every shape. The driver makes no JAX call
+        before its first decision, and none may overlap the warm-up: two threads running JAX
+        at once deadlocked here (both blocked converting results to numpy, jaxlib 0.10)."""
         if self._warm_thread is None:
             return
-        caps = self._capacities()
-        need = next((c for c in caps if c >= (n_rows or caps[-1])), caps[-1])
-        self._ready[need].wait()
+        self._warm_thread.join()
+        self._warm_thread = None
         if self._warm_error is not None:
             logger.warning("GP warm-up failed (%r); shapes compile on use", self._warm_error)
             self._warm_error = None
-        if need == caps[-1]:
-            self._warm_thread = None
 
     # -- recording --------------------------------------------------------------------------
 
@@ -572,7 +563,7 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
         )
 
     def _get_new_config(self, trial: Any, trial_to_clone: Any) -> tuple[dict, dict]:
-        self._wait_for_warmup(len(self._rows))
+        self._wait_for_warmup()
         core, sp = self.core, self.space
         key = jax.random.fold_in(self._key, self._calls)
         self._calls += 1
