@@ -52,7 +52,7 @@ def scheduler(method: str, seed: int):  # noqa: ANN201
 
         return PB2(hyperparam_bounds={"lr": [LO, HI]}, seed=seed, **common)
     if method == "ray-pb2":
-        from ray.tune.schedulers import PB2
+        from ray.tune.schedulers.pb2 import PB2
 
         return PB2(hyperparam_bounds={"lr": [LO, HI]}, **common)
     if method == "ours-pbt":

@@ -2,7 +2,7 @@
 
 A Ray PB2 script runs by changing one import::
 
-    from openended.autorl.ray_tune import PB2   # was: from ray.tune.schedulers import PB2
+    from openended.autorl.ray_tune import PB2   # was: from ray.tune.schedulers.pb2 import PB2
 
     pb2 = PB2(time_attr="training_iteration", perturbation_interval=5,
               hyperparam_bounds={"lr": [1e-4, 1e-1]})
