@@ -376,6 +376,10 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
         )
         if core.exp3_cfg is not None:
             self._exp3 = bd.exp3_init(core.exp3_cfg)
+            # Compile the bandit's draw and update now, within the first decision, rather than
+            # at a later report (their shapes depend on the population, known only now).
+            mask, p, s0 = bd.exp3_select(jax.random.key(0), self._exp3, core.exp3_cfg)
+            bd.exp3_update(self._exp3, core.exp3_cfg, mask, p, p, s0)
         return core
 
     def _capacities(self) -> list[int]:
