@@ -131,7 +131,9 @@ def param_from_ray(name: str, spec: Any, lists_are_choices: bool = False) -> Par
     raise ValueError(f"hyperparameter {name!r}: cannot read {spec!r}; use {_FORMS}")
 
 
-def space_from_ray(spec: Mapping[str, Any] | SearchSpace, lists_are_choices: bool = False):
+def space_from_ray(
+    spec: Mapping[str, Any] | SearchSpace, lists_are_choices: bool = False
+) -> SearchSpace:
     """A :class:`SearchSpace` from ``hyperparam_bounds`` / ``hyperparam_mutations``."""
     if isinstance(spec, SearchSpace):
         return spec
