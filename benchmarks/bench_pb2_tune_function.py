@@ -12,6 +12,8 @@ every 5 iterations, 100 iterations, lr in [1e-4, 0.02], quantile 25%, 0.5 CPU pe
 - ``ray-pb2``: ``ray.tune.schedulers.PB2`` with the same arguments
 - ``ours-pbt``: ``openended.autorl.ray_tune.PBT(hyperparam_mutations={"lr": tune.uniform(..)})``
 - ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining`` with the same arguments
+- ``ours-pb2-fullfit``: ``ours-pb2`` with every GP refit as long as the first (4 starts of 60
+  Adam steps instead of 2 of 10), to see what the fast refits cost
 
 Score: the best trial's final accuracy. The trainable draws its noise from the unseeded global
 generators in each actor, so a seed fixes the initial lrs and the schedulers' seeds, not the
@@ -37,8 +39,14 @@ import numpy as np
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune_function.json"
 LO, HI = 1e-4, 0.02
 POP, INTERVAL, STEPS = 4, 5, 100
-METHODS = ("ours-pb2", "ray-pb2", "ours-pbt", "ray-pbt")
-PAIRS = (("ours-pb2", "ray-pb2"), ("ours-pbt", "ray-pbt"), ("ours-pb2", "ray-pbt"))
+METHODS = ("ours-pb2", "ray-pb2", "ours-pbt", "ray-pbt", "ours-pb2-fullfit")
+PAIRS = (
+    ("ours-pb2", "ray-pb2"),
+    ("ours-pbt", "ray-pbt"),
+    ("ours-pb2", "ray-pbt"),
+    ("ours-pb2-fullfit", "ours-pb2"),
+    ("ours-pb2-fullfit", "ray-pb2"),
+)
 
 
 def scheduler(method: str, seed: int):  # noqa: ANN201
@@ -51,6 +59,16 @@ def scheduler(method: str, seed: int):  # noqa: ANN201
         from openended.autorl.ray_tune import PB2
 
         return PB2(hyperparam_bounds={"lr": [LO, HI]}, seed=seed, **common)
+    if method == "ours-pb2-fullfit":  # every refit as the first fit: 4 starts of 60 steps
+        from openended.autorl.ray_tune import PB2
+
+        return PB2(
+            hyperparam_bounds={"lr": [LO, HI]},
+            seed=seed,
+            gp_refit_starts=4,
+            gp_refit_steps=60,
+            **common,
+        )
     if method == "ray-pb2":
         from ray.tune.schedulers.pb2 import PB2
 
@@ -140,7 +158,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first-seed", type=int, default=0, help="run seeds first-seed..seeds-1")
-    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    ap.add_argument("--methods", nargs="+", default=list(METHODS[:4]), choices=METHODS)
     ap.add_argument("--summary", action="store_true")
     args = ap.parse_args()
     res = json.loads(OUT.read_text()) if OUT.exists() else {}
