@@ -477,3 +477,20 @@ def test_pbt_takes_ray_pbt_arguments():
     _report(s, b, 5, 2.0)
     config, _ = s._get_new_config(a, b)
     assert config["bs"] == 64 and config["lr"] in (pytest.approx(0.024), pytest.approx(0.016))
+
+
+def test_explored_value_at_a_bound_stays_inside_it(monkeypatch):
+    # The space maps a unit value of 1 to float32(0.1) = 0.10000000149, just above the bound;
+    # the config Tune gets must be inside [low, high] (a Tuner run caught lr > 0.1).
+    s = PB2(
+        perturbation_interval=5, hyperparam_bounds={"lr": tune.loguniform(1e-4, 0.1)}, warmup=False
+    )
+    a, b = _Trial("A", {"lr": 0.01}), _Trial("B", {"lr": 0.02})
+    _add(s, [a, b])
+    monkeypatch.setattr(
+        s.core, "_gp_continuous", lambda st, key, par, cats, pending=None: (st, np.ones((1, 1)))
+    )
+    _report(s, a, 5, 1.0)
+    _report(s, b, 5, 2.0)
+    config, _ = s._get_new_config(a, b)
+    assert config["lr"] == 0.1

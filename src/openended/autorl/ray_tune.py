@@ -607,7 +607,12 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
         ops = {}
         for p in sp.params:
             v = new[p.name][0]
-            config[p.name] = p.choices[int(v)] if isinstance(p, Categorical) else float(v)
+            if isinstance(p, Categorical):
+                config[p.name] = p.choices[int(v)]
+            else:
+                # Clipped again as a Python float: the space's float32 value of a bound can lie
+                # just outside it (float32(0.1) = 0.10000000149).
+                config[p.name] = min(max(float(v), p.low), p.high)
             ops[p.name] = self._method
         if self._custom_explore_fn is not None:
             config = self._custom_explore_fn(config)
