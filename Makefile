@@ -15,8 +15,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/openended demo
 
+# Three pytest processes, one after the other: XLA's CPU runtime has crashed (a segfault in
+# libgcc_s while unwinding) late in single-process runs that had compiled several hundred
+# programs; a fresh process per third of the suite stays far below that.
+TEST_GROUPS := 'tests/test_[a-c]*.py' 'tests/test_[d-p]*.py' 'tests/test_[q-z]*.py'
+
 test: $(STAMP)
-	$(PY) -m pytest -q
+	@rc=0; for g in $(TEST_GROUPS); do $(PY) -m pytest -q $$g || rc=1; done; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
