@@ -125,6 +125,8 @@ def test_ctrl_c_finishes_the_chunk_checkpoints_and_resume_is_identical(tmp_path)
             os.kill(os.getpid(), signal.SIGINT)
 
     cfg = ToyConfig(checkpoint_every=3)  # no scheduled checkpoint at 4: Ctrl-C writes one
+    # whatever the process had before (a shell without job control starts it ignoring SIGINT)
+    before = signal.getsignal(signal.SIGINT)
     res = driver.run(
         ToyJob(cfg, on_advance=press_ctrl_c), tmp_path / "cut", False, False, log=_quiet(msgs)
     )
@@ -135,7 +137,7 @@ def test_ctrl_c_finishes_the_chunk_checkpoints_and_resume_is_identical(tmp_path)
     )
     assert runs.latest_checkpoint(tmp_path / "cut").name == f"ckpt_{4:012d}.json"
     assert not (tmp_path / "cut" / "eval.json").exists()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+    assert signal.getsignal(signal.SIGINT) is before  # handler restored
     res = driver.run(ToyJob(cfg), tmp_path / "cut", True, False, log=_quiet(msgs))
     full = driver.run(ToyJob(cfg), tmp_path / "full", progress=False)
     assert res.result == full.result
