@@ -363,24 +363,11 @@ def _check_finite(row: dict[str, Any], watch: tuple[str, ...], where: str) -> No
             )
 
 
-def _with_new_defaults(saved: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
-    """``saved`` with the fields it lacks (a run saved before they existed) at their defaults,
-    as :func:`config_from_json` loads it."""
-    out = dict(saved)
-    for k, v in defaults.items():
-        if k not in out:
-            out[k] = v
-        elif isinstance(v, dict) and isinstance(out[k], dict):
-            out[k] = _with_new_defaults(out[k], v)
-    return out
-
-
 def _refuse_changed(job: Job, saved: dict[str, Any], given: dict[str, Any], run_dir: Path) -> None:
-    saved, given = json.loads(json.dumps(saved)), json.loads(json.dumps(given))
-    try:  # fields added since the run was saved compare at their defaults, as they load
-        saved = _with_new_defaults(saved, config_to_json(type(job.cfg)()))
-    except TypeError:  # a config class without defaults for every field
-        pass
+    # through the loader: fields added since the run was saved compare at their defaults,
+    # which is what a resumed run gets
+    saved = config_to_json(config_from_json(type(job.cfg), saved))
+    given = json.loads(json.dumps(given))
     for key in (job.spec.budget, *job.spec.resume_free):
         _drop(saved, key)
         _drop(given, key)
