@@ -242,6 +242,10 @@ def _argv(name: str, out: Path, extra: list[str]) -> list[str]:
 @pytest.mark.parametrize("name", list(COMMANDS))
 def test_command_runs_resumes_and_refuses(name, tmp_path, dataset, job_cache, monkeypatch, capfd):
     flags, changed, message = COMMANDS[name]
+    if name == "demo":  # the shipped agent's table has its own tests (test_train.py)
+        from openended.ued import pretrained
+
+        monkeypatch.setattr(pretrained, "DEMO_AGENT", None)
     if name in ("mopo", "augwm"):
         flags = [*flags, "--dataset", str(dataset)]
     full, cut = tmp_path / "full", tmp_path / "cut"

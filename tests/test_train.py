@@ -223,3 +223,70 @@ def test_config_diff_names_every_nested_difference():
         "ppo.epochs: saved 4, given 5",
     ]
     assert config_diff(saved, dict(saved)) == []
+
+
+def test_a_shipped_agent_is_its_runs_student_and_reproduces_its_eval(tmp_path):
+    from openended.ued import pretrained
+
+    cfg = dataclasses.replace(SMALL, eval_suite=("SixteenRooms",), curve_every=0)
+    ship = tmp_path / "shipped"
+    run = experiment.train(cfg, tmp_path / "run", progress=False, evaluate=False)
+    with pytest.raises(runs.RunDirError, match="finished run"):
+        pretrained.export(run, "a", root=ship)
+    experiment.evaluate_run(run)  # eval.json without the pictures and report
+    pretrained.export(run, "a", root=ship)
+    assert pretrained.available(ship) == ["a"]
+    loaded_cfg, _, params = pretrained.load("a", root=ship)
+    _, _, state = experiment.restore_run(run)
+    assert loaded_cfg == cfg
+    assert _leaves_equal(params, state.train_state.params)
+    recorded = json.loads((run / "eval.json").read_text())["levels"]
+    assert pretrained.evaluate("a", root=ship) == recorded
+    with pytest.raises(FileExistsError, match="never overwritten"):
+        pretrained.export(run, "a", root=ship)
+    blob = bytearray((ship / "a" / pretrained.PARAMS_FILE).read_bytes())
+    blob[-1] ^= 1
+    (ship / "a" / pretrained.PARAMS_FILE).write_bytes(bytes(blob))
+    with pytest.raises(ValueError, match="checksum"):
+        pretrained.load("a", root=ship)
+    with pytest.raises(FileNotFoundError, match="available: a"):
+        pretrained.load("b", root=ship)
+
+
+def test_the_demos_shipped_agent_reproduces_its_recorded_evaluation():
+    # The first level of the shipped eval is played with the same key and episode count.
+    from openended.ued import pretrained
+
+    folder = pretrained.PRETRAINED_DIR / pretrained.DEMO_AGENT
+    recorded = json.loads((folder / "eval.json").read_text())["levels"]
+    first = next(iter(recorded))
+    played = pretrained.evaluate(pretrained.DEMO_AGENT, [first])
+    assert played[first]["solved_rate"] == pytest.approx(recorded[first]["solved_rate"])
+    assert played[first]["return_mean"] == pytest.approx(recorded[first]["return_mean"], rel=1e-5)
+    assert recorded[first]["solved_rate"] > 0.3  # a trained agent, not an initialisation
+
+
+def test_the_demos_table_puts_the_shipped_agent_beside_the_run(tmp_path, monkeypatch, capsys):
+    from openended import cli
+    from openended.ued import pretrained
+
+    rows = [
+        {"progress": u, "curve/update": u, "curve/A": a, "curve/B": b, "curve/mean": (a + b) / 2}
+        for u, a, b in [(0, 0.0, 0.1), (20, 0.5, 0.25)]
+    ]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    asked = []
+
+    def fake_evaluate(name, names):
+        asked.append((name, names))
+        return {"A": {"solved_rate": 0.75}, "B": {"solved_rate": 0.25}}
+
+    monkeypatch.setattr(pretrained, "evaluate", fake_evaluate)
+    monkeypatch.setattr(pretrained, "describe", lambda name: f"agent {name}")
+    cli.print_before_after(tmp_path, shipped="x")
+    assert asked == [("x", ["A", "B"])]  # the run's levels, without the curve's mean
+    table = {ln.split()[0]: ln.split()[1:] for ln in capsys.readouterr().out.splitlines() if ln}
+    assert table["A"] == ["0.00", "0.50", "0.75"]
+    assert table["B"] == ["0.10", "0.25", "0.25"]
+    assert table["mean"] == ["0.05", "0.38", "0.50"]
+    assert table["shipped:"][:2] == ["agent", "x,"]

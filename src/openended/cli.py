@@ -133,13 +133,16 @@ def _demo(args: list[str]) -> int:
 
         pre = argparse.ArgumentParser(add_help=False)
         pre.add_argument("--out", type=Path, default=out)
-        print_before_after(pre.parse_known_args(args)[0].out)
+        from openended.ued.pretrained import DEMO_AGENT
+
+        print_before_after(pre.parse_known_args(args)[0].out, shipped=DEMO_AGENT)
     return code
 
 
-def print_before_after(run_dir: Path) -> None:
-    """The demo's closing table: solved rate per held-out level before training (update 0)
-    and at the end, from the run's learning curve."""
+def print_before_after(run_dir: Path, shipped: str | None = None) -> None:
+    """The demo's closing table: solved rate per held-out level before training (update 0) and
+    at the end, from the run's learning curve; beside it, with ``shipped``, the same levels
+    played by an agent the project trained for longer (:mod:`openended.ued.pretrained`)."""
     from openended.evaluate.plots import curve_points, read_metrics
 
     if not (run_dir / "metrics.jsonl").is_file():
@@ -156,6 +159,13 @@ def print_before_after(run_dir: Path) -> None:
         v = v[np.isfinite(v)]
         return (float(v[0]), float(v[-1])) if len(v) else (float("nan"), float("nan"))
 
+    far: dict[str, float] = {}
+    if shipped is not None:
+        from openended.ued import pretrained
+
+        played = pretrained.evaluate(shipped, [n for n in levels if n != "mean"])
+        far = {k: v["solved_rate"] for k, v in played.items()}
+        far["mean"] = float(np.mean(list(far.values())))  # as the curve's mean: over levels
     (s0, s1), (e0, e1) = first_last("train/solved_rate"), first_last("loss/entropy")
     print(
         f"\n  training levels: solved rate {s0:.2f} in the first chunk, {s1:.2f} in the last;"
@@ -163,13 +173,22 @@ def print_before_after(run_dir: Path) -> None:
     )
     width = max(len(n) for n in levels)
     print(f"  held-out levels, zero-shot solved rate ({run_dir.name}, trained from scratch here)")
-    print(f"  {'level':<{width}}  update {int(updates[0]):>4}  update {int(updates[-1]):>4}")
+    head = f"  {'level':<{width}}  update {int(updates[0]):>4}  update {int(updates[-1]):>4}"
+    print(head + ("   shipped" if far else ""))
     for name, v in levels.items():
-        print(f"  {name:<{width}}  {v[0]:>11.2f}  {v[-1]:>11.2f}")
+        line = f"  {name:<{width}}  {v[0]:>11.2f}  {v[-1]:>11.2f}"
+        print(line + (f"  {far[name]:>8.2f}" if far else ""))
+    print("  (a run this short learns its training levels, not the held-out mazes)")
+    if far:
+        from openended.ued import pretrained
+
+        print(
+            f"  shipped: {pretrained.describe(shipped)}, trained by the project"
+            f" (src/openended/data/pretrained/{shipped})"
+        )
     print(
-        "  (a run this short learns its training levels, not the held-out mazes)\n"
         f"  pictures: {run_dir}/plots/learning_curves.png, buffer_gallery.png, episode.gif;"
-        f" report: {run_dir}/report.md"
+        f" report: {run_dir}/report.md\n"
     )
 
 

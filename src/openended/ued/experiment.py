@@ -38,6 +38,10 @@ SPEC = driver.RunSpec(
 )
 
 
+# Folded into the seed for the final evaluation, so its episodes differ from training's.
+EVAL_KEY_SALT = 10_000_019
+
+
 def load_run_config(run_dir: str | Path) -> TrainConfig:
     path = Path(run_dir) / "config.json"
     if not path.exists():
@@ -254,7 +258,7 @@ def eval_result(
     from openended.evaluate.stats import summarize_run_eval
 
     episodes = episodes or cfg.eval_episodes
-    key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 10_000_019)
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), EVAL_KEY_SALT)
     levels = trainer.domain.evaluate(
         trainer.net, state.train_state.params, key, names or list(cfg.eval_suite) or None, episodes
     )
