@@ -343,3 +343,41 @@ def test_write_comparison_report(tmp_path: Path) -> None:
         report.write_comparison_report({"accel": runs["accel"], "long": [longer]}, out, reps=REPS)
     with pytest.raises(ValueError, match="more than once"):
         report.write_comparison_report({"accel": runs["accel"] * 2}, out, reps=REPS)
+
+
+def test_comparison_reports_emergent_complexity_per_algorithm(tmp_path: Path) -> None:
+    def run(name: str, algo: str, buffer: bool, walls_end: float) -> Path:
+        r = _make_run(tmp_path, name, algo=algo, extras=False)
+        rows = [
+            {
+                "progress": u,
+                "grad_updates": u,
+                "buffer/size": 50.0 * u if buffer else 0.0,
+                "complexity/train_walls": walls_end * u / 40,
+                "complexity/train_shortest_path": 6.0,
+                "complexity/buffer_walls": 2 * walls_end * u / 40 if buffer else 0.0,
+                "complexity/buffer_shortest_path": 9.0 if buffer else 0.0,
+            }
+            for u in (0, 10, 20, 30, 40)
+        ]
+        (r / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in rows))
+        return r
+
+    groups = {
+        "accel": [run("a0", "accel", True, 30.0), run("a1", "accel", True, 50.0)],
+        "dr": [run("d0", "dr", False, 25.0)],
+    }
+    md = report.write_comparison_report(groups, tmp_path / "cmp", reps=REPS).read_text()
+    final = json.loads((tmp_path / "cmp" / "comparison.json").read_text())["complexity_final"]
+    assert final["accel"] == {
+        "complexity/train_shortest_path": 6.0,
+        "complexity/train_walls": 40.0,  # the mean over seeds of the last value
+        "complexity/buffer_shortest_path": 9.0,
+        "complexity/buffer_walls": 80.0,
+    }
+    # DR has no buffer: its buffer columns are absent, not zeros
+    assert final["dr"] == {"complexity/train_shortest_path": 6.0, "complexity/train_walls": 25.0}
+    section = md.split("## Emergent complexity")[1]
+    assert _row(section, "dr")[1:] == ["6.0", "25.0", "n/a", "n/a"]
+    assert _row(section, "accel")[1:] == ["6.0", "40.0", "9.0", "80.0"]
+    _read_png(tmp_path / "cmp" / "plots" / "complexity.png")

@@ -532,3 +532,48 @@ def plot_curve_comparison(
         ax.set_xlabel("PPO updates")
     axes[0].set_ylabel("zero-shot solved rate")
     return save_figure(fig, out_png)
+
+
+COMPLEXITY_PANELS = (
+    ("complexity/train_shortest_path", "shortest path, levels trained on"),
+    ("complexity/train_walls", "walls, levels trained on"),
+    ("complexity/buffer_shortest_path", "shortest path, buffer"),
+    ("complexity/buffer_walls", "walls, buffer"),
+)
+
+
+def complexity_series(metrics: Mapping[str, np.ndarray], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """One run's ``key`` against PPO updates, on the rows that logged it. A buffer measure of a
+    run whose buffer never held a level (DR) is empty rather than a line of zeros."""
+    if key not in metrics or "grad_updates" not in metrics:
+        return np.zeros(0), np.zeros(0)
+    rows = np.isfinite(metrics[key]) & np.isfinite(metrics["grad_updates"])
+    if key.startswith("complexity/buffer_") and "buffer/size" in metrics:
+        rows &= np.nan_to_num(metrics["buffer/size"]) > 0
+    return metrics["grad_updates"][rows], metrics[key][rows]
+
+
+def plot_complexity_comparison(
+    groups: Mapping[str, Sequence[Mapping[str, np.ndarray]]],
+    out_png: str | os.PathLike,
+    reps: int = 2000,
+    seed: int = 0,
+) -> Path:
+    """Emergent complexity of several algorithms against PPO updates: shortest path and wall
+    count of the levels trained on and of the buffer, mean over seeds with a 95% bootstrap band."""
+    fig = new_figure(4.2 * len(COMPLEXITY_PANELS), 3.4)
+    axes = np.atleast_1d(fig.subplots(1, len(COMPLEXITY_PANELS), sharex=True))
+    for ax, (key, title) in zip(axes, COMPLEXITY_PANELS, strict=True):
+        ax.set_title(title, fontsize=9)
+        for (algo, ms), color in zip(groups.items(), _colors(len(groups)), strict=True):
+            runs = [c for c in (complexity_series(m, key) for m in ms) if len(c[0]) > 1]
+            if not runs:
+                continue
+            x, mean, lo, hi = curve_bands(runs, reps, seed)
+            ax.plot(x, mean, color=color, label=f"{algo} ({len(runs)})", linewidth=1.6)
+            ax.fill_between(x, lo, hi, color=color, alpha=0.2, linewidth=0)
+        ax.set_xlabel("PPO updates")
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=7)
+    return save_figure(fig, out_png)

@@ -312,6 +312,22 @@ def _load_run_scores(algo: str, run: Path) -> tuple[dict[str, float], dict[str, 
     return rates, horizon, seed
 
 
+def _final_complexity(
+    run_metrics: Mapping[str, Sequence[Mapping[str, np.ndarray]]],
+) -> dict[str, dict[str, float]]:
+    """Per algorithm, the mean over its runs of each complexity measure's last logged value."""
+    out: dict[str, dict[str, float]] = {}
+    for algo, ms in run_metrics.items():
+        row = {}
+        for key, _ in plots.COMPLEXITY_PANELS:
+            last = [y[-1] for _, y in (plots.complexity_series(m, key) for m in ms) if len(y)]
+            if last:
+                row[key] = float(np.mean(last))
+        if row:
+            out[algo] = row
+    return out
+
+
 def write_comparison_report(
     runs: Mapping[str, Sequence[str | os.PathLike[str]]],
     out_dir: str | os.PathLike[str],
@@ -397,6 +413,10 @@ def write_comparison_report(
             run_metrics, out / "plots" / "learning_curves.png", level_names, reps, seed
         )
 
+    complexity = _final_complexity(run_metrics)
+    if complexity:
+        plots.plot_complexity_comparison(run_metrics, out / "plots" / "complexity.png", reps, seed)
+
     result = {
         "score": "solved_rate",
         "algorithms": algos,
@@ -411,6 +431,7 @@ def write_comparison_report(
         "aggregate": agg,
         "probability_of_improvement": [{"x": x, "y": y, **est} for (x, y), est in poi.items()],
         "per_level": per_level,
+        "complexity_final": complexity,
     }
     atomic_write_text(out / "comparison.json", json.dumps(result, indent=2) + "\n")
 
@@ -469,6 +490,20 @@ def write_comparison_report(
             "![Learning curves](plots/learning_curves.png)",
             "",
         ]
+    if complexity:
+        lines += [
+            "## Emergent complexity",
+            "",
+            "Mean over runs of the last logged value (levels trained on, and the level buffer);"
+            " curves in plots/complexity.png.",
+            "",
+        ]
+        measures = [k for k, _ in plots.COMPLEXITY_PANELS]
+        lines += _table(
+            ["algorithm", *[dict(plots.COMPLEXITY_PANELS)[k] for k in measures]],
+            [[a, *[_num(complexity[a].get(k), 1) for k in measures]] for a in complexity],
+        )
+        lines += ["", "![Emergent complexity](plots/complexity.png)", ""]
     lines += ["## Runs", ""]
     for a in algos:
         for info in run_info[a]:
