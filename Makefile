@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean peers
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,21 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/ruff format --check src tests benchmarks
+
+# The peers' own code for the benchmarks that run it (docs/benchmarks.md): JaxUED and minimax pin
+# JAX 0.4.35 (they call jax.tree_map, removed in 0.6), so each gets its own venv.
+PEER_PINS := "jax==0.4.35" "jaxlib==0.4.35" "flax==0.10.2" "optax==0.2.4" "chex==0.1.87" "orbax-checkpoint==0.10.2"
+peers: .venv-jaxued/.installed .venv-ued/.installed
+
+.venv-jaxued/.installed:
+	$(PYTHON) -m venv .venv-jaxued
+	.venv-jaxued/bin/pip install -q jaxued six distrax wandb pillow imageio moviepy $(PEER_PINS)
+	touch $@
+
+.venv-ued/.installed:
+	$(PYTHON) -m venv .venv-ued
+	.venv-ued/bin/pip install -q ued $(PEER_PINS)
+	touch $@
 
 clean:
 	rm -rf $(VENV)

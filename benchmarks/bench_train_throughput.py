@@ -1,16 +1,24 @@
-"""ACCEL training throughput on the maze, ours vs minimax, in env-steps/s of wall clock.
+"""ACCEL training throughput on the maze: ours vs JaxUED's and minimax's own loops, one run.
 
 Every environment step is counted: rollouts on new levels, on replayed levels and on edited
-(mutated) levels, whether or not the student trains on them. Both sides run the peers' maze
+(mutated) levels, whether or not the student trains on them. All sides run the peers' maze
 configuration: 32 envs x 256 steps per rollout, LSTM 256, PPO 5 epochs x 1 minibatch, Robust
 PLR-style stop-gradient (no PPO update on new or edited levels; one update per replay rollout),
-replay probability 0.8 once the 4000-level buffer is half full.
+replay probability 0.8 once the 4000-level buffer is half full. Against each peer ours runs that
+peer's preset (``TrainConfig.from_preset("jaxued" | "minimax", algo="accel")``, the peer's
+published values); ``--ours-preset custom`` gives the dataclass defaults of the older entries.
 
-ours    ``UEDTrainer(TrainConfig(algo="accel"))`` in this process (.venv). One warm-up chunk
-        compiles; more chunks run until the buffer passes ``min_fill`` (before that every step
-        is a cheap new-level rollout with no update, which would flatter the number); then
-        ``--chunks`` chunks of ``--chunk-steps`` training steps are timed, each ending in
-        ``block_until_ready``. Env steps = training steps x 32 x 256 (one rollout per step).
+ours    ``UEDTrainer`` in this process (.venv). One warm-up chunk compiles; more chunks run
+        until the buffer passes ``min_fill`` (before that every step is a cheap new-level
+        rollout with no update, which would flatter the number); then ``--chunks`` chunks of
+        ``--chunk-steps`` training steps are timed, each ending in ``block_until_ready``.
+        Env steps = training steps x 32 x 256 (one rollout per step).
+jaxued  its repository's ``examples/maze_plr.py --use_accel`` (``--jaxued-example``; not in the
+        pip package) in ``.venv-jaxued`` through ``benchmarks/peers/jaxued_accel_loop.py``: its
+        own defaults, ``--jaxued-steps`` training steps in jitted intervals of
+        ``--jaxued-window``, one eval attempt, no checkpoints, wandb off. Timed by wall clock
+        per interval (its logged ``sps`` divides cumulative steps by one interval's time); the
+        headline window is every interval that starts with the buffer filled.
 minimax its published ``maze/accel`` command (``python -m minimax.config.make_cmd --config
         maze/accel``) run in ``.venv-ued`` with only these overrides: ``n_total_updates``
         (to keep the run short), ``log_interval=1``, ``test_interval=0`` (no periodic zero-shot
@@ -23,8 +31,11 @@ minimax its published ``maze/accel`` command (``python -m minimax.config.make_cm
         (compile) is excluded, and the headline window starts at the first tick with an update
         (buffer filled), like ours.
 
-    .venv/bin/python benchmarks/bench_train_throughput.py [--only ours|minimax] [--chunks 3]
-        [--chunk-steps 10] [--minimax-updates 16] [--quick] [--match-minimax] [--cell NAME]
+The peers' venvs: ``make peers``. Run on a quiet machine (one side at a time, all in one run):
+
+    .venv/bin/python benchmarks/bench_train_throughput.py [--peers jaxued minimax]
+        [--only ours|peers] [--chunks 3] [--chunk-steps 10] [--minimax-updates 16]
+        [--jaxued-steps 375] [--jaxued-window 125] [--quick]
 """
 
 from __future__ import annotations
@@ -95,10 +106,14 @@ MINIMAX_REQUIRED = {
 # ---------------------------------------------------------------------------------------------
 
 
-def our_config(match_minimax: bool, cell: str | None = None):
+def our_config(match_minimax: bool, cell: str | None = None, preset: str = "custom"):
     from openended.ued.config import TrainConfig
 
-    cfg = TrainConfig(algo="accel", num_envs=NUM_ENVS, num_steps=NUM_STEPS, hidden_size=256)
+    if preset == "custom":
+        cfg = TrainConfig(algo="accel", num_envs=NUM_ENVS, num_steps=NUM_STEPS, hidden_size=256)
+    else:
+        cfg = TrainConfig.from_preset(preset, algo="accel")
+        assert (cfg.num_envs, cfg.num_steps, cfg.hidden_size) == (NUM_ENVS, NUM_STEPS, 256)
     if cell is not None:
         cfg = dataclasses.replace(cfg, lstm_cell=cell)
     if match_minimax:
@@ -120,7 +135,12 @@ def our_config(match_minimax: bool, cell: str | None = None):
 
 
 def run_ours(
-    chunks: int, chunk_steps: int, match_minimax: bool, seed: int = 0, cell: str | None = None
+    chunks: int,
+    chunk_steps: int,
+    match_minimax: bool,
+    seed: int = 0,
+    cell: str | None = None,
+    preset: str = "custom",
 ) -> dict:
     import jax
     import numpy as np
@@ -128,7 +148,7 @@ def run_ours(
     from openended.ued.config import config_to_dict
     from openended.ued.train import BRANCH_NAMES, UEDTrainer
 
-    cfg = our_config(match_minimax, cell)
+    cfg = our_config(match_minimax, cell, preset)
     tr = UEDTrainer(cfg)
     state = tr.init(jax.random.PRNGKey(seed))
 
@@ -174,6 +194,7 @@ def run_ours(
         )
     return {
         "config": config_to_dict(cfg),
+        "preset": preset,
         "match_minimax": match_minimax,
         "jax": jax.__version__,
         "network": {
@@ -348,6 +369,58 @@ def run_minimax(n_updates: int, keep_logs: bool, timeout: float) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
+# JaxUED
+# ---------------------------------------------------------------------------------------------
+
+JAXUED_MIRROR = REPO.parent / ".mirror" / "DramaCow+jaxued" / "repo"
+
+
+def jaxued_example(path: str | None) -> Path:
+    """``examples/maze_plr.py`` of a JaxUED checkout (``--jaxued-example``, ``$JAXUED_REPO``, or
+    the tool library's mirror, read from git when the mirror has no work tree)."""
+    if path:
+        return Path(path)
+    repo = Path(os.environ.get("JAXUED_REPO", JAXUED_MIRROR))
+    if (repo / "examples" / "maze_plr.py").is_file():
+        return repo / "examples" / "maze_plr.py"
+    proc = subprocess.run(
+        ["git", "-C", str(repo), "show", "HEAD:examples/maze_plr.py"],
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode != 0:
+        raise FileNotFoundError(
+            f"no JaxUED checkout at {repo}: git clone https://github.com/DramaCow/jaxued and "
+            "pass --jaxued-example PATH/examples/maze_plr.py (or set JAXUED_REPO)"
+        )
+    out = Path(tempfile.mkdtemp(prefix="jaxued_example_")) / "maze_plr.py"
+    out.write_text(proc.stdout)
+    return out
+
+
+def run_jaxued(steps: int, window: int, timeout: float, example: str | None) -> dict:
+    from common import run_in_venv
+
+    path = jaxued_example(example)
+    print(f"[jaxued] running {path.name} --use_accel for {steps} training steps ...", flush=True)
+    script = Path(__file__).resolve().parent / "peers" / "jaxued_accel_loop.py"
+    args = [str(path), "--steps", str(steps), "--window", str(window)]
+    res = run_in_venv("jaxued", script=script, args=args, timeout=timeout)
+    rows = res["intervals"]
+    fill_size = int(res["config"]["level_buffer_capacity"] * res["config"]["minimum_fill_ratio"])
+    # an interval is "after the fill" when the buffer was already filled as it started
+    steady = [r for prev, r in zip(rows, rows[1:]) if prev["buffer_size"] >= fill_size]
+    res.update(
+        example=str(path),
+        compile_interval=rows[0] if rows else None,
+        steady=summarize(steady) if steady else None,
+        after_compile=summarize(rows[1:]) if len(rows) > 1 else None,
+    )
+    print(f"[jaxued] done in {res['process_s']:.0f} s, {len(rows)} intervals", flush=True)
+    return res
+
+
+# ---------------------------------------------------------------------------------------------
 
 DIFFERENCES = [
     "Both: ACCEL = Robust PLR (no gradient on new levels) + edits of replayed levels (no "
@@ -377,9 +450,39 @@ DIFFERENCES = [
 ]
 
 
+JAXUED_DIFFERENCES = [
+    "Both: JaxUED's examples/maze_plr.py defaults with --use_accel and our 'jaxued' preset "
+    "(the same values: lr 1e-4 annealed over 30k updates, gamma 0.995, GAE 0.98, entropy 1e-3, "
+    "MaxMC, staleness 0.3, temperature 0.3, 25 walls drawn with replacement, 5 edits of every "
+    "replayed level, buffer 4000, min fill 0.5, replay 0.8, no gradient on new/edited levels).",
+    "JaxUED does one rollout per training step (DR, replay or mutation) and mutates the replayed "
+    "batch on the step after a replay; ours the same (EDIT always follows REPLAY).",
+    "JaxUED's jitted interval ends with one evaluation on its 8 named mazes and renders them "
+    "(part of its loop, counted); ours has no evaluation inside train_chunk. wandb is off and "
+    "its media objects are not built.",
+    "JAX: ours 0.10.x, JaxUED 0.4.35 (the pin its examples need: orbax, distrax).",
+]
+
+
+def _row(label: str, w: dict | None) -> list | None:
+    if not w:
+        return None
+    per = f"{w['seconds_per_grad_update']:.2f}" if w["grad_updates"] else "-"
+    rate = fmt_rate(w["env_steps_per_s"])
+    return [label, rate, f"{w['seconds']:.1f}", w["env_steps"], w["grad_updates"], per]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", choices=["ours", "minimax"], default=None)
+    peers = ["jaxued", "minimax"]
+    p.add_argument("--peers", nargs="+", choices=peers, default=peers)
+    p.add_argument("--only", choices=["ours", "peers"], default=None)
+    p.add_argument(
+        "--ours-preset",
+        choices=["peer", "custom", "thesis"],
+        default="peer",
+        help="ours against each peer: that peer's preset (default), or one preset for all",
+    )
     p.add_argument("--chunks", type=int, default=3, help="timed chunks for ours")
     p.add_argument("--chunk-steps", type=int, default=10, help="training steps per chunk")
     p.add_argument(
@@ -388,30 +491,36 @@ def main(argv: list[str] | None = None) -> int:
         default=16,
         help="minimax n_total_updates (PPO updates; ~5 s each here; ~half fall after the fill)",
     )
+    p.add_argument("--jaxued-steps", type=int, default=375, help="JaxUED training steps")
+    p.add_argument("--jaxued-window", type=int, default=125, help="JaxUED steps per interval")
+    p.add_argument("--jaxued-example", default=None, help="path to JaxUED's maze_plr.py")
     p.add_argument(
-        "--quick", action="store_true", help="smoke test: 1 chunk of 4 steps, minimax 3 updates"
+        "--quick", action="store_true", help="smoke test: 1 chunk of 4 steps, minimal peer runs"
     )
     p.add_argument(
         "--match-minimax",
         action="store_true",
-        help="run ours with minimax's generator, edits, score and PPO settings",
+        help="with --ours-preset custom: minimax's generator, edits, score and PPO settings",
     )
     p.add_argument(
         "--cell", default=None, help="our LSTM cell (config.lstm_cell; default: the config's)"
     )
     p.add_argument("--keep-logs", action="store_true", help="keep minimax's /tmp log folder")
     p.add_argument("--minimax-timeout", type=float, default=1800)
+    p.add_argument("--jaxued-timeout", type=float, default=2400)
     p.add_argument("--no-save", action="store_true")
     args = p.parse_args(argv)
     if args.quick:
         args.chunks, args.chunk_steps, args.minimax_updates = 1, 4, 3
+        args.jaxued_steps, args.jaxued_window = 150, 75
 
     print("ACCEL maze training throughput, env-steps/s of wall clock, every env step counted")
     print(
         "(new, replay and edit rollouts): 32 envs x 256 steps, LSTM 256, 5 epochs x 1 "
         "minibatch, no gradient on new/edited levels."
     )
-    info = machine_info({"ours": ("optax",), "minimax": ("ued", "optax")})
+    peer_pkgs = {"jaxued": ("jaxued", "optax"), "minimax": ("ued", "optax")}
+    info = machine_info({"ours": ("optax",), **{k: peer_pkgs[k] for k in args.peers}})
     print(
         f"machine: {info['cpu_model']}, {info['usable_cores']} usable cores, "
         f"load {info['load_avg_1_5_15'][0]:.2f}"
@@ -419,80 +528,64 @@ def main(argv: list[str] | None = None) -> int:
     for side, v in info["versions"].items():
         print(f"  {side}: {v}")
 
-    ours = minimax = None
     loads = {"start": load_avg()}
-    if args.only in (None, "ours"):
-        ours = run_ours(args.chunks, args.chunk_steps, args.match_minimax, cell=args.cell)
-        loads["after_ours"] = load_avg()
-    if args.only in (None, "minimax"):
-        minimax = run_minimax(args.minimax_updates, args.keep_logs, args.minimax_timeout)
-        loads["after_minimax"] = load_avg()
-
-    rows = []
-    if ours:
-        s = ours["steady"]
-        rows.append(
-            [
-                "ours (after fill, timed chunks)",
-                fmt_rate(s["env_steps_per_s"]),
-                f"{s['seconds']:.1f}",
-                s["env_steps"],
-                s["grad_updates"],
-                f"{s['seconds_per_grad_update']:.2f}" if s["grad_updates"] else "-",
-            ]
-        )
-        if ours["fill"]:
-            f = ours["fill"]
-            rows.append(
-                [
-                    "ours (buffer filling)",
-                    fmt_rate(f["env_steps_per_s"]),
-                    f"{f['seconds']:.1f}",
-                    f["env_steps"],
-                    f["grad_updates"],
-                    "-",
-                ]
+    results: dict[str, dict] = {}
+    for peer in args.peers:
+        preset = peer if args.ours_preset == "peer" else args.ours_preset
+        if args.only in (None, "ours"):
+            match = args.match_minimax and peer == "minimax" and preset == "custom"
+            results[f"ours@{peer}"] = run_ours(
+                args.chunks, args.chunk_steps, match, cell=args.cell, preset=preset
             )
-    if minimax:
-        for label, key in [
-            ("minimax (after fill)", "steady"),
-            ("minimax (buffer filling)", "fill"),
-            ("minimax (all but 1st interval)", "after_compile"),
-        ]:
-            w = minimax[key]
-            if w:
-                rows.append(
-                    [
-                        label,
-                        fmt_rate(w["env_steps_per_s"]),
-                        f"{w['seconds']:.1f}",
-                        w["env_steps"],
-                        w["grad_updates"],
-                        f"{w['seconds_per_grad_update']:.2f}" if w["grad_updates"] else "-",
-                    ]
+            loads[f"after_ours@{peer}"] = load_avg()
+        if args.only in (None, "peers"):
+            if peer == "minimax":
+                results["minimax"] = run_minimax(
+                    args.minimax_updates, args.keep_logs, args.minimax_timeout
                 )
+            else:
+                results["jaxued"] = run_jaxued(
+                    args.jaxued_steps, args.jaxued_window, args.jaxued_timeout, args.jaxued_example
+                )
+            loads[f"after_{peer}"] = load_avg()
+
+    rows, ratios = [], {}
+    for peer in args.peers:
+        ours, theirs = results.get(f"ours@{peer}"), results.get(peer)
+        if ours:
+            preset = ours["preset"]
+            rows.append(_row(f"ours, {preset} preset (after fill)", ours["steady"]))
+            rows.append(_row(f"ours, {preset} preset (buffer filling)", ours["fill"]))
+        if theirs:
+            rows.append(_row(f"{peer} (after fill)", theirs["steady"]))
+            if peer == "minimax":
+                rows.append(_row("minimax (buffer filling)", theirs["fill"]))
+            rows.append(_row(f"{peer} (all but 1st interval)", theirs["after_compile"]))
+        if ours and theirs and theirs["steady"]:
+            o, t = ours["steady"], theirs["steady"]
+            ratios[peer] = {
+                "env_steps_per_s": o["env_steps_per_s"] / t["env_steps_per_s"],
+                "per_grad_update": (
+                    t["seconds_per_grad_update"] / o["seconds_per_grad_update"]
+                    if o["seconds_per_grad_update"] and t["seconds_per_grad_update"]
+                    else None
+                ),
+            }
     print()
     print_table(
-        ["side / window", "env-steps/s", "seconds", "env steps", "PPO updates", "s/update"], rows
+        ["side / window", "env-steps/s", "seconds", "env steps", "PPO updates", "s/update"],
+        [r for r in rows if r],
     )
-
-    ratio = None
-    if ours and minimax and minimax["steady"]:
-        ratio = ours["steady"]["env_steps_per_s"] / minimax["steady"]["env_steps_per_s"]
-        upd_ratio = None
-        if (
-            ours["steady"]["seconds_per_grad_update"]
-            and minimax["steady"]["seconds_per_grad_update"]
-        ):
-            upd_ratio = (
-                minimax["steady"]["seconds_per_grad_update"]
-                / ours["steady"]["seconds_per_grad_update"]
-            )
+    targets = {"jaxued": 2.0, "minimax": TARGET_RATIO}
+    for peer, r in ratios.items():
+        met = "met" if r["env_steps_per_s"] >= targets[peer] else "NOT met"
+        per = r["per_grad_update"]
         print(
-            f"\nours / minimax (after fill): {ratio:.2f}x env-steps/s "
-            f"(target >= {TARGET_RATIO:.0f}x: {'met' if ratio >= TARGET_RATIO else 'NOT met'})"
-            + (f"; {upd_ratio:.2f}x in wall-clock per PPO update" if upd_ratio else "")
+            f"\nours / {peer} (after fill): {r['env_steps_per_s']:.2f}x env-steps/s "
+            f"(target >= {targets[peer]:.0f}x: {met})"
+            + (f"; {per:.2f}x in wall-clock per PPO update" if per else "")
         )
+    minimax = results.get("minimax")
     if minimax and minimax["steady"]:
         m = minimax["steady"]
         print(
@@ -501,15 +594,18 @@ def main(argv: list[str] | None = None) -> int:
             f"{fmt_rate(m['mean_sps_column'])} (un-blocked timing; not used); "
             f"replay fraction {m['replay_fraction']:.2f}"
         )
-    if ours:
-        print(f"ours steady-window branches: {ours['steady'].get('branches')}")
+    for key, res in results.items():
+        if res.get("steady") and res["steady"].get("branches"):
+            print(f"{key} steady-window branches: {res['steady']['branches']}")
     print(
         f"load average: {', '.join(f'{k} {v[0]:.2f}' for k, v in loads.items())} on "
-        f"{info['usable_cores']} cores (other jobs on the machine slow both sides)"
+        f"{info['usable_cores']} cores (other jobs on the machine slow every side)"
     )
-    print("\nDifferences between the two setups:")
-    for d in DIFFERENCES:
-        print(f"  - {d}")
+    for peer, diffs in (("minimax", DIFFERENCES), ("jaxued", JAXUED_DIFFERENCES)):
+        if peer in args.peers:
+            print(f"\nDifferences from {peer}:")
+            for d in diffs:
+                print(f"  - {d}")
 
     if not args.no_save:
         path = append_result(
@@ -519,11 +615,10 @@ def main(argv: list[str] | None = None) -> int:
                 "argv": sys.argv[1:] if argv is None else argv,
                 "machine": info,
                 "load_avg": loads,
-                "ours": ours,
-                "minimax": minimax,
-                "ratio_ours_over_minimax": ratio,
-                "target_ratio": TARGET_RATIO,
-                "differences": DIFFERENCES,
+                **results,
+                "ratios": ratios,
+                "targets": targets,
+                "differences": {"minimax": DIFFERENCES, "jaxued": JAXUED_DIFFERENCES},
                 "pid": os.getpid(),
             },
         )
