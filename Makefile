@@ -34,7 +34,7 @@ peers: .venv-jaxued/.installed .venv-ued/.installed
 
 .venv-jaxued/.installed:
 	$(PYTHON) -m venv .venv-jaxued
-	.venv-jaxued/bin/pip install -q jaxued six distrax wandb pillow imageio moviepy $(PEER_PINS)
+	.venv-jaxued/bin/pip install -q jaxued six distrax wandb $(PEER_PINS)
 	touch $@
 
 .venv-ued/.installed:
