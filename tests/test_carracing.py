@@ -1,0 +1,81 @@
+"""gymnasium's CarRacing on a given track: a scripted lap, determinism, the F1 playfield and
+rendering."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("Box2D")
+
+from openended.envs import carracing as C  # noqa: E402
+from openended.envs import carracing_tracks as T  # noqa: E402
+
+
+def _small_track() -> T.BezierTrack:
+    ang = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    return T.BezierTrack(0.5 + 0.15 * np.stack([np.cos(ang), np.sin(ang)], 1)).validate()
+
+
+def test_scripted_driver_along_the_centre_line_collects_the_lap_reward():
+    env = C.make_env(_small_track())
+    env.reset(seed=0)
+    n_tiles, ret = len(env.track), 0.0
+    for frames in range(1, 600):
+        _, r, term, trunc, info = env.step(C.centre_line_controller(env, 4, 50.0))
+        ret += r
+        if term or trunc:
+            break
+    assert term and info["lap_finished"] and info["lap_fraction"] == 1.0
+    # Every tile once (1000 in all) less 0.1 per frame: the dense tile reward, exactly.
+    assert ret == pytest.approx(1000.0 - 0.1 * frames, abs=1e-6)
+    assert n_tiles == len(_small_track().centre_line())
+
+
+def test_same_seed_same_episode():
+    rng = np.random.default_rng(0)
+    actions = rng.uniform([-1, 0, 0], [1, 1, 0.2], (40, 3)).astype(np.float32)
+
+    def run():
+        env = C.make_env(_small_track())
+        obs, _ = env.reset(seed=5)
+        out = [obs]
+        rews = []
+        for a in actions:
+            obs, r, *_ = env.step(a)
+            out.append(obs)
+            rews.append(r)
+        return np.stack(out), np.array(rews), np.array(env.car.hull.position)
+
+    (o1, r1, p1), (o2, r2, p2) = run(), run()
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(r1, r2)
+    np.testing.assert_array_equal(p1, p2)
+    assert not np.array_equal(o1[0], o1[-1])  # the car moved
+
+
+def test_f1_track_uses_its_own_playfield_and_episode_length():
+    tr = T.f1_track("LagunaSeca")  # spans ~800 units: beyond gymnasium's +-333 bound
+    assert np.abs(tr.centre_line()).max() > C.T.PLAYFIELD
+    env = C.make_env(tr)
+    env.reset(seed=0)
+    assert env.max_episode_steps == 3000 and env.playfield == 500.0
+    # Put the car on the far part of the track, outside gymnasium's playfield.
+    far = int(np.argmax(np.abs(tr.centre_line()).max(1)))
+    beta, x, y = env.track[far][1:4]
+    env.car.hull.position = (x, y)
+    _, r, term, trunc, info = env.step(np.zeros(3, np.float32))
+    assert not term and not trunc and r > -100
+
+
+def test_render_track_draws_the_road_and_tile_colours():
+    tr = _small_track()
+    img = C.render_track(tr, tile=8)
+    assert img.shape == (128, 128, 3) and img.dtype == np.uint8
+    road = np.all(img == C.ROAD, axis=-1).mean()
+    # Road area / playfield area: perimeter x road width over (2 x playfield)^2.
+    xy = tr.centre_line()
+    expect = len(xy) * T.TRACK_DETAIL_STEP * 2 * T.TRACK_WIDTH / (2 * tr.playfield) ** 2
+    assert road == pytest.approx(expect, rel=0.35)
+    colored = C.render_track(tr, 8, [C.VISITED] * len(xy))
+    assert np.all(colored == C.VISITED, axis=-1).mean() == pytest.approx(road, rel=0.2)
+    with pytest.raises(ValueError, match="tile colours"):
+        C.render_track(tr, 8, [C.VISITED])
