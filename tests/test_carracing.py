@@ -18,12 +18,11 @@ def _small_track() -> T.BezierTrack:
 def test_scripted_driver_along_the_centre_line_collects_the_lap_reward():
     env = C.make_env(_small_track())
     env.reset(seed=0)
-    n_tiles, ret = len(env.track), 0.0
-    for frames in range(1, 600):
+    n_tiles, ret, frames, term, trunc = len(env.track), 0.0, 0, False, False
+    while not (term or trunc) and frames < 600:
         _, r, term, trunc, info = env.step(C.centre_line_controller(env, 4, 50.0))
         ret += r
-        if term or trunc:
-            break
+        frames += 1
     assert term and info["lap_finished"] and info["lap_fraction"] == 1.0
     # Every tile once (1000 in all) less 0.1 per frame: the dense tile reward, exactly.
     assert ret == pytest.approx(1000.0 - 0.1 * frames, abs=1e-6)

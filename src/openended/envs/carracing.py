@@ -67,7 +67,12 @@ def track_geometry(xy: np.ndarray) -> dict[str, np.ndarray]:
     w0, w1 = T.TRACK_WIDTH, T.TRACK_WIDTH + BORDER
     s = side[:, None]
     kerbs = np.stack(
-        [xy + s * w0 * normal, xy + s * w1 * normal, prev(xy + s * w1 * normal), prev(xy + s * w0 * normal)],
+        [
+            xy + s * w0 * normal,
+            xy + s * w1 * normal,
+            prev(xy + s * w1 * normal),
+            prev(xy + s * w0 * normal),
+        ],
         axis=1,
     )
     return {"beta": beta, "quads": quads, "kerb": kerb, "kerbs": kerbs}
