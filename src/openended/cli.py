@@ -194,6 +194,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "walker_main",
         "UED on BipedalWalker terrains: dr | plr | accel | alp-gmm",
     ),
+    "carracing": (
+        "openended.ued.carracing_cli",
+        "carracing_main",
+        "UED on CarRacing tracks (zero-shot on F1): dr | plr | robust-plr | accel",
+    ),
     "tune": (
         "openended.autorl.cli",
         "tune_main",

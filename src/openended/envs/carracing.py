@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -184,6 +185,78 @@ def centre_line_controller(env: Any, lookahead: int = 4, speed: float = 35.0) ->
     return np.array([steer, gas, brake], np.float32)
 
 
+# -- dcd's training wrapper, one per vector-env worker ---------------------------------------
+
+STOCK = "CarRacing"  # the level name of gymnasium's own random tracks
+OBS_SHAPE = (96, 96, 12)  # 4 stacked RGB frames
+
+
+def make_dcd_env(index: int, action_repeat: int = 8, frame_stack: int = 4) -> Any:
+    """dcd's CarRacing wrapper (``envs/wrappers/car_racing_wrappers.py``) over our env, as an
+    ``AsyncVectorEnv`` worker: the action repeated ``action_repeat`` frames, the last
+    ``frame_stack`` RGB frames stacked, and, in training, dcd's shaping (+100 when the episode
+    ends, -0.05 per frame on grass, the end once the last 100 frames average <= -0.1 reward).
+    ``reset(options=...)`` takes ``levels`` (``{worker index: level}``: a track vector, an F1
+    name or "CarRacing"), ``eval`` (no shaping, no early end) and ``max_frames`` (0: the
+    track's own limit); these persist until changed. ``info`` has the unshaped gymnasium
+    return so far and the lap fraction."""
+    import gymnasium as gym
+
+    class DcdCarRacing(gym.Env):
+        def __init__(self) -> None:
+            self.env = make_env(None)
+            self.observation_space = gym.spaces.Box(0, 255, OBS_SHAPE, np.uint8)
+            self.action_space = self.env.action_space
+            self.eval, self.max_frames = False, 0
+            self.stack: deque = deque(maxlen=frame_stack)
+            self.history: deque = deque(maxlen=100)
+
+        def _set_level(self, level: Any) -> None:
+            if isinstance(level, str):
+                self.env.set_level(None if level == STOCK else T.f1_track(level))
+            else:
+                self.env.set_level(T.BezierTrack.from_vector(np.asarray(level)))
+
+        def reset(self, *, seed: int | None = None, options: dict | None = None):
+            options = options or {}
+            if index in options.get("levels", {}):
+                self._set_level(options["levels"][index])
+            self.eval = bool(options.get("eval", self.eval))
+            self.max_frames = int(options.get("max_frames", self.max_frames))
+            obs, _ = self.env.reset(seed=seed)
+            self.history.extend([0.0] * 100)
+            self.stack.extend([obs] * frame_stack)
+            self.frames, self.raw_return, self.lap = 0, 0.0, 0.0
+            return np.concatenate(self.stack, -1), {}
+
+        def step(self, action):
+            total, early = 0.0, False
+            for _ in range(action_repeat):
+                obs, r, term, trunc, info = self.env.step(np.asarray(action, np.float64))
+                self.frames += 1
+                self.raw_return += r
+                self.lap = info.get("lap_fraction", self.lap)
+                end = term or trunc or (0 < self.max_frames <= self.frames)
+                if not self.eval:
+                    if end:
+                        r += 100.0
+                    if obs[:, :, 1].mean() > 185.0:
+                        r -= 0.05
+                    self.history.append(r)
+                    early = float(np.mean(self.history)) <= -0.1
+                total += r
+                if end or early:
+                    break
+            self.stack.append(obs)
+            info = {"lap_fraction": self.lap, "raw_return": self.raw_return}
+            return np.concatenate(self.stack, -1), total, bool(end or early), False, info
+
+        def close(self) -> None:
+            self.env.close()
+
+    return DcdCarRacing()
+
+
 # -- rendering ------------------------------------------------------------------------------
 
 ROAD, GRASS, VISITED = (102, 102, 102), (102, 204, 102), (70, 110, 200)
@@ -252,7 +325,9 @@ def episode_frames(
 
 
 __all__ = [
+    "STOCK",
     "centre_line_controller",
+    "make_dcd_env",
     "episode_frames",
     "make_env",
     "render_track",

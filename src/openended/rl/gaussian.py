@@ -160,13 +160,19 @@ def flat_gaussian_ppo_loss(
 
 
 def update(
-    key: jax.Array, state: TrainState, batch: dict[str, jax.Array], cfg: PPOConfig
+    key: jax.Array,
+    state: TrainState,
+    batch: dict[str, jax.Array],
+    cfg: PPOConfig,
+    loss_fn: Any = flat_gaussian_ppo_loss,
 ) -> tuple[TrainState, dict[str, jax.Array]]:
-    """``epochs`` passes over the flat batch, each in ``minibatches`` random subsets."""
+    """``epochs`` passes over the flat batch, each in ``minibatches`` random subsets.
+    ``loss_fn(params, apply_fn, minibatch, cfg) -> (loss, metrics)`` is the policy's PPO loss
+    (the Gaussian one by default; the CarRacing student passes its Beta policy's)."""
     n = batch["obs"].shape[0]
     if n % cfg.minibatches:
         raise ValueError(f"ppo.minibatches={cfg.minibatches} must divide the batch size {n}")
-    grad_fn = jax.value_and_grad(flat_gaussian_ppo_loss, has_aux=True)
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
     def epoch(state: TrainState, k: jax.Array):
         perm = jax.random.permutation(k, n).reshape(cfg.minibatches, -1)

@@ -1,0 +1,603 @@
+"""DR, PLR, Robust PLR and ACCEL on CarRacing tracks, with dcd's pixel PPO student.
+
+The thesis' CarRacing experiment (lines 812-830, figs. 4.2-4.3; Jiang et al. 2021, "Replay-
+Guided Adversarial Environment Design"). Box2D and pygame run on the host, in gymnasium's
+``AsyncVectorEnv`` (one process per environment, so both cores step cars); the policy and the
+PPO update are jitted. The level buffer is the shared one (:mod:`openended.ued.buffer`) holding
+control-point tracks as 25-float vectors (:meth:`BezierTrack.to_vector`).
+
+The student and its settings are dcd's for this domain (facebookresearch/dcd,
+``models/car_racing_models.py``, ``envs/wrappers/car_racing_wrappers.py`` and
+``train_scripts/grid_configs/car_racing/cr_*.json``):
+
+- each action is repeated for 8 frames; the observation stacks the last 4 RGB frames
+  (96x96x12), scaled to [-1, 1) by x/128 - 1;
+- reward shaping in training: +100 when the episode ends (which cancels the -100 for leaving
+  the playfield), -0.05 per frame on grass (mean green > 185), and the episode ends when the
+  mean reward of the last 100 frames drops to -0.1; returns are normalised by the running
+  standard deviation of the discounted return (``normalize_returns``);
+- a CNN of six ReLU convolutions (8, 16, 32, 64 channels with stride 2, then 128 and 256 with
+  stride 1; kernels 4, 3, 3, 3, 3, 3) to a 256-vector, a 100-unit ReLU actor head giving a Beta
+  distribution per action dimension (alpha, beta = 1 + softplus) over [0, 1], mapped to
+  [-1, 1] x [0, 1] x [0, 1], and a separate 100-unit critic head;
+- PPO: 16 environments x 125 steps per update, 8 epochs of 4 minibatches, lr 3e-4, gamma 0.99,
+  GAE lambda 0.9, clip 0.2, no value clipping, no entropy bonus, gradient norm 0.5;
+- PLR: positive value loss, proportional ("power") prioritisation with temperature 1,
+  staleness 0.7, replay probability 0.5 once the buffer of 8000 is half full.
+
+The curriculum acts per rollout, as dcd's does: each rollout is one replay decision; all
+environments then play either fresh generator levels (DR tracks, 12 points) or levels sampled
+from the buffer for ``num_steps`` agent steps (125 x 8 frames = one 1000-frame episode),
+restarting the same level if an episode ends early. Each level is scored by the mean of
+``max(GAE, 0)`` over its rollout (eq. 4.1) and curated.
+
+- **dr**: every rollout is fresh and trained on.
+- **plr**: fresh and replay rollouts are both trained on.
+- **robust-plr**: fresh rollouts are only scored (stop-gradient, Algorithm 5).
+- **accel**: Robust PLR whose replay rollouts are followed by a scored, untrained rollout on
+  their levels after ``num_edits`` editor steps each (:func:`edit_track`).
+
+Episodes that reach their time limit are treated as terminal (dcd bootstraps them). Evaluation is
+zero-shot: gymnasium's own random tracks ("CarRacing") and every F1 track, ``eval_episodes``
+each, the Beta mean as action, no shaping: the mean gymnasium return and the mean fraction of
+the lap's tiles visited.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax.training.train_state import TrainState
+from jax.scipy.special import betaln, digamma
+
+from openended import driver
+from openended.envs import carracing_tracks as T
+from openended.envs.carracing import OBS_SHAPE, STOCK
+from openended.rl.gae import gae
+from openended.rl.gaussian import update
+from openended.rl.ppo import PPOConfig, clipped_objective, make_optimizer
+from openended.ued import buffer as lb
+from openended.ued.scores import positive_value_loss
+from openended.ued.walker_train import RunningNorm
+
+CARRACING_ALGOS = ("dr", "plr", "robust-plr", "accel")
+FIG_TRACKS = ("CarRacing", "Italy", "Singapore", "Germany")  # dcd's test_env_names (fig. 4.3)
+ACTION_DIM = 3
+ACTION_LOW = np.array([-1.0, 0.0, 0.0], np.float32)
+ACTION_HIGH = np.array([1.0, 1.0, 1.0], np.float32)
+
+
+@dataclass(frozen=True)
+class CarRacingUEDConfig:
+    """The curriculum's settings (``--ued.*``); defaults are dcd's ``cr_robust_plr.json``."""
+
+    replay_prob: float = 0.5
+    buffer_size: int = 8000
+    min_fill: float = 0.5
+    temperature: float = 1.0
+    staleness_coef: float = 0.7
+    prioritization: Literal["rank", "proportional"] = "proportional"
+    num_edits: int = 3
+    num_points: int = 12
+    """Control points of a DR track."""
+
+
+@dataclass(frozen=True)
+class CarRacingConfig:
+    algo: Literal["dr", "plr", "robust-plr", "accel"] = "robust-plr"
+    total_steps: int = 5_000_000
+    """Agent steps (each ``action_repeat`` frames), as dcd counts them."""
+    seed: int = 0
+    num_envs: int = 16
+    num_steps: int = 125
+    action_repeat: int = 8
+    frame_stack: int = 4
+    hidden: int = 100
+    eval_episodes: int = 5
+    eval_tracks: tuple[str, ...] = ()
+    """Zero-shot tracks ("CarRacing" and F1 names; empty: CarRacing and the 20 F1 tracks)."""
+    eval_max_frames: int = 0
+    """Cut evaluation episodes at this many frames (0: each track's own episode length)."""
+    curve_every: int = 0
+    """PPO updates between zero-shot checks on ``FIG_TRACKS`` (fig. 4.3's curves; 0: none)."""
+    curve_episodes: int = 1
+    checkpoint_every: int = 10
+    ued: CarRacingUEDConfig = field(default_factory=CarRacingUEDConfig)
+    ppo: PPOConfig = field(
+        default_factory=lambda: PPOConfig(
+            lr=3e-4,
+            gamma=0.99,
+            gae_lambda=0.9,
+            clip_eps=0.2,
+            clip_value=False,
+            ent_coef=0.0,
+            max_grad_norm=0.5,
+            epochs=8,
+            minibatches=4,
+        )
+    )
+
+    def validate(self) -> CarRacingConfig:
+        if self.algo not in CARRACING_ALGOS:
+            raise ValueError(
+                f"algo={self.algo!r} is invalid: allowed {' | '.join(CARRACING_ALGOS)}"
+            )
+        ued = self.ued
+        for name, v in (
+            ("total_steps", self.total_steps),
+            ("num_envs", self.num_envs),
+            ("num_steps", self.num_steps),
+            ("action_repeat", self.action_repeat),
+            ("frame_stack", self.frame_stack),
+            ("hidden", self.hidden),
+            ("eval_episodes", self.eval_episodes),
+            ("curve_episodes", self.curve_episodes),
+            ("checkpoint_every", self.checkpoint_every),
+            ("ued.buffer_size", ued.buffer_size),
+            ("ued.num_edits", ued.num_edits),
+        ):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= 1")
+        for name, v in (
+            ("eval_max_frames", self.eval_max_frames),
+            ("curve_every", self.curve_every),
+        ):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= 0")
+        if self.frame_stack != 4:
+            raise ValueError(f"frame_stack={self.frame_stack} is invalid: the CNN takes 4 frames")
+        for name in ("replay_prob", "min_fill", "staleness_coef"):
+            if not 0.0 <= getattr(ued, name) <= 1.0:
+                raise ValueError(f"ued.{name}={getattr(ued, name)!r} is invalid: allowed [0, 1]")
+        if not ued.temperature > 0:
+            raise ValueError(f"ued.temperature={ued.temperature!r} is invalid: allowed > 0")
+        if not T.MIN_POINTS <= ued.num_points <= T.MAX_POINTS:
+            raise ValueError(
+                f"ued.num_points={ued.num_points} is invalid: allowed "
+                f"{T.MIN_POINTS}..{T.MAX_POINTS}"
+            )
+        allowed = (STOCK, *T.f1_names(True))
+        unknown = [n for n in self.eval_tracks if n not in allowed]
+        if unknown:
+            raise ValueError(f"eval_tracks={unknown} is invalid: allowed {', '.join(allowed)}")
+        if (self.num_envs * self.num_steps) % self.ppo.minibatches:
+            raise ValueError(
+                f"ppo.minibatches={self.ppo.minibatches} must divide num_envs x num_steps "
+                f"= {self.num_envs * self.num_steps}"
+            )
+        self.ppo.validate()
+        return self
+
+
+def make_vector_env(cfg: CarRacingConfig) -> Any:
+    from functools import partial
+
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    from openended.envs.carracing import make_dcd_env
+
+    # Workers import only openended.envs.carracing (no JAX): spawn starts them fast and safely.
+    fns = [
+        partial(make_dcd_env, i, cfg.action_repeat, cfg.frame_stack) for i in range(cfg.num_envs)
+    ]
+    return gym.vector.AsyncVectorEnv(
+        fns, autoreset_mode=AutoresetMode.DISABLED, context="spawn", shared_memory=True
+    )
+
+
+# -- the student: dcd's CNN with a Beta policy ----------------------------------------------
+
+
+class BetaCNN(nn.Module):
+    hidden: int = 100
+
+    @nn.compact
+    def __call__(self, obs: jax.Array):
+        x = obs.astype(jnp.float32) / 128.0 - 1.0
+        conv = nn.initializers.xavier_uniform()
+        for ch, k, s in ((8, 4, 2), (16, 3, 2), (32, 3, 2), (64, 3, 2), (128, 3, 1), (256, 3, 1)):
+            x = nn.relu(
+                nn.Conv(
+                    ch,
+                    (k, k),
+                    (s, s),
+                    padding="VALID",
+                    kernel_init=conv,
+                    bias_init=nn.initializers.constant(0.1),
+                )(x)
+            )
+        x = x.reshape(x.shape[0], -1)  # [B, 256]
+        h = nn.relu(nn.Dense(self.hidden)(x))
+        alpha = 1.0 + nn.softplus(nn.Dense(ACTION_DIM)(h))
+        beta = 1.0 + nn.softplus(nn.Dense(ACTION_DIM)(h))
+        value = nn.Dense(1)(nn.relu(nn.Dense(self.hidden)(x)))[:, 0]
+        return alpha, beta, value
+
+
+_EPS = 1e-6
+
+
+def beta_log_prob(alpha: jax.Array, beta: jax.Array, u: jax.Array) -> jax.Array:
+    u = jnp.clip(u, _EPS, 1 - _EPS)
+    lp = (alpha - 1) * jnp.log(u) + (beta - 1) * jnp.log1p(-u) - betaln(alpha, beta)
+    return lp.sum(-1)
+
+
+def beta_entropy(alpha: jax.Array, beta: jax.Array) -> jax.Array:
+    ent = (
+        betaln(alpha, beta)
+        - (alpha - 1) * digamma(alpha)
+        - (beta - 1) * digamma(beta)
+        + (alpha + beta - 2) * digamma(alpha + beta)
+    )
+    return ent.sum(-1)
+
+
+def act(apply_fn, params, obs, key, deterministic: bool = False):
+    """(action in [0, 1]^3, log prob, value); the Beta mean when ``deterministic``."""
+    alpha, beta, value = apply_fn(params, obs)
+    u = alpha / (alpha + beta) if deterministic else jax.random.beta(key, alpha, beta)
+    u = jnp.clip(u, _EPS, 1 - _EPS)
+    return u, beta_log_prob(alpha, beta, u), value
+
+
+def beta_ppo_loss(params, apply_fn, batch, cfg: PPOConfig):
+    alpha, beta, value = apply_fn(params, batch["obs"])
+    return clipped_objective(
+        beta_log_prob(alpha, beta, batch["action"]),
+        beta_entropy(alpha, beta),
+        value,
+        batch["log_prob"],
+        batch["value"],
+        batch["advantage"],
+        batch["target"],
+        cfg,
+    )
+
+
+def to_env_action(u: np.ndarray) -> np.ndarray:
+    return (u * (ACTION_HIGH - ACTION_LOW) + ACTION_LOW).astype(np.float32)
+
+
+# -- the curriculum and the learner ---------------------------------------------------------
+
+
+class CarRacingUED:
+    def __init__(self, cfg: CarRacingConfig, envs: Any | None = None):
+        self.cfg = cfg.validate()
+        self.rng = np.random.default_rng(cfg.seed)
+        self.key = jax.random.PRNGKey(cfg.seed)
+        self.net = BetaCNN(cfg.hidden)
+        self.key, k = jax.random.split(self.key)
+        params = self.net.init(k, jnp.zeros((1, *OBS_SHAPE), jnp.uint8))
+        self.state = TrainState.create(
+            apply_fn=self.net.apply, params=params, tx=make_optimizer(cfg.ppo)
+        )
+        self.ret_norm = RunningNorm(1)  # running variance of the discounted return
+        self.disc_return = np.zeros(cfg.num_envs)
+        self.buffer = lb.buffer_init(
+            jnp.zeros(1 + 2 * T.MAX_POINTS, jnp.float32), cfg.ued.buffer_size
+        )
+        self._act = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k))
+        self._act_det = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k, deterministic=True))
+        self._update = jax.jit(lambda k, s, b: update(k, s, b, cfg.ppo, loss_fn=beta_ppo_loss))
+        self.envs = envs if envs is not None else make_vector_env(cfg)
+        self.env_steps = 0
+        self.updates = 0
+        self.pending_edits: np.ndarray | None = None  # ACCEL: levels to edit and try next
+        self.curve: dict[str, float] = {}
+
+    def close(self) -> None:
+        self.envs.close()
+
+    # -- curriculum ---------------------------------------------------------------------
+
+    def _fresh(self, n: int) -> np.ndarray:
+        return np.stack(
+            [T.sample_dr(self.rng, self.cfg.ued.num_points).to_vector() for _ in range(n)]
+        )
+
+    def next_rollout(self) -> tuple[np.ndarray, np.ndarray, str]:
+        """(levels [N, 25], buffer slots or -1, kind) for the next rollout."""
+        cfg, n = self.cfg.ued, self.cfg.num_envs
+        if self.cfg.algo == "accel" and self.pending_edits is not None:
+            parents, self.pending_edits = self.pending_edits, None
+            kids = [
+                T.edit_track(self.rng, T.BezierTrack.from_vector(v), cfg.num_edits).to_vector()
+                for v in parents
+            ]
+            return np.stack(kids), -np.ones(n, int), "edit"
+        full = int(self.buffer.size) >= max(1, int(np.ceil(cfg.min_fill * cfg.buffer_size)))
+        if self.cfg.algo != "dr" and full and self.rng.uniform() < cfg.replay_prob:
+            self.key, k = jax.random.split(self.key)
+            self.buffer, idx, levels = lb.sample(
+                self.buffer, k, n, cfg.prioritization, cfg.temperature, cfg.staleness_coef
+            )
+            return np.asarray(levels), np.asarray(idx), "replay"
+        return self._fresh(n), -np.ones(n, int), "fresh"
+
+    def _curate(self, levels: np.ndarray, slots: np.ndarray, scores: np.ndarray) -> None:
+        if self.cfg.algo == "dr":
+            return
+        replayed = slots >= 0
+        if replayed.any():
+            self.buffer = lb.update(
+                self.buffer, jnp.asarray(slots[replayed]), jnp.asarray(scores[replayed])
+            )
+        if (~replayed).any():
+            self.buffer, _ = lb.insert(
+                self.buffer, jnp.asarray(levels[~replayed]), jnp.asarray(scores[~replayed])
+            )
+
+    # -- one rollout and (maybe) an update ------------------------------------------------
+
+    def iterate(self) -> dict[str, float]:
+        cfg = self.cfg
+        n, t_max = cfg.num_envs, cfg.num_steps
+        levels, slots, kind = self.next_rollout()
+        train = kind == "replay" or (kind == "fresh" and cfg.algo in ("dr", "plr"))
+        t0 = time.perf_counter()
+        obs, _ = self.envs.reset(
+            seed=[int(s) for s in self.rng.integers(2**31, size=n)],
+            options={"levels": {i: levels[i] for i in range(n)}, "eval": False, "max_frames": 0},
+        )
+        obs_buf = np.zeros((t_max, n, *OBS_SHAPE), np.uint8)
+        act_buf = np.zeros((t_max, n, ACTION_DIM), np.float32)
+        logp_buf, val_buf, rew_buf = (np.zeros((t_max, n), np.float32) for _ in range(3))
+        done_buf = np.zeros((t_max, n), bool)
+        ep_returns, ep_laps = [], []
+        for t in range(t_max):
+            self.key, k = jax.random.split(self.key)
+            u, logp, v = jax.device_get(self._act(self.state.params, obs, k))
+            obs_buf[t], act_buf[t], logp_buf[t], val_buf[t] = obs, u, logp, v
+            obs, r, term, _, info = self.envs.step(to_env_action(u))
+            self.disc_return = self.disc_return * cfg.ppo.gamma + r
+            self.ret_norm.update(self.disc_return[:, None])
+            rew_buf[t] = np.clip(r / np.sqrt(self.ret_norm.var[0] + 1e-8), -10, 10)
+            done_buf[t] = term
+            if term.any():
+                # The same level again from its start (dcd's envs restart their level).
+                ep_returns += list(info["raw_return"][term])
+                ep_laps += list(info["lap_fraction"][term])
+                self.disc_return[term] = 0.0
+                obs_new, _ = self.envs.reset(options={"reset_mask": term})
+                obs[term] = obs_new[term]
+        self.key, k = jax.random.split(self.key)
+        _, _, last_v = jax.device_get(self._act(self.state.params, obs, k))
+        adv, targets = gae(rew_buf, val_buf, done_buf, last_v, cfg.ppo.gamma, cfg.ppo.gae_lambda)
+        scores = np.asarray(positive_value_loss(adv))
+        self._curate(levels, slots, scores)
+        if cfg.algo == "accel" and kind == "replay":
+            self.pending_edits = levels
+        rollout_s = time.perf_counter() - t0
+        row: dict[str, float] = {}
+        if train:
+            flat = lambda x: jnp.asarray(x).reshape(t_max * n, *x.shape[2:])  # noqa: E731
+            batch = {
+                "obs": flat(obs_buf),
+                "action": flat(act_buf),
+                "log_prob": flat(logp_buf),
+                "value": flat(val_buf),
+                "advantage": flat(np.asarray(adv)),
+                "target": flat(np.asarray(targets)),
+            }
+            self.key, k = jax.random.split(self.key)
+            self.state, losses = self._update(k, self.state, batch)
+            row.update({k: float(v) for k, v in jax.device_get(losses).items()})
+        self.env_steps += t_max * n
+        self.updates += 1
+        if ep_returns:
+            row["train/return"] = float(np.mean(ep_returns))
+            row["train/lap_fraction"] = float(np.mean(ep_laps))
+            row["train/episodes"] = len(ep_returns)
+        row.update(
+            {
+                "train/score": float(scores.mean()),
+                "train/trained": float(train),
+                f"rollout/{kind}": 1.0,
+                "rollout_s": rollout_s,
+                "steps_per_s": t_max * n / (time.perf_counter() - t0),
+                "buffer/size": int(self.buffer.size),
+            }
+        )
+        return row
+
+    # -- evaluation -----------------------------------------------------------------------
+
+    def evaluate(
+        self, names: list[str] | None = None, episodes: int | None = None
+    ) -> dict[str, dict[str, float]]:
+        """Zero-shot mean return and lap fraction per track, episodes spread over the envs."""
+        cfg = self.cfg
+        names = names or list(cfg.eval_tracks) or [STOCK, *T.f1_names()]
+        episodes = episodes or cfg.eval_episodes
+        jobs = [(name, e) for name in names for e in range(episodes)]
+        results: dict[str, list[tuple[float, float]]] = {name: [] for name in names}
+        rng = np.random.default_rng(cfg.seed + 10_000_019)
+        n = cfg.num_envs
+        for start in range(0, len(jobs), n):
+            batch = jobs[start : start + n]
+            # Spare envs replay the batch's first job and are ignored.
+            names_now = [batch[min(i, len(batch) - 1)][0] for i in range(n)]
+            limit = cfg.eval_max_frames or 0
+            obs, _ = self.envs.reset(
+                seed=[int(s) for s in rng.integers(2**31, size=n)],
+                options={"levels": dict(enumerate(names_now)), "eval": True, "max_frames": limit},
+            )
+            live = np.ones(n, bool)
+            live[len(batch) :] = False
+            out = np.zeros((n, 2))
+            while live.any():
+                u, _, _ = jax.device_get(
+                    self._act_det(self.state.params, obs, jax.random.PRNGKey(0))
+                )
+                obs, _, term, _, info = self.envs.step(to_env_action(u))
+                for i in np.nonzero(live & term)[0]:
+                    out[i] = info["raw_return"][i], info["lap_fraction"][i]
+                    live[i] = False
+            for i, (name, _) in enumerate(batch):
+                results[name].append(tuple(out[i]))
+        return {
+            name: {
+                "return_mean": float(np.mean([r for r, _ in v])),
+                "lap_fraction": float(np.mean([f for _, f in v])),
+                "solved_rate": float(np.mean([f >= 0.95 for _, f in v])),
+                "episodes": len(v),
+            }
+            for name, v in results.items()
+        }
+
+    # -- checkpoints ----------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        leaves = jax.tree.leaves((self.state, self.buffer))
+        return {
+            "leaves": [np.asarray(x) for x in jax.device_get(leaves)],
+            "key": np.asarray(self.key),
+            "rng": self.rng.bit_generator.state,
+            "ret_norm": (self.ret_norm.mean, self.ret_norm.var, self.ret_norm.count),
+            "disc_return": self.disc_return,
+            "pending_edits": self.pending_edits,
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        """Exact restore of the student, buffer, normaliser and random streams; rollouts start
+        afresh at each update, so no Box2D state is lost."""
+        treedef = jax.tree.structure((self.state, self.buffer))
+        ours = jax.tree.leaves((self.state, self.buffer))
+        if len(d["leaves"]) != len(ours) or any(
+            np.shape(a) != np.shape(b) for a, b in zip(d["leaves"], ours)
+        ):
+            raise ValueError("checkpoint does not match this carracing config (network or buffer)")
+        leaves = [
+            jnp.asarray(a, dtype=getattr(b, "dtype", None)) for a, b in zip(d["leaves"], ours)
+        ]
+        self.state, self.buffer = jax.tree.unflatten(treedef, leaves)
+        self.key = jnp.asarray(d["key"])
+        self.rng.bit_generator.state = d["rng"]
+        self.ret_norm.mean, self.ret_norm.var, self.ret_norm.count = d["ret_norm"]
+        self.disc_return = np.asarray(d["disc_return"])
+        self.pending_edits = d["pending_edits"]
+        self.env_steps = int(d["env_steps"])
+        self.updates = int(d["updates"])
+
+
+class CarRacingJob(driver.Job):
+    """``openended carracing``: one chunk is one rollout and (unless stop-gradient) its PPO
+    update; zero-shot curves on fig. 4.3's tracks every ``curve_every`` updates."""
+
+    spec = driver.RunSpec(
+        "carracing", "total_steps", "agent steps", "aggregate.iqm.point", ("checkpoint_every",)
+    )
+    watch = ("loss/",)
+
+    def __init__(self, cfg: CarRacingConfig):
+        self.cfg = cfg.validate()
+        self.chunk = cfg.num_envs * cfg.num_steps
+        self.checkpoint_every = cfg.checkpoint_every
+
+    @property
+    def budget(self) -> int:
+        return -(-self.cfg.total_steps // self.chunk) * self.chunk
+
+    def init(self) -> CarRacingUED:
+        return CarRacingUED(self.cfg)
+
+    def progress(self, tr: CarRacingUED) -> int:
+        return tr.env_steps
+
+    def checkpoint(self, tr: CarRacingUED):
+        return None, tr.state_dict()
+
+    def restore(self, tr: CarRacingUED, tree, host) -> CarRacingUED:
+        try:
+            tr.load_state_dict(host)
+        except (KeyError, ValueError) as e:
+            raise driver.RunDirError(
+                f"the carracing checkpoint does not match this config: {e}"
+            ) from e
+        return tr
+
+    def advance(self, tr: CarRacingUED, limit: int):
+        row = tr.iterate()
+        row.update({"iteration": tr.updates, "env_steps": tr.env_steps})
+        if self.cfg.curve_every and tr.updates % self.cfg.curve_every == 0:
+            for name, r in tr.evaluate(list(FIG_TRACKS), self.cfg.curve_episodes).items():
+                row[f"zeroshot/{name}/return"] = r["return_mean"]
+                row[f"zeroshot/{name}/lap_fraction"] = r["lap_fraction"]
+        return tr, row
+
+    def postfix(self, row):
+        return {
+            "sps": f"{row['steps_per_s']:.1f}",
+            "ret": f"{row.get('train/return', float('nan')):.0f}",
+        }
+
+    def finish(self, run_dir: Path, tr: CarRacingUED) -> dict[str, Any]:
+        from openended.evaluate.stats import summarize_run_eval
+
+        levels = tr.evaluate()
+        result = {"env_steps": tr.env_steps, "levels": levels}
+        result["aggregate"] = summarize_run_eval(
+            {
+                k: {"solved_rate": v["lap_fraction"], "episodes": v["episodes"]}
+                for k, v in levels.items()
+            }
+        )
+        write_carracing_plots(run_dir, tr, levels)
+        tr.close()
+        return result
+
+    def summary(self, result) -> str:
+        iqm = result["aggregate"]["iqm"]
+        return f"lap fraction IQM {iqm['point']:.3f} [{iqm['ci'][0]:.3f}, {iqm['ci'][1]:.3f}]"
+
+
+def write_carracing_plots(run_dir: Path, tr: CarRacingUED, levels: dict[str, dict]) -> None:
+    """Training curves and the evaluated F1 tracks drawn with their tiles coloured by the lap
+    fraction the agent reached (fig. 4.2's tracks, coloured by result)."""
+    from openended.evaluate.plots import plot_training_curves, read_metrics
+
+    plots = run_dir / "plots"
+    plots.mkdir(exist_ok=True)
+    plot_training_curves(read_metrics(run_dir / "metrics.jsonl"), plots / "training.png")
+    f1 = [n for n in levels if n != STOCK]
+    if f1:
+        plot_f1_results(f1, [levels[n]["lap_fraction"] for n in f1], plots / "f1_tracks.png")
+
+
+def plot_f1_results(names: list[str], fractions: list[float], path: Path) -> None:
+    """Each F1 track with the first ``fraction`` of its tiles blue (reached) and the rest grey."""
+    from openended.envs.carracing import ROAD, VISITED, render_track
+    from openended.envs.maze_render import save_level_gallery
+
+    lap = dict(zip(names, fractions))
+
+    def render(track: T.Track, tile: int) -> np.ndarray:
+        # The car drives along increasing tile index from tile 0, so the visited fraction is
+        # drawn as the first tiles (tiles skipped by cutting a corner are not told apart).
+        n_tiles = len(track.centre_line())
+        reach = int(round(lap[track.name] * n_tiles))
+        return render_track(track, tile, [VISITED] * reach + [ROAD] * (n_tiles - reach))
+
+    titles = [f"{n}: {f:.0%}" for n, f in zip(names, fractions)]
+    save_level_gallery(
+        [T.f1_track(n) for n in names], titles, path, ncols=7, tile=12, render=render
+    )
+
+
+def train_carracing(
+    cfg: CarRacingConfig, out: str | Path, progress: bool = False, resume: bool = False
+) -> Path:
+    """A CarRacing run directory through the run driver (``resume=True`` continues it)."""
+    return driver.run(CarRacingJob(cfg), out, resume, progress).run_dir

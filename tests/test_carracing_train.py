@@ -1,0 +1,109 @@
+"""The CarRacing curriculum: the Beta policy's maths, its PPO, and the CLI (run, resume)."""
+
+import importlib.util
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax.training.train_state import TrainState
+
+from openended.rl.gaussian import update
+from openended.rl.ppo import PPOConfig, make_optimizer
+from openended.ued.carracing_train import (
+    CarRacingConfig,
+    beta_entropy,
+    beta_log_prob,
+    beta_ppo_loss,
+)
+
+
+def test_beta_log_prob_and_entropy_match_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    a = np.array([[1.0, 2.5, 7.0]])
+    b = np.array([[3.0, 1.2, 7.0]])
+    u = np.array([[0.2, 0.9, 0.5]])
+    want = sum(stats.beta(a[0, i], b[0, i]).logpdf(u[0, i]) for i in range(3))
+    np.testing.assert_allclose(
+        beta_log_prob(jnp.array(a), jnp.array(b), jnp.array(u)), [want], rtol=1e-5
+    )
+    want_h = sum(stats.beta(a[0, i], b[0, i]).entropy() for i in range(3))
+    np.testing.assert_allclose(beta_entropy(jnp.array(a), jnp.array(b)), [want_h], rtol=1e-5)
+
+
+def test_beta_ppo_learns_a_continuous_bandit():
+    """One-step episodes paying -(u - 0.8)^2 per dimension: the Beta mean must move to 0.8."""
+    import flax.linen as nn
+
+    class Head(nn.Module):
+        @nn.compact
+        def __call__(self, obs):
+            h = nn.Dense(2 * 3)(obs)
+            alpha, beta = 1 + nn.softplus(h[:, :3]), 1 + nn.softplus(h[:, 3:])
+            return alpha, beta, nn.Dense(1)(obs)[:, 0]
+
+    cfg = PPOConfig(lr=3e-2, epochs=4, minibatches=2, ent_coef=0.0, clip_value=False)
+    net = Head()
+    state = TrainState.create(
+        apply_fn=net.apply,
+        params=net.init(jax.random.PRNGKey(0), jnp.ones((1, 2))),
+        tx=make_optimizer(cfg),
+    )
+
+    @jax.jit
+    def step(state, key):
+        k1, k2 = jax.random.split(key)
+        obs = jnp.ones((256, 2))
+        alpha, beta, v = net.apply(state.params, obs)
+        u = jnp.clip(jax.random.beta(k1, alpha, beta), 1e-6, 1 - 1e-6)
+        r = -jnp.sum((u - 0.8) ** 2, -1)
+        batch = {
+            "obs": obs,
+            "action": u,
+            "log_prob": beta_log_prob(alpha, beta, u),
+            "value": v,
+            "advantage": r - v,
+            "target": r,
+        }
+        return update(k2, state, batch, cfg, loss_fn=beta_ppo_loss)[0]
+
+    for k in jax.random.split(jax.random.PRNGKey(1), 80):
+        state = step(state, k)
+    alpha, beta, _ = net.apply(state.params, jnp.ones((1, 2)))
+    np.testing.assert_allclose(alpha / (alpha + beta), 0.8, atol=0.1)
+
+
+def test_config_rejects_bad_values_by_name():
+    with pytest.raises(ValueError, match="algo='paired' is invalid"):
+        CarRacingConfig(algo="paired").validate()
+    with pytest.raises(ValueError, match=r"eval_tracks=\['Atlantis'\] is invalid"):
+        CarRacingConfig(eval_tracks=("Atlantis",)).validate()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("Box2D") is None, reason="needs gymnasium[box2d]")
+def test_cli_run_and_resume(tmp_path):
+    from openended.cli import main
+
+    out = tmp_path / "run"
+    flags = [
+        *["carracing", "--out", str(out), "--algo", "robust-plr", "--num-envs", "2"],
+        *["--num-steps", "4", "--ppo.minibatches", "2", "--ppo.epochs", "1"],
+        *["--ued.buffer-size", "4", "--eval-tracks", "CarRacing", "Monaco"],
+        *["--eval-episodes", "1", "--eval-max-frames", "16", "--checkpoint-every", "1"],
+        "--no-progress",
+    ]
+    assert main([*flags, "--total-steps", "16"]) == 0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [8, 16]
+    # The first rollout is fresh and untrained (Robust PLR's stop-gradient); buffer 4, half
+    # full after it, so the second is a replay and trained.
+    assert rows[0]["train/trained"] == 0.0 and rows[1]["train/trained"] == 1.0
+    assert main([*flags, "--total-steps", "24", "--resume"]) == 0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [8, 16, 24]
+    ev = json.loads((out / "eval.json").read_text())
+    assert set(ev["levels"]) == {"CarRacing", "Monaco"} and ev["env_steps"] == 24
+    assert 0 < ev["levels"]["Monaco"]["lap_fraction"] < 1
+    assert (out / "plots" / "f1_tracks.png").exists()
