@@ -78,3 +78,22 @@ def test_render_track_draws_the_road_and_tile_colours():
     assert np.all(colored == C.VISITED, axis=-1).mean() == pytest.approx(road, rel=0.2)
     with pytest.raises(ValueError, match="tile colours"):
         C.render_track(tr, 8, [C.VISITED])
+
+
+def test_dcd_wrapper_renders_only_the_last_frame_of_a_repeat_to_the_same_effect():
+    """Skipping the renders of the first 7 frames of each repeat leaves the physics, the
+    observation and (off the grass) the shaped reward as dcd's render-every-frame wrapper."""
+    level = _small_track().to_vector()
+    out = []
+    for every in (True, False):
+        env = C.make_dcd_env(0, 8, 4, render_every_frame=every)
+        obs, _ = env.reset(seed=1, options={"levels": {0: level}})
+        steps = [env.step(np.array([0.0, 0.5, 0.0], np.float32)) for _ in range(4)]
+        out.append((obs, steps, np.array(env.env.car.hull.position)))
+    (o1, s1, p1), (o2, s2, p2) = out
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(p1, p2)
+    for a, b in zip(s1, s2):
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1] == pytest.approx(b[1]) and a[1] > 0  # tiles collected, same reward
+    assert o1.shape == C.OBS_SHAPE

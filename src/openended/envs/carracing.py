@@ -99,6 +99,15 @@ def _env_class() -> type:
             super().__init__(render_mode=render_mode)
             self.level = None if track is None else track.validate()
             self.frames = 0
+            self.skip_render = False
+            """While True, steps return no observation (None): gymnasium renders the 96x96
+            view every frame, ~98% of a step's cost, and an action-repeat wrapper that looks
+            only at the last frame of a repeat need not pay for the others."""
+
+        def _render(self, mode: str):
+            if self.skip_render and mode == "state_pixels":
+                return None
+            return super()._render(mode)
 
         def set_level(self, track: T.Track | None) -> None:
             """Takes effect at the next reset (which rebuilds the road)."""
@@ -191,7 +200,9 @@ STOCK = "CarRacing"  # the level name of gymnasium's own random tracks
 OBS_SHAPE = (96, 96, 12)  # 4 stacked RGB frames
 
 
-def make_dcd_env(index: int, action_repeat: int = 8, frame_stack: int = 4) -> Any:
+def make_dcd_env(
+    index: int, action_repeat: int = 8, frame_stack: int = 4, render_every_frame: bool = True
+) -> Any:
     """dcd's CarRacing wrapper (``envs/wrappers/car_racing_wrappers.py``) over our env, as an
     ``AsyncVectorEnv`` worker: the action repeated ``action_repeat`` frames, the last
     ``frame_stack`` RGB frames stacked, and, in training, dcd's shaping (+100 when the episode
@@ -199,7 +210,12 @@ def make_dcd_env(index: int, action_repeat: int = 8, frame_stack: int = 4) -> An
     ``reset(options=...)`` takes ``levels`` (``{worker index: level}``: a track vector, an F1
     name or "CarRacing"), ``eval`` (no shaping, no early end) and ``max_frames`` (0: the
     track's own limit); these persist until changed. ``info`` has the unshaped gymnasium
-    return so far and the lap fraction."""
+    return so far and the lap fraction.
+
+    ``render_every_frame=False`` renders only the last frame of each repeat (~7x faster at
+    repeat 8): the grass test then uses that frame for every frame of the repeat and the early
+    end is checked after the repeat (frame by frame over its rewards), so an episode can run
+    up to ``action_repeat - 1`` frames past dcd's end. The default is dcd's."""
     import gymnasium as gym
 
     class DcdCarRacing(gym.Env):
@@ -229,24 +245,41 @@ def make_dcd_env(index: int, action_repeat: int = 8, frame_stack: int = 4) -> An
             self.frames, self.raw_return, self.lap = 0, 0.0, 0.0
             return np.concatenate(self.stack, -1), {}
 
+        def _shape(self, r: float, end: bool, obs: np.ndarray) -> tuple[float, bool]:
+            """dcd's training reward for one frame and whether the early end fires."""
+            if self.eval:
+                return r, False
+            if end:
+                r += 100.0  # no penalty for the episode ending
+            if obs[:, :, 1].mean() > 185.0:
+                r -= 0.05  # on grass
+            self.history.append(r)
+            return r, float(np.mean(self.history)) <= -0.1
+
         def step(self, action):
-            total, early = 0.0, False
-            for _ in range(action_repeat):
+            total, early, raw = 0.0, False, []
+            for k in range(action_repeat):
+                self.env.skip_render = not render_every_frame and k < action_repeat - 1
                 obs, r, term, trunc, info = self.env.step(np.asarray(action, np.float64))
                 self.frames += 1
                 self.raw_return += r
                 self.lap = info.get("lap_fraction", self.lap)
                 end = term or trunc or (0 < self.max_frames <= self.frames)
-                if not self.eval:
-                    if end:
-                        r += 100.0
-                    if obs[:, :, 1].mean() > 185.0:
-                        r -= 0.05
-                    self.history.append(r)
-                    early = float(np.mean(self.history)) <= -0.1
-                total += r
+                if render_every_frame:
+                    r, early = self._shape(r, end, obs)
+                    total += r
+                else:
+                    raw.append(r)
                 if end or early:
                     break
+            if not render_every_frame:
+                if obs is None:  # the repeat ended on a frame that was not rendered
+                    self.env.skip_render = False
+                    obs = self.env._render("state_pixels")
+                for j, r in enumerate(raw):
+                    r, early_j = self._shape(r, end and j == len(raw) - 1, obs)
+                    total += r
+                    early = early or early_j
             self.stack.append(obs)
             info = {"lap_fraction": self.lap, "raw_return": self.raw_return}
             return np.concatenate(self.stack, -1), total, bool(end or early), False, info

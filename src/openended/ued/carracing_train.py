@@ -99,6 +99,9 @@ class CarRacingConfig:
     num_steps: int = 125
     action_repeat: int = 8
     frame_stack: int = 4
+    render_every_frame: bool = True
+    """dcd renders all 8 frames of a repeat (its grass penalty reads each); False renders only
+    the last, ~7x faster (see :func:`openended.envs.carracing.make_dcd_env`)."""
     hidden: int = 100
     eval_episodes: int = 5
     eval_tracks: tuple[str, ...] = ()
@@ -186,7 +189,8 @@ def make_vector_env(cfg: CarRacingConfig) -> Any:
 
     # Workers import only openended.envs.carracing (no JAX): spawn starts them fast and safely.
     fns = [
-        partial(make_dcd_env, i, cfg.action_repeat, cfg.frame_stack) for i in range(cfg.num_envs)
+        partial(make_dcd_env, i, cfg.action_repeat, cfg.frame_stack, cfg.render_every_frame)
+        for i in range(cfg.num_envs)
     ]
     return gym.vector.AsyncVectorEnv(
         fns, autoreset_mode=AutoresetMode.DISABLED, context="spawn", shared_memory=True
