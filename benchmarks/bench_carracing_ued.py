@@ -51,6 +51,7 @@ def config(algo: str, seed: int, args: argparse.Namespace) -> CarRacingConfig:
         eval_max_frames=args.eval_max_frames,
         curve_every=args.curve_every,
         checkpoint_every=args.checkpoint_every,
+        render_every_frame=not args.render_last_frame,
         ued=CarRacingUEDConfig(buffer_size=buffer),
     )
 
@@ -66,6 +67,12 @@ def main() -> int:
     ap.add_argument("--eval-max-frames", type=int, default=0)
     ap.add_argument("--curve-every", type=int, default=10)
     ap.add_argument("--checkpoint-every", type=int, default=2)
+    ap.add_argument(
+        "--render-last-frame",
+        action="store_true",
+        help="render only the last frame of each action repeat (~7x cheaper env steps; "
+        "dcd renders all 8). Runs with and without it are different runs: use one per root.",
+    )
     ap.add_argument("--no-summary", action="store_true", help="train only (no comparison)")
     args = ap.parse_args()
     runs: dict[str, list[Path]] = {a: [] for a in args.algos}
