@@ -13,6 +13,7 @@ from openended.cli import main
         (["train", "--out", "X", "--ued.temperature", "-1"], "ued.temperature=-1.0 is invalid"),
         (["eval", "/nonexistent/run"], "is not a run directory"),
         (["frobnicate"], "unknown command 'frobnicate'"),
+        (["carracing", "--out", "X", "--ued.num-points", "20"], "ued.num_points=20 is invalid"),
     ],
 )
 def test_cli_errors_are_clear(argv, message, capsys, tmp_path, monkeypatch):
