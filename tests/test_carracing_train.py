@@ -107,3 +107,4 @@ def test_cli_run_and_resume(tmp_path):
     assert set(ev["levels"]) == {"CarRacing", "Monaco"} and ev["env_steps"] == 24
     assert 0 < ev["levels"]["Monaco"]["lap_fraction"] < 1
     assert (out / "plots" / "f1_tracks.png").exists()
+    assert (out / "plots" / "episode.gif").exists()

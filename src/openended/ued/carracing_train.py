@@ -559,6 +559,8 @@ class CarRacingJob(driver.Job):
             }
         )
         write_carracing_plots(run_dir, tr, levels)
+        gif_frames = min(400, self.cfg.eval_max_frames or 400)
+        write_episode_gif(tr, STOCK, run_dir / "plots" / "episode.gif", gif_frames)
         tr.close()
         return result
 
@@ -578,6 +580,28 @@ def write_carracing_plots(run_dir: Path, tr: CarRacingUED, levels: dict[str, dic
     f1 = [n for n in levels if n != STOCK]
     if f1:
         plot_f1_results(f1, [levels[n]["lap_fraction"] for n in f1], plots / "f1_tracks.png")
+
+
+def write_episode_gif(tr: CarRacingUED, track: str, path: Path, max_frames: int = 400) -> None:
+    """The student (Beta mean) driving ``track`` for up to ``max_frames`` frames, one GIF frame
+    per agent step (the newest of its stacked observations, upscaled 2x)."""
+    from openended.envs.carracing import make_dcd_env
+    from openended.envs.maze_render import save_gif
+
+    cfg = tr.cfg
+    env = make_dcd_env(0, cfg.action_repeat, cfg.frame_stack, render_every_frame=False)
+    obs, _ = env.reset(
+        seed=cfg.seed, options={"levels": {0: track}, "eval": True, "max_frames": max_frames}
+    )
+    frames, done = [], False
+    while not done:
+        # Tiled to the training batch so the compiled policy is reused.
+        batch = np.repeat(obs[None], cfg.num_envs, axis=0)
+        u, _, _ = jax.device_get(tr._act_det(tr.state.params, batch, jax.random.PRNGKey(0)))
+        obs, _, done, _, _ = env.step(to_env_action(u[0]))
+        frames.append(np.repeat(np.repeat(obs[..., -3:], 2, axis=0), 2, axis=1))
+    env.close()
+    save_gif(frames, path, fps=50 / cfg.action_repeat)
 
 
 def plot_f1_results(names: list[str], fractions: list[float], path: Path) -> None:
