@@ -11,7 +11,10 @@ level adds, as dcd's ``CarRacingBezier`` does: its playfield bound (the F1 track
 than gymnasium's 2000/6 units, so leaving gymnasium's bound is not the end there) and its
 episode length in frames (1000 for generated tracks, the F1 benchmark's own per circuit),
 after which the episode is truncated. ``info["lap_fraction"]`` is the fraction of the tiles
-visited so far.
+visited so far. The agent's camera is gymnasium's for every track (zoom 2.7, as in dcd; a
+level's ``full_zoom`` is dcd's bird's-eye zoom, kept as data); gymnasium zooms the camera in
+over each episode's first second, which dcd switches off (``animate_zoom=False``) and this env
+keeps, so the first ~6 agent steps of an episode see a wider view than dcd's.
 
 Rendering: :func:`render_track` draws a track from above (road, kerbs, start), optionally with
 the tiles coloured (e.g. by what an agent reached); :func:`save_track_gallery` writes a PNG grid
