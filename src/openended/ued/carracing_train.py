@@ -201,6 +201,9 @@ def make_vector_env(cfg: CarRacingConfig) -> Any:
 
 
 class BetaCNN(nn.Module):
+    """dcd's ``CarRacingNetwork`` (uncropped): ``obs [B, 96, 96, 12] uint8 -> (alpha, beta
+    [B, 3], value [B])``; convolutions Xavier-initialised with bias 0.1 as dcd does."""
+
     hidden: int = 100
 
     @nn.compact
@@ -245,7 +248,9 @@ def beta_entropy(alpha: jax.Array, beta: jax.Array) -> jax.Array:
     return ent.sum(-1)
 
 
-def act(apply_fn, params, obs, key, deterministic: bool = False):
+def act(
+    apply_fn: Any, params: Any, obs: jax.Array, key: jax.Array, deterministic: bool = False
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(action in [0, 1]^3, log prob, value); the Beta mean when ``deterministic``."""
     alpha, beta, value = apply_fn(params, obs)
     u = alpha / (alpha + beta) if deterministic else jax.random.beta(key, alpha, beta)
@@ -253,7 +258,10 @@ def act(apply_fn, params, obs, key, deterministic: bool = False):
     return u, beta_log_prob(alpha, beta, u), value
 
 
-def beta_ppo_loss(params, apply_fn, batch, cfg: PPOConfig):
+def beta_ppo_loss(
+    params: Any, apply_fn: Any, batch: dict[str, jax.Array], cfg: PPOConfig
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """PPO's clipped objective (the shared one) for the Beta policy, on a flat minibatch."""
     alpha, beta, value = apply_fn(params, batch["obs"])
     return clipped_objective(
         beta_log_prob(alpha, beta, batch["action"]),
@@ -297,7 +305,6 @@ class CarRacingUED:
         self.env_steps = 0
         self.updates = 0
         self.pending_edits: np.ndarray | None = None  # ACCEL: levels to edit and try next
-        self.curve: dict[str, float] = {}
 
     def close(self) -> None:
         self.envs.close()
