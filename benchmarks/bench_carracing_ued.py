@@ -87,6 +87,9 @@ def main() -> int:
             t = time.time()
             print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
             train_carracing(config(algo, seed, args), run, progress=False, resume=resume)
+            if not (run / "eval.json").exists():  # interrupted: the driver kept a checkpoint
+                print(f"[stopped] {run}; rerun the same command to resume", flush=True)
+                return 130
             print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
     if args.no_summary:
         return 0
