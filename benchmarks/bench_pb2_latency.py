@@ -9,9 +9,11 @@ configs already chosen in this round), at 100, 200 and 500 data rows.
   with the pending points), the scheduler made as a user would, with its default background
   warm-up; the first decision waits for the warm-up and is reported on its own.
 
-Every decision of ours is timed, in order: 100 rows, then 200, then 500, ``--reps`` each; the
-issue's target is a median at most 0.2x Ray's at each size and no decision over 1 s after the
-first. Results go to ``benchmarks/results/pb2_latency.json``.
+Every decision of ours is timed, in order: 100 rows, then 200, then 500, ``--reps`` each, then
+``--full-reps`` decisions forced to make a full refit (4 starts x 60 steps, which the default
+schedule makes only when the fitted rows have grown by half) at each size; the issue's target
+is a median at most 0.2x Ray's at each size and no decision over 1 s after the first.
+Results go to ``benchmarks/results/pb2_latency.json``.
 
     flock /tmp/oe-heavy.lock env PYTHONPATH=src .venv/bin/python benchmarks/bench_pb2_latency.py
 """
@@ -104,6 +106,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--reps", type=int, default=5, help="our decisions per size")
     ap.add_argument("--ray-reps", type=int, default=2, help="Ray's decisions per size")
+    ap.add_argument("--full-reps", type=int, default=2, help="our full-refit decisions per size")
     args = ap.parse_args()
     import ray
     import sklearn
@@ -113,6 +116,7 @@ def main() -> None:
     made_s = time.perf_counter() - t0
     ours: dict[int, list[float]] = {}
     rays: dict[int, list[float]] = {}
+    full: dict[int, list[float]] = {}
     k = 0
     for n in SIZES:
         d = data(n)
@@ -121,19 +125,39 @@ def main() -> None:
             ours[n].append(ours_decision(sched, d, k))
             k += 1
         rays[n] = [ray_decision(d) for _ in range(args.ray_reps)]
+        # A full refit (the schedule's occasional one, when the fitted rows grew by half),
+        # forced by marking the last full fit as made at one row.
+        full[n] = []
+        for _ in range(args.full_reps):
+            sched._full_rows = {k: 1 for k in sched._full_rows}
+            full[n].append(ours_decision(sched, d, k))
+            k += 1
         print(
-            f"{n} rows: ours {[round(v, 3) for v in ours[n]]} s, ray "
+            f"{n} rows: ours {[round(v, 3) for v in ours[n]]} s, full refits "
+            f"{[round(v, 3) for v in full[n]]} s, ray "
             f"{[round(v, 2) for v in rays[n]]} s",
             flush=True,
         )
     first = ours[SIZES[0]][0]
-    later = [v for n in SIZES for v in ours[n]][1:]
+    later = [v for n in SIZES for v in ours[n]][1:] + [v for n in SIZES for v in full[n]]
     rows = []
     for n in SIZES:
         o = ours[n][1:] if n == SIZES[0] else ours[n]
         med_o, med_r = float(np.median(o)), float(np.median(rays[n]))
-        rows.append({"rows": n, "ours_s": med_o, "ray_s": med_r, "ratio": med_o / med_r})
-        print(f"{n} rows: ours median {med_o:.3f} s, Ray {med_r:.2f} s, ratio {med_o / med_r:.3f}")
+        med_f = float(np.median(full[n])) if full[n] else float("nan")
+        rows.append(
+            {
+                "rows": n,
+                "ours_s": med_o,
+                "ours_full_refit_s": med_f,
+                "ray_s": med_r,
+                "ratio": med_o / med_r,
+            }
+        )
+        print(
+            f"{n} rows: ours median {med_o:.3f} s (full refit {med_f:.3f} s), Ray {med_r:.2f} s, "
+            f"ratio {med_o / med_r:.3f}"
+        )
     print(
         f"scheduler made in {made_s:.2f} s (warm-up in the background); first decision "
         f"{first:.2f} s (waits for the warm-up); slowest later decision {max(later):.3f} s"
@@ -151,6 +175,7 @@ def main() -> None:
         "sizes": rows,
         "ours_all_s": {str(n): v for n, v in ours.items()},
         "ray_all_s": {str(n): v for n, v in rays.items()},
+        "ours_full_refit_all_s": {str(n): v for n, v in full.items()},
         "first_decision_s": first,
         "max_later_decision_s": max(later),
     }

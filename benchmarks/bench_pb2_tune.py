@@ -38,6 +38,7 @@ import json
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -138,10 +139,13 @@ def scheduler(method: str, seed: int, log_config: bool = True, **kw):
             **common,
         )
     if method == "ray-pbt":
+        from ray import tune
+
         np.random.seed(seed)  # noqa: NPY002
         return PopulationBasedTraining(
             time_attr="training_iteration",
-            hyperparam_mutations={"lr": [LO, HI]},
+            # A domain, not [LO, HI]: Ray's PBT reads a list as the set of choices {LO, HI}.
+            hyperparam_mutations={"lr": tune.uniform(LO, HI)},
             quantile_fraction=0.25,
             log_config=log_config,
             **common,
@@ -226,37 +230,55 @@ def summarize(res: dict) -> None:
         )
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--first-seed", type=int, default=0, help="run seeds first-seed..seeds-1")
-    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    ap.add_argument("--summary", action="store_true")
-    args = ap.parse_args()
-    res = json.loads(OUT.read_text()) if OUT.exists() else {}
-    if not args.summary:
-        import ray
+def run_resumable(
+    out: Path, one_run: Callable[[str, int, str], dict], methods: list[str], seeds: range
+) -> dict:
+    """Run every (method, seed) not yet in ``out`` (a JSON dict keyed ``method-seed``), saving
+    after each run, so an interrupted command resumes where it stopped. Returns all results."""
+    import ray
 
-        here = Path(__file__).resolve().parent
-        path = os.pathsep.join([str(here), str(here.parent / "src")])
-        ray.init(
-            num_cpus=2,
-            include_dashboard=False,
-            log_to_driver=False,
-            runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
-        )
+    res = json.loads(out.read_text()) if out.exists() else {}
+    todo = [(m, s) for s in seeds for m in methods if f"{m}-{s}" not in res]
+    if not todo:
+        return res
+    here = Path(__file__).resolve().parent
+    path = os.pathsep.join([str(here), str(here.parent / "src")])
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
+    )
+    try:
         with tempfile.TemporaryDirectory() as storage:
-            for seed in range(args.first_seed, args.seeds):
-                for m in args.methods:
-                    if f"{m}-{seed}" in res:
-                        continue
-                    res[f"{m}-{seed}"] = r = one_run(m, seed, storage)
-                    print(json.dumps(r), flush=True)
-                    OUT.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = OUT.with_suffix(".tmp")
-                    tmp.write_text(json.dumps(res, indent=1))
-                    tmp.replace(OUT)
+            for m, seed in todo:
+                res[f"{m}-{seed}"] = r = one_run(m, seed, storage)
+                print(json.dumps(r), flush=True)
+                out.parent.mkdir(parents=True, exist_ok=True)
+                tmp = out.with_suffix(".tmp")
+                tmp.write_text(json.dumps(res, indent=1))
+                tmp.replace(out)
+    finally:
         ray.shutdown()
+    return res
+
+
+def seed_args(doc: str, methods: tuple[str, ...], default_methods: list[str], seeds: int):
+    """The command line both Tune benchmarks take."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=seeds)
+    ap.add_argument("--first-seed", type=int, default=0, help="run seeds first-seed..seeds-1")
+    ap.add_argument("--methods", nargs="+", default=default_methods, choices=methods)
+    ap.add_argument("--summary", action="store_true", help="only summarise the saved results")
+    return ap.parse_args()
+
+
+def main() -> int:
+    args = seed_args(__doc__, METHODS, list(METHODS), 5)
+    if args.summary:
+        res = json.loads(OUT.read_text()) if OUT.exists() else {}
+    else:
+        res = run_resumable(OUT, one_run, args.methods, range(args.first_seed, args.seeds))
     summarize(res)
     return 0
 

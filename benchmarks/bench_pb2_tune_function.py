@@ -26,15 +26,14 @@ run; differences are paired by seed. Results go to ``benchmarks/results/pb2_tune
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import random
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from bench_pb2_tune import bootstrap_ci, run_resumable, seed_args
 
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune_function.json"
 LO, HI = 1e-4, 0.02
@@ -121,13 +120,6 @@ def one_run(method: str, seed: int, storage: str) -> dict:
     }
 
 
-def bootstrap_ci(x: np.ndarray, reps: int = 2000) -> tuple[float, float]:
-    """95% percentile bootstrap interval of the mean over seeds."""
-    rng = np.random.default_rng(0)
-    means = rng.choice(x, (reps, len(x))).mean(1)
-    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
-
-
 def summarize(res: dict) -> None:
     print(f"pbt_function, {POP} trials, {STEPS} iterations: best trial's final accuracy")
     for m in METHODS:
@@ -155,36 +147,11 @@ def summarize(res: dict) -> None:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--first-seed", type=int, default=0, help="run seeds first-seed..seeds-1")
-    ap.add_argument("--methods", nargs="+", default=list(METHODS[:4]), choices=METHODS)
-    ap.add_argument("--summary", action="store_true")
-    args = ap.parse_args()
-    res = json.loads(OUT.read_text()) if OUT.exists() else {}
-    if not args.summary:
-        import ray
-
-        here = Path(__file__).resolve().parent
-        path = os.pathsep.join([str(here), str(here.parent / "src")])
-        ray.init(
-            num_cpus=2,
-            include_dashboard=False,
-            log_to_driver=False,
-            runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
-        )
-        with tempfile.TemporaryDirectory() as storage:
-            for seed in range(args.first_seed, args.seeds):
-                for m in args.methods:
-                    if f"{m}-{seed}" in res:
-                        continue
-                    res[f"{m}-{seed}"] = r = one_run(m, seed, storage)
-                    print(json.dumps(r), flush=True)
-                    OUT.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = OUT.with_suffix(".tmp")
-                    tmp.write_text(json.dumps(res, indent=1))
-                    tmp.replace(OUT)
-        ray.shutdown()
+    args = seed_args(__doc__, METHODS, list(METHODS[:4]), 10)
+    if args.summary:
+        res = json.loads(OUT.read_text()) if OUT.exists() else {}
+    else:
+        res = run_resumable(OUT, one_run, args.methods, range(args.first_seed, args.seeds))
     summarize(res)
     return 0
 

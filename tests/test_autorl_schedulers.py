@@ -223,3 +223,58 @@ def test_validate_accepts_negative_bounds_and_rejects_just_outside():
     for bad in (-1.001, -0.499):
         with pytest.raises(ValueError, match="'bias'="):
             sp.validate({"bias": np.array([bad]), "w": np.array([0.0])})
+
+
+def test_full_refits_follow_the_growth_of_the_data(monkeypatch):
+    # With gp_full_refit_growth=1.5 a fit is full (gp_starts x gp_steps) at the first decision
+    # and whenever the rows reach 1.5x those of the last full fit; cheap refits in between.
+    from openended.autorl import gp
+
+    calls = []
+
+    def fake_fit(key, data, kind="tv_se", bounds=None, warm=None, n_starts=4, steps=60, lr=0.1):
+        calls.append((int(data.mask.sum()), n_starts, steps, warm is not None))
+        return gp.default_params(data.x.shape[-1], bounds), 0.0
+
+    monkeypatch.setattr(gp, "fit", fake_fit)
+    # Only the fits are under test: the UCB search (a compile per data size) is skipped.
+    from openended.autorl import schedulers
+
+    monkeypatch.setattr(
+        schedulers, "select_batch", lambda key, *a, **kw: (np.full((1, 1), 0.5), np.zeros(1))
+    )
+    space = SearchSpace([Continuous("x", 0.0, 1.0)])
+    cfg = SchedulerConfig(
+        method="pb2",
+        population=2,
+        gp_starts=4,
+        gp_steps=60,
+        gp_refit_starts=1,
+        gp_refit_steps=10,
+        gp_full_refit_growth=1.5,
+        gp_fit_window=12,
+        gp_min_capacity=16,
+    )
+    sched = Scheduler(space, cfg)
+    st, _ = sched.init(jax.random.key(0))
+    rng = np.random.default_rng(0)
+    for n in (4, 5, 6, 8, 9, 13, 20):
+        st = st.replace(
+            data_u=rng.uniform(size=(n, 1)),
+            data_ctx=rng.uniform(size=n),
+            data_c=np.zeros((n, 0), np.int32),
+            data_t=np.arange(n, dtype=float),
+            data_y=rng.normal(size=n),
+            scores=np.array([0.5, 0.7]),
+        )
+        st, u = sched._gp_continuous(st, jax.random.key(n), np.array([1]), np.zeros((1, 0)))
+        assert u.shape == (1, 1)
+    full = (4, 60)
+    cheap = (1, 10)
+    # 4: first fit; 6 >= 1.5 * 4; 9 >= 1.5 * 6; the window caps the fitted rows at 12 (< 13.5).
+    want = [(4, *full), (5, *cheap), (6, *full), (8, *cheap), (9, *full), (12, *cheap)]
+    want.append((12, *cheap))
+    assert [c[:3] for c in calls] == want
+    assert [c[3] for c in calls] == [False] + [True] * 6  # later fits start from the previous
+    with pytest.raises(ValueError, match="gp_full_refit_growth=1.0 must be > 1"):
+        SchedulerConfig(gp_full_refit_growth=1.0).validate()

@@ -34,8 +34,11 @@ Speed: every shape the GP meets is compiled once per process. The data are padde
 two from ``gp_min_capacity`` to ``max_data``, pending points to a multiple of
 ``pending_capacity``, and with ``warmup=True`` a background thread compiles all of them when
 the scheduler is made, while Tune starts the trials; the first decision waits for it to
-finish. After the first fit a decision refits from the previous optimum with fewer starts and
-steps, and the kernel is fitted to the most recent ``gp_fit_window`` rows.
+finish. The kernel is fitted to the most recent ``gp_fit_window`` rows. A fit is full (all
+starts and steps, the previous optimum one of the starts) at the first decision and whenever
+those rows have grown by half since the last full fit; between full fits a decision refits from
+the previous optimum alone, with fewer steps. (Cheap refits alone stay in the optimum of the
+first fit's few rows, or in an unconverged one a short random start found.)
 
 Query context (``query_context``): the GP's inputs include each interval's starting score. A
 clone's new interval starts from the clone's current score (``"clone-score"``, the default);
@@ -211,8 +214,11 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
             perturb=factors,
             resample_prob=float(resample_probability),
             gp_noise=tuple(gp_noise),
-            gp_refit_starts=2,
-            gp_refit_steps=10,
+            # Full refits (4 starts x 60 steps) when the fitted rows grow by half, warm refits
+            # from the previous optimum between: see docs/benchmarks.md ("refit replay").
+            gp_full_refit_growth=1.5,
+            gp_refit_starts=1,
+            gp_refit_steps=20,
             gp_fit_window=128,
             gp_min_capacity=128,
             pending_capacity=8,
@@ -259,6 +265,7 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
         self._bandit_rounds: dict[int, dict[str, Any]] = {}  # round -> draw, assignment, gains
         self._recent_y: list[float] = []
         self._warm: dict[str, Any] = {}
+        self._full_rows: dict[str, int] = {}  # GP rows at each GP's last full refit
         self._round_batch: tuple[int, list[tuple[np.ndarray, float, np.ndarray]]] = (-1, [])
         self._warm_thread: threading.Thread | None = None
         self._warm_error: BaseException | None = None
@@ -277,6 +284,7 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+        self.__dict__.setdefault("_full_rows", {})  # pickled before full refits existed
         self._key = jax.random.key(self._seed)
 
     # -- Tune's side ----------------------------------------------------------------------
@@ -566,6 +574,7 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
             data_t=np.array([r[3] for r in rows]),
             data_y=np.array([r[4] for r in rows]),
             gp_warm=self._warm,
+            gp_full_rows=self._full_rows,
         )
 
     def _get_new_config(self, trial: Any, trial_to_clone: Any) -> tuple[dict, dict]:
@@ -598,7 +607,7 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
             if sp.dim:
                 st = self._state(query, round_)
                 st, unit = self._explore_batch(st, k_cont, cats, round_)
-                self._warm = st.gp_warm
+                self._warm, self._full_rows = st.gp_warm, st.gp_full_rows
             new = sp.combine(unit, cats)
         # The explorer's next interval starts from the clone's score and time.
         self._last[trial.trial_id] = clone_score

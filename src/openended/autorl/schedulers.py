@@ -72,6 +72,13 @@ class SchedulerConfig:
     ``gp_starts`` and ``gp_steps``). The Ray adapter refits cheaply: the data grow by a few rows
     per decision, so the previous optimum is close."""
     gp_refit_steps: int | None = None
+    gp_full_refit_growth: float | None = None
+    """Refit in full (``gp_starts`` starts of ``gp_steps`` steps, the previous fit one of them)
+    whenever the fitted rows have grown by this factor since the last full fit, and cheaply
+    (``gp_refit_*``) in between; ``None``: only the first fit is full. The cheap refits alone
+    stay in the optimum of the first fit's few rows, or in one that a short random start found,
+    while the data grow (``benchmarks/pb2_refit_replay.py``); a geometric schedule costs
+    O(log n) full fits."""
     gp_fit_window: int | None = None
     """Fit the kernel hyperparameters to the most recent this-many rows only (``None``: all);
     the posterior still conditions on every row. The fit's cost (Adam steps through a
@@ -109,6 +116,9 @@ class SchedulerConfig:
             v = getattr(self, name)
             if v is not None and v < (1 if name.endswith("starts") else 0):
                 raise ValueError(f"{name}={v} must be >= {1 if name.endswith('starts') else 0}")
+        g = self.gp_full_refit_growth
+        if g is not None and not g > 1.0:
+            raise ValueError(f"gp_full_refit_growth={g} must be > 1 (or None)")
         if self.gp_fit_window is not None and self.gp_fit_window < 4:
             raise ValueError(f"gp_fit_window={self.gp_fit_window} must be >= 4 (or None)")
         if self.gp_min_capacity < 1 or self.pending_capacity < 0:
@@ -150,6 +160,7 @@ class SchedulerState:
     exp3: bd.Exp3State | None = None
     exp3_pending: dict[str, Any] | None = None  # last draw awaiting its gains
     gp_warm: dict[str, gp.KernelParams] = field(default_factory=dict)
+    gp_full_rows: dict[str, int] = field(default_factory=dict)  # rows at each GP's last full fit
     ages: np.ndarray | None = None  # ASHA: rounds since each slot (re)started
     rungs: dict[int, list[float]] = field(default_factory=dict)
 
@@ -389,6 +400,7 @@ class Scheduler:
         t_next = jnp.asarray(float(state.round + 1))
         beta = beta_t(state.round + 1)
         warm = dict(state.gp_warm)
+        full_rows = dict(state.gp_full_rows)
         out = fallback.copy()
         method = cfg.method
         if method == "pb2-mult":
@@ -426,19 +438,23 @@ class Scheduler:
                 )
             wkey = f"{kind}:{arm}:{x.shape[1]}"
             prev = warm.get(wkey)
-            refit = prev is not None
+            n_fit = int(rows.sum()) if w is None else min(int(rows.sum()), w)
+            growth = cfg.gp_full_refit_growth
+            full = prev is None or (
+                growth is not None and n_fit >= growth * full_rows.get(wkey, n_fit)
+            )
             params, _ = gp.fit(
                 jax.random.fold_in(k_fit, g),
                 fit_data,
                 kind,
                 warm=prev,
-                n_starts=(cfg.gp_refit_starts or cfg.gp_starts) if refit else cfg.gp_starts,
-                steps=(
-                    cfg.gp_steps if not refit or cfg.gp_refit_steps is None else cfg.gp_refit_steps
-                ),
+                n_starts=cfg.gp_starts if full else (cfg.gp_refit_starts or cfg.gp_starts),
+                steps=cfg.gp_steps if full or cfg.gp_refit_steps is None else cfg.gp_refit_steps,
                 bounds=gp.GPBounds(noise_var=tuple(cfg.gp_noise)),
             )
             warm[wkey] = params
+            if full:
+                full_rows[wkey] = n_fit
             pend = None
             pcap = cfg.pending_capacity
             if (pending is not None and len(pending[0])) or pcap:
@@ -475,7 +491,7 @@ class Scheduler:
                 pending=pend,
             )
             out[qs] = np.asarray(sel)
-        return state.replace(gp_warm=warm), out
+        return state.replace(gp_warm=warm, gp_full_rows=full_rows), out
 
     # -- ASHA ---------------------------------------------------------------------------------
 
