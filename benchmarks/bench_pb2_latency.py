@@ -107,6 +107,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=5, help="our decisions per size")
     ap.add_argument("--ray-reps", type=int, default=2, help="Ray's decisions per size")
     ap.add_argument("--full-reps", type=int, default=2, help="our full-refit decisions per size")
+    ap.add_argument("--out", type=Path, default=OUT, help="results file")
     args = ap.parse_args()
     import ray
     import sklearn
@@ -179,8 +180,8 @@ def main() -> None:
         "first_decision_s": first,
         "max_later_decision_s": max(later),
     }
-    OUT.parent.mkdir(exist_ok=True)
-    OUT.write_text(json.dumps(res, indent=1))
+    args.out.parent.mkdir(exist_ok=True)
+    args.out.write_text(json.dumps(res, indent=1))
 
 
 if __name__ == "__main__":

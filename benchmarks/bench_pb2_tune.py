@@ -263,9 +263,12 @@ def run_resumable(
     return res
 
 
-def seed_args(doc: str, methods: tuple[str, ...], default_methods: list[str], seeds: int):
+def seed_args(
+    doc: str, methods: tuple[str, ...], default_methods: list[str], seeds: int, out: Path
+) -> argparse.Namespace:
     """The command line both Tune benchmarks take."""
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--out", type=Path, default=out, help="results file (resumed if present)")
     ap.add_argument("--seeds", type=int, default=seeds)
     ap.add_argument("--first-seed", type=int, default=0, help="run seeds first-seed..seeds-1")
     ap.add_argument("--methods", nargs="+", default=default_methods, choices=methods)
@@ -274,11 +277,11 @@ def seed_args(doc: str, methods: tuple[str, ...], default_methods: list[str], se
 
 
 def main() -> int:
-    args = seed_args(__doc__, METHODS, list(METHODS), 5)
+    args = seed_args(__doc__, METHODS, list(METHODS), 5, OUT)
     if args.summary:
-        res = json.loads(OUT.read_text()) if OUT.exists() else {}
+        res = json.loads(args.out.read_text()) if args.out.exists() else {}
     else:
-        res = run_resumable(OUT, one_run, args.methods, range(args.first_seed, args.seeds))
+        res = run_resumable(args.out, one_run, args.methods, range(args.first_seed, args.seeds))
     summarize(res)
     return 0
 

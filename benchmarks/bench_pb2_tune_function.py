@@ -13,12 +13,14 @@ every 5 iterations, 100 iterations, lr in [1e-4, 0.02], quantile 25%, 0.5 CPU pe
 - ``ours-pbt``: ``openended.autorl.ray_tune.PBT(hyperparam_mutations={"lr": tune.uniform(..)})``
 - ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining`` with the same arguments
 - ``ours-pb2-fullfit``: ``ours-pb2`` with every GP refit as long as the first (4 starts of 60
-  Adam steps instead of 2 of 10), to see what the fast refits cost
+  Adam steps), to see what the cheaper refits cost
+- ``ours-pb2-fastrefit``: ``ours-pb2`` with the refits of 2026-12-17's first sitting (every
+  refit 2 starts of 10 steps, no full refits; ``gp_full_refit_growth=None``)
 
 Score: the best trial's final accuracy. The trainable draws its noise from the unseeded global
 generators in each actor, so a seed fixes the initial lrs and the schedulers' seeds, not the
 run; differences are paired by seed. Results go to ``benchmarks/results/pb2_tune_function.json``
-(finished pairs are skipped, so rerunning adds seeds).
+or ``--out`` (finished pairs are skipped, so rerunning adds seeds).
 
     flock /tmp/oe-heavy.lock env PYTHONPATH=src .venv/bin/python \\
         benchmarks/bench_pb2_tune_function.py --seeds 10
@@ -38,13 +40,15 @@ from bench_pb2_tune import bootstrap_ci, run_resumable, seed_args
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune_function.json"
 LO, HI = 1e-4, 0.02
 POP, INTERVAL, STEPS = 4, 5, 100
-METHODS = ("ours-pb2", "ray-pb2", "ours-pbt", "ray-pbt", "ours-pb2-fullfit")
+METHODS = ("ours-pb2", "ray-pb2", "ours-pbt", "ray-pbt", "ours-pb2-fullfit", "ours-pb2-fastrefit")
 PAIRS = (
     ("ours-pb2", "ray-pb2"),
     ("ours-pbt", "ray-pbt"),
     ("ours-pb2", "ray-pbt"),
     ("ours-pb2-fullfit", "ours-pb2"),
     ("ours-pb2-fullfit", "ray-pb2"),
+    ("ours-pb2", "ours-pb2-fastrefit"),
+    ("ours-pb2-fastrefit", "ray-pb2"),
 )
 
 
@@ -66,6 +70,17 @@ def scheduler(method: str, seed: int):  # noqa: ANN201
             seed=seed,
             gp_refit_starts=4,
             gp_refit_steps=60,
+            **common,
+        )
+    if method == "ours-pb2-fastrefit":  # the cheap refits alone
+        from openended.autorl.ray_tune import PB2
+
+        return PB2(
+            hyperparam_bounds={"lr": [LO, HI]},
+            seed=seed,
+            gp_full_refit_growth=None,
+            gp_refit_starts=2,
+            gp_refit_steps=10,
             **common,
         )
     if method == "ray-pb2":
@@ -147,11 +162,11 @@ def summarize(res: dict) -> None:
 
 
 def main() -> int:
-    args = seed_args(__doc__, METHODS, list(METHODS[:4]), 10)
+    args = seed_args(__doc__, METHODS, list(METHODS[:4]), 10, OUT)
     if args.summary:
-        res = json.loads(OUT.read_text()) if OUT.exists() else {}
+        res = json.loads(args.out.read_text()) if args.out.exists() else {}
     else:
-        res = run_resumable(OUT, one_run, args.methods, range(args.first_seed, args.seeds))
+        res = run_resumable(args.out, one_run, args.methods, range(args.first_seed, args.seeds))
     summarize(res)
     return 0
 

@@ -76,7 +76,7 @@ def _check_run(dfs, sched):
     assert np.all((lrs >= 1e-4) & (lrs <= 1e-1)) and np.all((moms >= 0.0) & (moms <= 0.9))
     assert len(np.unique(lrs)) > 4
     assert set(np.concatenate([df["opt"].to_numpy() for df in dfs])) <= {"a", "b"}
-    # The population and horizon came from Tune: 4 trials, stop at 12 / interval 3 = 4 rounds.
+    # The population and horizon came from Tune: 4 trials, stop at 8 / interval 2 = 4 rounds.
     assert sched.core.cfg.population == 4 and sched.core.cfg.num_rounds == 4
     assert len(sched._rows) > 4 and sched._calls > 0
 
@@ -86,13 +86,15 @@ def test_tuner_runs_our_pb2_given_the_ray_way(local_ray, tmp_path):
     # bounds and Ray domains, no population or horizon given.
     sched = PB2(
         time_attr="training_iteration",
-        perturbation_interval=3,
+        perturbation_interval=2,
         hyperparam_bounds={
             "lr": tune.loguniform(1e-4, 1e-1),
             "mom": [0.0, 0.9],
             "opt": tune.choice(["a", "b"]),
         },
-        max_data=128,  # one padded size to compile: keeps the test short
+        # One small padded size (at most 16 rows here): one set of compiles, cheap decisions.
+        max_data=32,
+        gp_min_capacity=32,
     )
     dfs = _fit(sched, tmp_path, "pb2", metric="score", mode="max")
     _check_run(dfs, sched)
@@ -104,7 +106,7 @@ def test_tuner_runs_pb2_mix_with_metric_on_the_scheduler(local_ray, tmp_path):
         time_attr="training_iteration",
         metric="score",
         mode="max",
-        perturbation_interval=3,
+        perturbation_interval=2,
         hyperparam_bounds={
             "lr": tune.loguniform(1e-4, 1e-1),
             "mom": tune.uniform(0.0, 0.9),
@@ -420,9 +422,10 @@ def test_missing_hyperparameters_are_sampled_into_the_config():
 
 
 def test_warmup_compiles_every_shape_before_the_decisions():
-    # After the warm-up no decision compiles anything, whatever the data size or the number
-    # of pending points (data padded to 128 rows, pending points to 8). The shapes are the
-    # Tuner test's, so in a full run this one finds them compiled already.
+    # After the warm-up no decision compiles anything, whatever the data size, the number of
+    # pending points (data padded to 32 rows, pending points to 8) or the kind of refit (full
+    # ones when the rows grew by half). The shapes are the Tuner test's, so in a full run this
+    # one finds them compiled already.
     from openended.autorl import gp, ucb
 
     s = PB2(
@@ -430,12 +433,13 @@ def test_warmup_compiles_every_shape_before_the_decisions():
         perturbation_interval=5,
         hyperparam_bounds={"lr": [0.0, 1.0], "clip": [0.1, 0.3]},
         population=8,
-        max_data=128,
+        max_data=32,
+        gp_min_capacity=32,
     )
     s._wait_for_warmup()
     sizes = (gp._fit._cache_size(), ucb.select_batch._cache_size())
     rng = np.random.default_rng(0)
-    for n, n_pend in ((30, 0), (70, 3), (128, 7)):
+    for n, n_pend in ((8, 0), (11, 3), (20, 7), (28, 1)):
         s._rows = [
             (rng.uniform(size=2), np.zeros(0, np.int32), float(i), i // 8 + 1.0, rng.normal())
             for i in range(n)
@@ -446,6 +450,7 @@ def test_warmup_compiles_every_shape_before_the_decisions():
         s._warm = st.gp_warm
         assert unit.shape == (1, 2) and np.all((unit >= 0) & (unit <= 1))
     assert (gp._fit._cache_size(), ucb.select_batch._cache_size()) == sizes
+    assert s._full_rows == {"tv_se:None:3": 20}  # full fits at 8 rows, then 20 (>= 1.5 x 11)
 
 
 def test_scheduler_pickles_mid_run():

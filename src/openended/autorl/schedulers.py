@@ -400,7 +400,8 @@ class Scheduler:
         t_next = jnp.asarray(float(state.round + 1))
         beta = beta_t(state.round + 1)
         warm = dict(state.gp_warm)
-        full_rows = dict(state.gp_full_rows)
+        # getattr: a state unpickled from a checkpoint written before the field existed.
+        full_rows = dict(getattr(state, "gp_full_rows", {}))
         out = fallback.copy()
         method = cfg.method
         if method == "pb2-mult":
