@@ -278,3 +278,33 @@ def test_full_refits_follow_the_growth_of_the_data(monkeypatch):
     assert [c[3] for c in calls] == [False] + [True] * 6  # later fits start from the previous
     with pytest.raises(ValueError, match="gp_full_refit_growth=1.0 must be > 1"):
         SchedulerConfig(gp_full_refit_growth=1.0).validate()
+
+
+def test_pb2_mix_explores_with_no_pending_points_padded(monkeypatch):
+    # The Ray adapter pads pending points (pending_capacity=8); the first explore of a round has
+    # none, and with the mixed kernel their (0, m) categories used to fail to reshape.
+    from openended.autorl import gp, schedulers
+
+    seen = []
+
+    def fake_select(key, params, data, kind, dim, context, t_query, cats, beta, **kw):
+        seen.append((kind, kw["pending"].c.shape, int(kw["pending"].mask.sum())))
+        return np.full((len(context), dim), 0.5), np.zeros(len(context))
+
+    monkeypatch.setattr(
+        gp, "fit", lambda key, data, kind, **kw: (gp.default_params(data.x.shape[-1]), 0.0)
+    )
+    monkeypatch.setattr(schedulers, "select_batch", fake_select)
+    sched = Scheduler(MIXED, SchedulerConfig(method="pb2-mix", population=2, pending_capacity=8))
+    st, _ = sched.init(jax.random.key(0))
+    rng = np.random.default_rng(0)
+    st = st.replace(
+        data_u=rng.uniform(size=(6, 1)),
+        data_ctx=rng.uniform(size=6),
+        data_c=rng.integers(0, 3, size=(6, 1)).astype(np.int32),
+        data_t=np.arange(6.0),
+        data_y=rng.normal(size=6),
+        scores=np.array([0.5, 0.7]),
+    )
+    _, u = sched._gp_continuous(st, jax.random.key(1), np.array([1]), np.array([[2]], np.int32))
+    assert u.tolist() == [[0.5]] and seen == [("tv_mixed", (8, 1), 0)]

@@ -310,7 +310,11 @@ def make_data(
     x = np.asarray(x, np.float32)
     # (n, d) kept as is: reshape(0, -1) cannot infer d for an empty set of points.
     x = x if x.ndim == 2 and x.shape[0] == n else x.reshape(n, -1)
-    c = np.zeros((n, 0), np.int32) if c is None else np.asarray(c, np.int32).reshape(n, -1)
+    if c is None:
+        c = np.zeros((n, 0), np.int32)
+    else:  # as x: an empty (0, m) set of categories keeps its m
+        c = np.asarray(c, np.int32)
+        c = c if c.ndim == 2 and c.shape[0] == n else c.reshape(n, -1)
     cap = capacity_for(n) if capacity is None else capacity
     if cap < n:
         raise ValueError(f"capacity {cap} < number of points {n}")
