@@ -95,8 +95,7 @@ def ours_decision(sched, d: dict[str, np.ndarray], i: int) -> float:  # noqa: AN
     sched._wait_for_warmup()
     sched._round_batch = (round_, chosen)
     st = sched._state(d["before"][-1], round_)
-    st, unit = sched._explore_batch(st, jax.random.key(i), cats, round_)
-    sched._warm = st.gp_warm
+    _, unit = sched._explore_batch(st, jax.random.key(i), cats, round_)
     elapsed = time.perf_counter() - t0
     assert unit.shape == (1, DIM) and np.all((unit >= 0) & (unit <= 1))
     return elapsed

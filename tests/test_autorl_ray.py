@@ -446,8 +446,7 @@ def test_warmup_compiles_every_shape_before_the_decisions():
         ]
         chosen = [(rng.uniform(size=2), 1.0, np.zeros(0, np.int32)) for _ in range(n_pend)]
         s._round_batch = (20, chosen)
-        st, unit = s._explore_batch(s._state(1.0, 20), jax.random.key(n), np.zeros((1, 0)), 20)
-        s._warm = st.gp_warm
+        _, unit = s._explore_batch(s._state(1.0, 20), jax.random.key(n), np.zeros((1, 0)), 20)
         assert unit.shape == (1, 2) and np.all((unit >= 0) & (unit <= 1))
     assert (gp._fit._cache_size(), ucb.select_batch._cache_size()) == sizes
     assert s._full_rows == {"tv_se:None:3": 20}  # full fits at 8 rows, then 20 (>= 1.5 x 11)

@@ -287,6 +287,9 @@ def fit(
     bounds = bounds or GPBounds()
     dim = data.x.shape[-1]
     warm = default_params(dim, bounds) if warm is None else warm
+    # Strongly typed float32: the default start is weakly typed, a previous fit is not, and jit
+    # would compile a cold fit and a full refit from a previous optimum separately.
+    warm = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), warm)
     return _fit(key, data, warm, kind, bounds, n_starts, steps, lr)
 
 

@@ -606,8 +606,7 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
             unit = np.zeros((1, 0))
             if sp.dim:
                 st = self._state(query, round_)
-                st, unit = self._explore_batch(st, k_cont, cats, round_)
-                self._warm, self._full_rows = st.gp_warm, st.gp_full_rows
+                _, unit = self._explore_batch(st, k_cont, cats, round_)
             new = sp.combine(unit, cats)
         # The explorer's next interval starts from the clone's score and time.
         self._last[trial.trial_id] = clone_score
@@ -646,6 +645,8 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
             )
         st2, unit = self.core._gp_continuous(st, key, np.array([0]), cats, pending)
         self._round_batch = (round_, chosen + [(unit[0], st.scores[0], cats[0])])
+        # The fits' warm starts and the rows at each GP's last full fit, for the next decision.
+        self._warm, self._full_rows = st2.gp_warm, st2.gp_full_rows
         return st2, unit
 
 
