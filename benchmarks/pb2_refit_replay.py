@@ -35,7 +35,9 @@ import pb2_tune_sim
 OUT = Path(__file__).resolve().parent / "results" / "pb2_refit_replay.json"
 GOLD = {"n_starts": 8, "steps": 150}
 GOLD_EVERY = 3  # the reference fit on every third decision (it costs 30 default refits)
-# One difference from the default at a time (the default: 2 starts x 10 steps, warm).
+# The Ray adapter's refits of the first sitting, which every setting below starts from.
+FIRST_SITTING = {"gp_full_refit_growth": None, "gp_refit_starts": 2, "gp_refit_steps": 10}
+# One difference from those at a time (the default: 2 starts x 10 steps, warm, never full).
 SETTINGS: dict[str, dict] = {
     "default": {},
     "full-4x60": {"gp_refit_starts": 4, "gp_refit_steps": 60},
@@ -46,12 +48,12 @@ SETTINGS: dict[str, dict] = {
     "4x10": {"gp_refit_starts": 4},
     "warm-only-1x20": {"gp_refit_starts": 1, "gp_refit_steps": 20},
     # Refit schedules: a full refit when the fitted rows grew by the factor, cheap ones between.
-    "growth-1.5": {"gp_full_refit_growth": 1.5},
+    "growth-1.5": {"gp_full_refit_growth": 1.5},  # 2 x 10 between full refits
     "growth-1.5-warm1x20": {
         "gp_full_refit_growth": 1.5,
         "gp_refit_starts": 1,
         "gp_refit_steps": 20,
-    },
+    },  # the Ray adapter's default since the second sitting
     "growth-1.25-warm1x20": {
         "gp_full_refit_growth": 1.25,
         "gp_refit_starts": 1,
@@ -107,7 +109,7 @@ def replay(decisions: list[dict], name: str, override: dict, seed: int) -> list[
     over = dict(override)
     cold = over.pop("cold", False)
     # Padding is exact (masked rows are the identity): a smaller minimum only saves time.
-    opts = {**sched._opts, "gp_min_capacity": 32, **over}
+    opts = {**sched._opts, "gp_min_capacity": 32, **FIRST_SITTING, **over}
     core = Scheduler(sched.space, SchedulerConfig(population=4, num_rounds=20, **opts))
     fits: list[tuple] = []
     orig_fit = gp.fit
@@ -118,7 +120,7 @@ def replay(decisions: list[dict], name: str, override: dict, seed: int) -> list[
         return p, lml
 
     gp.fit = spy_fit
-    out, warm = [], {}
+    out, warm, full_rows = [], {}, {}
     try:
         for i, d in enumerate(decisions):
             chosen = d["chosen"]
@@ -129,11 +131,12 @@ def replay(decisions: list[dict], name: str, override: dict, seed: int) -> list[
                     np.array([c[1] for c in chosen]),
                     np.zeros((len(chosen), 0), np.int32),
                 )
-            st = d["st"].replace(gp_warm={} if cold else warm)
+            # This setting's own warm start and full-fit row counts, not the recorded run's.
+            st = d["st"].replace(gp_warm={} if cold else warm, gp_full_rows=full_rows)
             key = jax.random.fold_in(jax.random.key(seed), i)
             fits.clear()
             st2, unit = core._gp_continuous(st, key, np.array([0]), d["cats"], pending)
-            warm = st2.gp_warm
+            warm, full_rows = st2.gp_warm, st2.gp_full_rows
             lr = pb2_tune_sim.LO + float(unit[0, 0]) * (pb2_tune_sim.HI - pb2_tune_sim.LO)
             acc = float(d["st"].scores[0])
             row = {
