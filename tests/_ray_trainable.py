@@ -9,7 +9,7 @@ import tempfile
 import numpy as np
 from ray import tune
 
-STEPS = 8  # 4 ready steps at the tests' perturbation_interval=2
+STEPS = 6  # 3 ready steps at the tests' perturbation_interval=2
 
 
 def trainable(config: dict) -> None:

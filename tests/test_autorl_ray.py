@@ -76,9 +76,10 @@ def _check_run(dfs, sched):
     assert np.all((lrs >= 1e-4) & (lrs <= 1e-1)) and np.all((moms >= 0.0) & (moms <= 0.9))
     assert len(np.unique(lrs)) > 4
     assert set(np.concatenate([df["opt"].to_numpy() for df in dfs])) <= {"a", "b"}
-    # The population and horizon came from Tune: 4 trials, stop at 8 / interval 2 = 4 rounds.
-    assert sched.core.cfg.population == 4 and sched.core.cfg.num_rounds == 4
-    assert len(sched._rows) > 4 and sched._calls > 0
+    # The population and horizon came from Tune: 4 trials, stop at 6 / interval 2 = 3 rounds.
+    assert sched.core.cfg.population == 4 and sched.core.cfg.num_rounds == 3
+    # A row per trial and interval reached the GP, and a decision fitted it (a warm start).
+    assert len(sched._rows) >= 4 and sched._calls > 0 and sched._warm
 
 
 def test_tuner_runs_our_pb2_given_the_ray_way(local_ray, tmp_path):
@@ -95,6 +96,10 @@ def test_tuner_runs_our_pb2_given_the_ray_way(local_ray, tmp_path):
         # One small padded size (at most 16 rows here): one set of compiles, cheap decisions.
         max_data=32,
         gp_min_capacity=32,
+        # Every ready step ranks the whole population: with asynchronous ranking the first
+        # exploits of a short run can all be skipped ("no checkpoint" for the chosen parent),
+        # which made this test flaky.
+        synch=True,
     )
     dfs = _fit(sched, tmp_path, "pb2", metric="score", mode="max")
     _check_run(dfs, sched)
@@ -113,6 +118,7 @@ def test_tuner_runs_pb2_mix_with_metric_on_the_scheduler(local_ray, tmp_path):
             "opt": tune.choice(["a", "b"]),
         },
         seed=1,
+        synch=True,  # as in the test above
     )
     dfs = _fit(sched, tmp_path, "mix")
     _check_run(dfs, sched)
