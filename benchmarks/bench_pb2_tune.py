@@ -9,7 +9,9 @@ trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``s
   ``query_context="clone-score"``: the GP is asked at the clone's current score);
 - ``ours-last-start``: the same with ``query_context="last-start"`` (asked at the start score
   of the clone's last interval, as Ray's PB2 does; see ray_tune.py);
-- ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining``, for reference.
+- ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining``, for reference, with
+  ``hyperparam_mutations={"lr": tune.uniform(LO, HI)}`` (before 2026-12-17 it passed
+  ``[LO, HI]``, which Ray's PBT reads as the two choices {LO, HI}; no result of it was recorded).
 - ``ray-std``: Ray's ``PB2`` with one change, its UCB adding kappa times the posterior standard
   deviation instead of the variance (the GUIDE.md defect), to measure what that defect does.
 - ``ray-noise``: Ray's ``PB2`` with one change, a learned observation-noise variance
