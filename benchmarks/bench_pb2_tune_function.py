@@ -13,12 +13,14 @@ every 5 iterations, 100 iterations, lr in [1e-4, 0.02], quantile 25%, 0.5 CPU pe
 - ``ours-pbt``: ``openended.autorl.ray_tune.PBT(hyperparam_mutations={"lr": tune.uniform(..)})``
 - ``ray-pbt``: ``ray.tune.schedulers.PopulationBasedTraining`` with the same arguments
 - ``ours-pb2-fullfit``: ``ours-pb2`` with every GP refit as long as the first (4 starts of 60
-  Adam steps instead of 2 of 10), to see what the fast refits cost
+  Adam steps), to see what the cheaper refits cost
+- ``ours-pb2-fastrefit``: ``ours-pb2`` with the refits of 2026-12-17's first sitting (every
+  refit 2 starts of 10 steps, no full refits; ``gp_full_refit_growth=None``)
 
 Score: the best trial's final accuracy. The trainable draws its noise from the unseeded global
 generators in each actor, so a seed fixes the initial lrs and the schedulers' seeds, not the
 run; differences are paired by seed. Results go to ``benchmarks/results/pb2_tune_function.json``
-(finished pairs are skipped, so rerunning adds seeds).
+or ``--out`` (finished pairs are skipped, so rerunning adds seeds).
 
     flock /tmp/oe-heavy.lock env PYTHONPATH=src .venv/bin/python \\
         benchmarks/bench_pb2_tune_function.py --seeds 10
@@ -26,26 +28,27 @@ run; differences are paired by seed. Results go to ``benchmarks/results/pb2_tune
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import random
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bench_pb2_tune import bootstrap_ci, run_resumable, seed_args
+
 OUT = Path(__file__).resolve().parent / "results" / "pb2_tune_function.json"
 LO, HI = 1e-4, 0.02
 POP, INTERVAL, STEPS = 4, 5, 100
-METHODS = ("ours-pb2", "ray-pb2", "ours-pbt", "ray-pbt", "ours-pb2-fullfit")
+METHODS = ("ours-pb2", "ray-pb2", "ours-pbt", "ray-pbt", "ours-pb2-fullfit", "ours-pb2-fastrefit")
 PAIRS = (
     ("ours-pb2", "ray-pb2"),
     ("ours-pbt", "ray-pbt"),
     ("ours-pb2", "ray-pbt"),
     ("ours-pb2-fullfit", "ours-pb2"),
     ("ours-pb2-fullfit", "ray-pb2"),
+    ("ours-pb2", "ours-pb2-fastrefit"),
+    ("ours-pb2-fastrefit", "ray-pb2"),
 )
 
 
@@ -67,6 +70,17 @@ def scheduler(method: str, seed: int):  # noqa: ANN201
             seed=seed,
             gp_refit_starts=4,
             gp_refit_steps=60,
+            **common,
+        )
+    if method == "ours-pb2-fastrefit":  # the cheap refits alone
+        from openended.autorl.ray_tune import PB2
+
+        return PB2(
+            hyperparam_bounds={"lr": [LO, HI]},
+            seed=seed,
+            gp_full_refit_growth=None,
+            gp_refit_starts=2,
+            gp_refit_steps=10,
             **common,
         )
     if method == "ray-pb2":
@@ -121,13 +135,6 @@ def one_run(method: str, seed: int, storage: str) -> dict:
     }
 
 
-def bootstrap_ci(x: np.ndarray, reps: int = 2000) -> tuple[float, float]:
-    """95% percentile bootstrap interval of the mean over seeds."""
-    rng = np.random.default_rng(0)
-    means = rng.choice(x, (reps, len(x))).mean(1)
-    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
-
-
 def summarize(res: dict) -> None:
     print(f"pbt_function, {POP} trials, {STEPS} iterations: best trial's final accuracy")
     for m in METHODS:
@@ -155,36 +162,11 @@ def summarize(res: dict) -> None:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--first-seed", type=int, default=0, help="run seeds first-seed..seeds-1")
-    ap.add_argument("--methods", nargs="+", default=list(METHODS[:4]), choices=METHODS)
-    ap.add_argument("--summary", action="store_true")
-    args = ap.parse_args()
-    res = json.loads(OUT.read_text()) if OUT.exists() else {}
-    if not args.summary:
-        import ray
-
-        here = Path(__file__).resolve().parent
-        path = os.pathsep.join([str(here), str(here.parent / "src")])
-        ray.init(
-            num_cpus=2,
-            include_dashboard=False,
-            log_to_driver=False,
-            runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
-        )
-        with tempfile.TemporaryDirectory() as storage:
-            for seed in range(args.first_seed, args.seeds):
-                for m in args.methods:
-                    if f"{m}-{seed}" in res:
-                        continue
-                    res[f"{m}-{seed}"] = r = one_run(m, seed, storage)
-                    print(json.dumps(r), flush=True)
-                    OUT.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = OUT.with_suffix(".tmp")
-                    tmp.write_text(json.dumps(res, indent=1))
-                    tmp.replace(OUT)
-        ray.shutdown()
+    args = seed_args(__doc__, METHODS, list(METHODS[:4]), 10, OUT)
+    if args.summary:
+        res = json.loads(args.out.read_text()) if args.out.exists() else {}
+    else:
+        res = run_resumable(args.out, one_run, args.methods, range(args.first_seed, args.seeds))
     summarize(res)
     return 0
 
