@@ -8,14 +8,21 @@ reached within each real-step budget (median over seeds, as the thesis) and Welc
 Resumable (each run saves its state every round and finished runs are skipped);
 ``--max-minutes`` bounds one invocation, stopping inside a run after the round that crosses it:
 
-    flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_rp1.py \
-        --budgets 3000 5000 --max-minutes 9
-    flock /tmp/oe-heavy.lock env PYTHONPATH=src python benchmarks/bench_rp1.py \
-        --task halfcheetah --budgets 10000 --max-minutes 9      # repeat until done
+    nice -n 5 env PYTHONPATH=src python benchmarks/bench_rp1.py \
+        --task halfcheetah --budgets 4000 10000 --seeds 10 --max-minutes 14   # repeat
 
 ``--max-grad-steps N`` caps the ensemble's gradient steps per round (warm-started), which keeps
 a round's fit cost flat as the data grows; 2000 leaves every round up to 10^4 real steps
 unchanged (they take at most 1600) and is what makes 10^5 runs affordable on a CPU.
+
+Everything not set by a flag is :class:`RP1Config`'s thesis default (reward-variance
+information term, eq. D.1 feedback in RMSE units, alpha = delta = 0.0005, 3000 samples per
+round at most, Monte-Carlo advantages, ME-TRPO termination after at least 10 updates, the
+velocity state, imagined states bounded to the data's range). Two defaults are sized for a
+2-core CPU and say so in ``--help``: the ensemble's layers (``--model-hidden``, 200 200; the
+thesis 1024 1024) and the policy batch (``--model-envs`` 64 x 100 steps; the thesis 50,000),
+with at most ``--max-policy-updates`` 20 updates per round. Results of this objective go to
+``results/rp1_<task>_thesis/``; the previous objective's stay where they were.
 
 MuJoCo tasks (gymnasium, ``openended[mujoco]``) run real episodes of ``--episode-steps`` steps
 (100 for HalfCheetah as in the thesis' RP1 setup, which also trains the policy on 100-step
@@ -49,14 +56,20 @@ RESULTS = REPO / "benchmarks" / "results"
 
 
 def out_dir(args) -> Path:
-    name = "rp1" if args.task == "pendulum" else f"rp1_{args.task}"
+    # the results of the previous objective (all-output disagreement, mixed-unit feedback,
+    # delta 0.05, unbounded rollouts) stay in rp1/, rp1_<task>/, rp1_<task>_steps<N>/
+    name = "rp1_thesis" if args.task == "pendulum" else f"rp1_{args.task}_thesis"
     if args.max_grad_steps is not None:
         name += f"_steps{args.max_grad_steps}"
     return RESULTS / name
 
 
 def config(args, method: str, seed: int) -> RP1Config:
-    ensemble = dataclasses.replace(RP1Config().ensemble, max_grad_steps=args.max_grad_steps)
+    """RP1Config's thesis defaults, with the benchmark's CPU-sized model and policy batch."""
+    base = RP1Config()
+    ensemble = dataclasses.replace(
+        base.ensemble, hidden=tuple(args.model_hidden), max_grad_steps=args.max_grad_steps
+    )
     return RP1Config(
         ensemble=ensemble,
         method=method,
@@ -66,9 +79,12 @@ def config(args, method: str, seed: int) -> RP1Config:
         init_samples=args.init_samples,
         max_samples=args.max_samples,
         alpha=args.alpha,
-        ppo_iters=args.ppo_iters,
+        delta=args.delta,
+        min_policy_updates=args.min_policy_updates,
+        max_policy_updates=args.max_policy_updates,
         model_envs=args.model_envs,
         model_horizon=args.model_horizon,
+        velocity_state=not args.no_velocity_state,
     )
 
 
@@ -78,7 +94,7 @@ def make_env(args, seed: int):
         return Pendulum(), make_params(), pendulum_termination, None
     from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
 
-    env = MujocoDynamicsEnv(args.task, seed=seed)
+    env = MujocoDynamicsEnv(args.task, seed=seed, velocity_state=not args.no_velocity_state)
     return env, None, termination_fn(args.task), args.episode_steps
 
 
@@ -173,16 +189,39 @@ def report(args) -> None:
             [budget, len(seeds), cell("greedy"), cell("vr"), cell("rp1"), star(t1), star(t2)]
         )
     print_table(["real steps", "seeds", "Greedy", "V+R", "RP1", "T1", "T2"], rows)
-    lam_rows = []
+    lam_rows, rp1_runs = [], []
     for p in sorted(out.glob("rp1_s*/result.json")):
         rounds = read_json(p)["rounds"]
+        rp1_runs.append(rounds)
         lam_rows.append(
             {
                 "run": p.parent.name,
                 "lambdas": [r["lambda"] for r in rounds],
                 "new_samples": [r["new_samples"] for r in rounds],
+                "early_stopped": [r["early_stopped"] for r in rounds],
             }
         )
+    samples = {}
+    for method in METHODS:
+        per_round = [r["new_samples"] for rs in finished[method].values() for r in rs]
+        if per_round:
+            q = np.percentile(per_round, [0, 25, 50, 75, 100]).tolist()
+            samples[method] = {"rounds": len(per_round), "quantiles_0_25_50_75_100": q}
+            print(f"{method}: samples per round over {len(per_round)} rounds, quantiles {q}")
+    fig61 = None
+    if rp1_runs:
+        from openended.worldmodels.plots import plot_lambda_improvement
+        from openended.worldmodels.rp1 import lambda_improvement
+
+        fig61 = lambda_improvement(rp1_runs, RP1Config().lambdas)
+        plot_lambda_improvement(
+            out / "lambda_improvement.png", fig61, f"RP1, {len(rp1_runs)} seeds ({args.task})"
+        )
+        for lam, st in sorted(fig61.items()):
+            print(
+                f"lambda {lam:g}: mean one-step improvement {st['mean']:.2f} "
+                f"(t {st['t']:.2f}, n {st['n']})"
+            )
     seconds = {
         p.parent.name: read_json(p)["rounds"][-1]["seconds"]
         for p in sorted(out.glob("*_s*/result.json"))
@@ -203,6 +242,8 @@ def report(args) -> None:
         {
             "table": table,
             "rp1_choices": lam_rows,
+            "samples_per_round": samples,
+            "figure_6_1": {str(k): v for k, v in (fig61 or {}).items()},
             "seconds_per_run": seconds,
             "machine": machine_info(),
             "args": vars(args),
@@ -214,13 +255,31 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--budgets", type=int, nargs="+", default=[5000, 10000])
-    ap.add_argument("--alpha", type=float, default=0.02)
-    ap.add_argument("--ppo-iters", type=int, default=20)
+    d = RP1Config()
+    ap.add_argument("--alpha", type=float, default=d.alpha)
+    ap.add_argument("--delta", type=float, default=d.delta)
+    ap.add_argument("--min-policy-updates", type=int, default=d.min_policy_updates)
+    ap.add_argument(
+        "--max-policy-updates", type=int, default=20, help="thesis default: none (ours: 100)"
+    )
     ap.add_argument("--task", default="pendulum", choices=["pendulum", *MUJOCO_TASKS])
     ap.add_argument("--episode-steps", type=int, default=100, help="real episode length (MuJoCo)")
     ap.add_argument("--init-samples", type=int, default=1000)
-    ap.add_argument("--max-samples", type=int, default=1000)
-    ap.add_argument("--model-envs", type=int, default=64)
+    ap.add_argument("--max-samples", type=int, default=d.max_samples)
+    ap.add_argument(
+        "--model-envs",
+        type=int,
+        default=64,
+        help="imagined episodes per PPO batch (thesis: 500, a 50,000-step batch)",
+    )
+    ap.add_argument(
+        "--model-hidden",
+        type=int,
+        nargs="+",
+        default=[200, 200],
+        help="ensemble member layers (thesis table D.2: 1024 1024)",
+    )
+    ap.add_argument("--no-velocity-state", action="store_true")
     ap.add_argument("--model-horizon", type=int, default=100)
     ap.add_argument(
         "--max-grad-steps",

@@ -114,7 +114,9 @@ def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
         alpha=1.0 + 1e-9,  # stop after the first episode of every round
         model_horizon=5,
         model_envs=4,
-        ppo_iters=1,
+        min_policy_updates=1,
+        max_policy_updates=1,
+        val_envs=2,
         policy_hidden=(8,),
         eval_episodes=1,
         ppo=PPOConfig(lr=3e-4, epochs=1, minibatches=1),
@@ -137,3 +139,20 @@ def test_rp1_runs_on_halfcheetah_and_resumes(tmp_path):
     saved = runs.load_checkpoint(runs.latest_checkpoint(tmp_path))[2]["data"]
     assert saved["obs"].shape == (90, 17) and saved["action"].shape == (90, 6)
     assert np.abs(saved["action"]).max() <= 1
+
+
+def test_velocity_state_lets_the_reward_be_read_off_the_state():
+    # HalfCheetah-v5: reward = x_velocity - 0.1 |a_raw|^2, with a_raw the action in the task's
+    # bounds ([-1, 1] already); with the velocity state appended the reward is a function of
+    # (next state, action) alone, the point of appendix D.1's augmentation
+    env = MujocoDynamicsEnv("halfcheetah", seed=0, velocity_state=True)
+    assert env.obs_dim == 18
+    obs = env.reset(seed=1)
+    assert obs.shape == (18,)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.uniform(-1, 1, env.act_dim)
+        obs, r, *_ = env.step(a)
+        assert r == pytest.approx(obs[-1] - 0.1 * np.sum(a**2), abs=1e-5)
+    # the root's instantaneous velocity (obs[8]) is not that quantity, so it adds information
+    assert abs(obs[8] - obs[-1]) > 1e-4

@@ -82,7 +82,9 @@ def tiny_cfg():
         max_samples=40,
         model_horizon=5,
         model_envs=4,
-        ppo_iters=1,
+        min_policy_updates=1,
+        max_policy_updates=2,
+        val_envs=2,
         policy_hidden=(8,),
         eval_episodes=1,
         ppo=PPOConfig(lr=3e-4, epochs=1, minibatches=1),
@@ -118,6 +120,8 @@ def test_rp1_loop_bookkeeping_and_resume(tiny_cfg, tmp_path):
     assert [x["iteration"] for x in lines] == [1, 2, 3, 4]
     _, _, host = runs.load_checkpoint(runs.latest_checkpoint(tmp_path))
     assert host["data"]["obs"].shape == (120, 3)
+    assert (tmp_path / "plots" / "lambda_improvement.png").exists()  # figure 6.1 of the run
+    assert all(1 <= r["policy_updates"] <= 2 for r in out2["rounds"])
 
 
 def _without_timings(rows):

@@ -7,8 +7,12 @@ joint's damping by a factor: ``model.body_mass[:] = m * original`` and
 originals are copied once at construction and every change is relative to them.
 
 Actions are normalised to ``[-1, 1]`` (as everywhere in this package) and scaled to the task's
-bounds here. :func:`walker2d_termination` is the model-side termination of Walker2d-v5 (healthy
-height and angle), for imagined rollouts.
+bounds here. ``velocity_state=True`` appends the forward velocity the task's reward is computed
+from (gymnasium's ``info["x_velocity"]``, the torso's x displacement over the step divided by
+dt) as a last observation entry: Ready Policy One's augmented state (thesis appendix D.1,
+after the rllab tasks ME-TRPO used), from which the reward can be read off the state. At reset,
+before any step, it is the root's instantaneous x velocity. :func:`walker2d_termination` is the
+model-side termination of Walker2d-v5 (healthy height and angle), for imagined rollouts.
 """
 
 from __future__ import annotations
@@ -36,7 +40,13 @@ def _require_gymnasium_mujoco():
 class MujocoDynamicsEnv:
     """One gymnasium MuJoCo env whose mass and damping can be scaled at any time."""
 
-    def __init__(self, task: str = "halfcheetah", seed: int = 0, **make_kwargs: Any):
+    def __init__(
+        self,
+        task: str = "halfcheetah",
+        seed: int = 0,
+        velocity_state: bool = False,
+        **make_kwargs: Any,
+    ):
         if task not in TASKS:
             raise ValueError(f"task {task!r} is unknown; allowed: {', '.join(TASKS)}")
         gym = _require_gymnasium_mujoco()
@@ -47,7 +57,8 @@ class MujocoDynamicsEnv:
         self.original_damping = self.model.dof_damping.copy()
         self.low = self.env.action_space.low.astype(np.float64)
         self.high = self.env.action_space.high.astype(np.float64)
-        self.obs_dim = int(self.env.observation_space.shape[0])
+        self.velocity_state = bool(velocity_state)
+        self.obs_dim = int(self.env.observation_space.shape[0]) + self.velocity_state
         self.act_dim = int(self.env.action_space.shape[0])
         self.mass_scale = self.damping_scale = 1.0
         self._seed = seed
@@ -67,13 +78,19 @@ class MujocoDynamicsEnv:
             seed = self._seed
         self._first_reset = False
         obs, _ = self.env.reset(seed=seed)
-        return obs.astype(np.float32)
+        return self._observe(obs, float(self.env.unwrapped.data.qvel[0]))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
         a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
         a = self.low + (a + 1.0) * 0.5 * (self.high - self.low)
-        obs, reward, terminated, truncated, _ = self.env.step(a)
-        return obs.astype(np.float32), float(reward), bool(terminated), bool(truncated)
+        obs, reward, terminated, truncated, info = self.env.step(a)
+        obs = self._observe(obs, float(info["x_velocity"]))
+        return obs, float(reward), bool(terminated), bool(truncated)
+
+    def _observe(self, obs: np.ndarray, velocity: float) -> np.ndarray:
+        if self.velocity_state:
+            obs = np.append(obs, velocity)
+        return obs.astype(np.float32)
 
     def close(self) -> None:
         self.env.close()

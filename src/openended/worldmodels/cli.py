@@ -212,7 +212,7 @@ def rp1_job(cfg):
         return RP1Job(cfg, Pendulum(), make_params(), pendulum_termination)
     from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
 
-    env = MujocoDynamicsEnv(cfg.task, seed=cfg.seed)
+    env = MujocoDynamicsEnv(cfg.task, seed=cfg.seed, velocity_state=cfg.velocity_state)
     return RP1Job(cfg, env, None, termination_fn(cfg.task))
 
 

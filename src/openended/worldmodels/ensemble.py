@@ -14,7 +14,10 @@ Uncertainty (both in the original units of the targets):
 - :func:`mopo_penalty`: MOPO's ``max_i || sigma_i(s, a) ||_2`` over members ``i``, the norm taken
   over all predicted outputs (reward and state deltas), as in the MOPO reference code.
 - :func:`disagreement`: the spread of the members' means, ``sqrt(sum_d Var_i[mu_i,d])``,
-  the epistemic part only (used by Ready Policy One).
+  the epistemic part only, over every output.
+- :func:`reward_variance`: ``Var_i[mu_i,reward]``, the members' disagreement about the reward
+  alone; Ready Policy One's information term (its behavioural embedding is the predicted
+  reward per step, thesis section 6.2.2).
 """
 
 from __future__ import annotations
@@ -201,6 +204,17 @@ def disagreement(pred: Prediction, members: jax.Array | None = None) -> jax.Arra
     return jnp.sqrt(jnp.sum(jnp.var(mean, axis=0), axis=-1))
 
 
+def reward_variance(pred: Prediction, members: jax.Array | None = None) -> jax.Array:
+    """Variance across members of the predicted (mean) reward, ``Var_i[mu_i,0]``; ``[batch]``.
+
+    Population variance in the reward's own units squared. RP1 rewards it per imagined step,
+    so an imagined return sums it over the trajectory: the information gain about the
+    reward embedding under a Gaussian approximation grows with this spread.
+    """
+    mean = pred.mean if members is None else pred.mean[members]
+    return jnp.var(mean[..., 0], axis=0)
+
+
 class ModelStep(struct.PyTreeNode):
     next_obs: jax.Array
     reward: jax.Array
@@ -208,7 +222,9 @@ class ModelStep(struct.PyTreeNode):
     penalty: jax.Array
     """MOPO's max-std penalty over the elites."""
     disagreement: jax.Array
-    """Spread of the elites' means."""
+    """Spread of the elites' means over every output."""
+    reward_variance: jax.Array
+    """Variance of the elites' mean reward predictions."""
 
 
 def model_step(
@@ -236,6 +252,7 @@ def model_step(
         done=done,
         penalty=mopo_penalty(pred, model.elites),
         disagreement=disagreement(pred, model.elites),
+        reward_variance=reward_variance(pred, model.elites),
     )
 
 
@@ -435,6 +452,7 @@ def train_ensemble(
         activation=cfg.activation,
     )
     info = {
+        "holdout_rmse": _elite_rmse(model, x[hold], y[hold]),
         "epochs": len(history),
         "grad_steps": steps,
         "holdout_mse": best.tolist(),
@@ -465,7 +483,14 @@ def ensemble_template(obs_dim: int, act_dim: int, cfg: EnsembleConfig) -> Ensemb
 
 def model_rmse(model: EnsembleModel, obs, action, reward, next_obs) -> float:
     """RMSE (original units) of the elites' mean ``[reward, delta]`` prediction on data."""
-    _, y = _targets(obs, action, reward, next_obs)
-    pred = predict(model, jnp.asarray(obs, jnp.float32), jnp.asarray(action, jnp.float32))
+    x, y = _targets(obs, action, reward, next_obs)
+    return _elite_rmse(model, x, y)
+
+
+def _elite_rmse(model: EnsembleModel, x: np.ndarray, y: np.ndarray) -> float:
+    # one definition for the error on new data and on the held-out split (``holdout_rmse``),
+    # so RP1's eq. D.1 divides an RMSE by an RMSE in the same units
+    od = model.obs_dim
+    pred = predict(model, jnp.asarray(x[:, :od]), jnp.asarray(x[:, od:]))
     mean = pred.mean[model.elites].mean(0)
     return float(jnp.sqrt(jnp.mean(jnp.square(mean - y))))

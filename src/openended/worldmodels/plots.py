@@ -105,3 +105,37 @@ def plot_lambdas(
     ax_p.set_ylabel("sampling probability")
     ax_p.legend(fontsize=7)
     return save_figure(fig, out_png)
+
+
+def plot_lambda_improvement(
+    out_png: str | os.PathLike, stats: Mapping[float, Mapping[str, float]], title: str = ""
+) -> Path:
+    """Thesis figure 6.1: mean one-step improvement of the evaluation return after each lambda
+    (bars, +- SEM) with the one-sample t-statistic of those improvements written on each bar.
+
+    ``stats[lam]`` holds ``mean``, ``sem``, ``t`` and ``n`` (see
+    :func:`openended.worldmodels.rp1.lambda_improvement`).
+    """
+    lams = sorted(stats)
+    mean = np.array([stats[x]["mean"] for x in lams], float)
+    sem = np.array([stats[x]["sem"] for x in lams], float)
+    fig = new_figure(5.5, 3.6)
+    ax = fig.subplots()
+    pos = np.arange(len(lams))
+    ax.bar(pos, mean, yerr=np.nan_to_num(sem), color="tab:blue", alpha=0.8, capsize=3)
+    ax.axhline(0, color="k", lw=0.8)
+    for i, x in enumerate(lams):
+        s = stats[x]
+        ax.annotate(
+            f"t={s['t']:.2f}\nn={int(s['n'])}",
+            (i, mean[i] if np.isfinite(mean[i]) else 0.0),
+            ha="center",
+            va="bottom",
+            fontsize=7,
+        )
+    ax.set_xticks(pos, [f"{x:g}" for x in lams])
+    ax.set_xlabel("lambda chosen")
+    ax.set_ylabel("mean one-step change of return")
+    if title:
+        ax.set_title(title, fontsize=9)
+    return save_figure(fig, out_png)

@@ -1,11 +1,14 @@
 """Ready Policy One (thesis section 6.2.2, Algorithms 8-10) and its greedy / V+R baselines.
 
 Each round: fit the ensemble to all real data; choose ``lambda``; train a Gaussian PPO policy
-inside the model on ``(1 - lambda) r_hat + lambda * disagreement`` (eq. 6.3 with the per-step
-ensemble disagreement as the information term); collect real episodes with it until the
+inside the model on ``(1 - lambda) r_hat + lambda Var_i[r_hat_i]`` per imagined step (eq. 6.3:
+the behavioural embedding is the predicted reward per step, so the information term is the
+ensemble's disagreement about the reward, summed over the imagined trajectory), with imagined
+states kept inside the real data's range; collect real episodes with it until the
 active-subspace residual of the newest episode falls below ``alpha`` (Algorithm 9, eq. 6.5) or
-``max_samples`` is reached; score the choice of ``lambda`` by the old model's RMSE on the new
-data, normalised as in eq. D.1, and feed it to exponential weights (eq. 6.4, Algorithm 8).
+``max_samples`` is reached; score the choice of ``lambda`` by the model's RMSE on the new data,
+normalised as in eq. D.1 by the model's held-out RMSE, and feed it to exponential weights
+(eq. 6.4, Algorithm 8).
 
 - ``rp1``: lambda from exponential weights with an epsilon-uniform mixture, early stopping on.
 - ``greedy``: lambda = 0, extra Gaussian action noise during collection, fixed batch.
@@ -28,6 +31,7 @@ from typing import Any, Literal
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 from flax.training.train_state import TrainState
 
 from openended import driver
@@ -45,6 +49,7 @@ from openended.worldmodels.ensemble import (
     ensemble_template,
     model_rmse,
     model_step,
+    predict,
     train_ensemble,
 )
 
@@ -70,10 +75,21 @@ def ew_update(logits: np.ndarray, arm: int, feedback: float, prob: float, eta: f
 
 
 def normalised_feedback(past: list[float], g: float, l_val: float, window: int = 5) -> float:
-    """Eq. D.1: ``(G_t - mean of the previous five G) / l_val`` (0 with no history yet)."""
+    """Eq. D.1: ``(G_t - mean of the previous five G) / l_val`` (0 with no history yet).
+
+    We use eq. D.1 rather than the footnote's ``/ G_{t-1}``: D.1 is the appendix's explicit
+    formula, and its divisor, the fitted model's error on its own held-out split, says how much
+    worse the model does on the new data than on data like its training data, which is what
+    the bandit rewards. ``G`` and ``l_val`` must be the same statistic in the same units (the
+    RMSE of the elites' mean prediction in original units, :func:`model_rmse` and
+    ``train_ensemble``'s ``holdout_rmse``), which makes the feedback scale-free: multiplying
+    every model error by ``c`` leaves it unchanged.
+    """
+    if not np.isfinite(l_val) or l_val <= 0:
+        raise ValueError(f"l_val={l_val!r} is invalid: must be a finite validation RMSE > 0")
     if not past:
         return 0.0
-    return float((g - np.mean(past[-window:])) / max(l_val, 1e-12))
+    return float((g - np.mean(past[-window:])) / l_val)
 
 
 def active_subspace(x: np.ndarray, delta: float) -> np.ndarray:
@@ -110,37 +126,57 @@ def residual(u: np.ndarray, v: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class RP1Config:
+    """Defaults are the thesis' (appendix D.1, tables D.1 and D.2) where it gives them."""
+
     method: Literal["rp1", "greedy", "vr"] = "rp1"
     seed: int = 0
     total_steps: int = 10_000
     """The budget: real environment steps (including the initial random ones)."""
     init_samples: int = 1_000
     """N_0: random-policy steps before the first model."""
-    max_samples: int = 1_000
-    """Samples per round at most (and always, for the baselines without early stopping)."""
+    max_samples: int = 3_000
+    """Samples per round at most (RP1's upper bound), and always for the baselines without
+    early stopping (appendix D.1: 3,000)."""
     lambdas: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
     eta: float = 0.1
     epsilon: float = 0.1
     alpha: float = 0.0005
     """Early-stopping threshold on the residual (thesis appendix D.1: 0.0005)."""
-    delta: float = 0.05
-    """Active subspace: top eigenvectors holding 1 - delta of the trace."""
+    delta: float = 0.0005
+    """Active subspace: top eigenvectors holding 1 - delta of the trace. The thesis gives no
+    value. For new data from the distribution the subspace was fit on, the residual (eq. 6.5)
+    sits near delta (it is the share of the new data's energy in the directions dropped), so
+    delta = alpha asks "does the new episode have no more energy outside the subspace than the
+    data so far?": homogeneous trajectories stop after an episode or two, new ones run on
+    (docs/benchmarks.md: residual quantiles on HalfCheetah for delta 1e-4 .. 1e-2)."""
     greedy_noise: float = 0.2
     vr_lambda: float = 0.5
     model_horizon: int = 100
-    """Imagined episode length (thesis: 100 for HalfCheetah)."""
-    model_envs: int = 64
-    ppo_iters: int = 20
-    """PPO updates inside the model per round (each on model_envs x model_horizon steps)."""
+    """Imagined episode length (thesis: 100 for HalfCheetah and Ant, 200 for Swimmer, Hopper)."""
+    model_envs: int = 500
+    """Imagined episodes per PPO batch: 500 x 100 steps = the thesis' 50,000-sample batch."""
+    min_policy_updates: int = 10
+    """PPO updates inside the model before termination is considered (appendix D.1: 10)."""
+    max_policy_updates: int = 100
+    """Upper bound on the updates of one round (ours; the thesis gives none)."""
+    improve_ratio: float = 0.7
+    """ME-TRPO's termination: stop once fewer than this share of the members see the policy
+    improve (ME-TRPO: 70%)."""
+    val_envs: int = 50
+    """Fixed start states per member for that check."""
+    state_margin: float = 0.1
+    """Imagined states are bounded to the real data's range widened by this share of it."""
+    velocity_state: bool = True
+    """MuJoCo tasks: append the reward's forward velocity to the observation (appendix D.1)."""
     ppo: PPOConfig = field(
         default_factory=lambda: PPOConfig(
             lr=3e-4,
             anneal_lr=False,
             gamma=0.99,
-            gae_lambda=0.95,
+            gae_lambda=1.0,  # D.1: no GAE, Monte-Carlo returns minus the value baseline
             ent_coef=0.0,
             epochs=10,
-            minibatches=4,
+            minibatches=4,  # not in table D.1; a 50k batch in four minibatches of 12,500
             clip_value=False,
             max_grad_norm=0.5,
         )
@@ -148,7 +184,13 @@ class RP1Config:
     policy_hidden: tuple[int, ...] = (32, 32)
     ensemble: EnsembleConfig = field(
         default_factory=lambda: EnsembleConfig(
-            num_members=5, num_elites=5, hidden=(200, 200), activation="relu", max_epochs=50
+            num_members=5,
+            num_elites=5,
+            hidden=(1024, 1024),
+            activation="relu",
+            batch_size=1024,
+            holdout_ratio=1 / 3,  # table D.2: train/validation split 2:1
+            max_epochs=50,
         )
     )
     eval_episodes: int = 5
@@ -181,7 +223,15 @@ class RP1Config:
                 self.model_envs % self.ppo.minibatches == 0,
                 "a multiple of ppo.minibatches",
             ),
-            ("ppo_iters", self.ppo_iters >= 1, ">= 1"),
+            ("min_policy_updates", self.min_policy_updates >= 1, ">= 1"),
+            (
+                "max_policy_updates",
+                self.max_policy_updates >= self.min_policy_updates,
+                ">= min_policy_updates",
+            ),
+            ("improve_ratio", 0 <= self.improve_ratio <= 1, "in [0, 1]"),
+            ("val_envs", self.val_envs >= 1, ">= 1"),
+            ("state_margin", self.state_margin >= 0, ">= 0"),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -196,30 +246,87 @@ class RP1Config:
 
 
 def make_policy(act_dim: int, cfg: RP1Config) -> GaussianActorCritic:
+    """Table D.1's policy: ReLU MLP (2 x 32), initial action sigma 0.5."""
     return GaussianActorCritic(act_dim, tuple(cfg.policy_hidden))
 
 
-def make_model_ppo(net: GaussianActorCritic, cfg: RP1Config, termination_fn: Callable | None):
-    """A jitted ``(key, state, model, starts, lam) -> (state, metrics)``: ``ppo_iters`` updates."""
-    n, horizon = cfg.model_envs, cfg.model_horizon
-    hidden0 = net.initial_hidden(n)
+@struct.dataclass
+class Bounds:
+    """Per-dimension box an imagined state must stay in, and the range of imagined rewards.
 
-    def one_iter(state: TrainState, key, model: EnsembleModel, starts, lam):
-        k_start, k_scan, k_upd = jax.random.split(key, 3)
-        obs0 = starts[jax.random.randint(k_start, (n,), 0, starts.shape[0])]
+    Built from the real data (:func:`data_bounds`): a state that leaves the box ends its
+    imagined episode there (clipped onto the box), as model-based peers bound their rollouts
+    (MOPO/MBPO terminate or clip; ME-TRPO's rlab tasks have bounded states), so a policy
+    cannot profit from the model diverging outside the data.
+    """
 
-        def step(obs, inp):
-            t, k = inp
-            k_a, k_m = jax.random.split(k)
-            _, (mean, log_std), value = net.apply(state.params, hidden0, obs[None], None)
+    obs_lo: jax.Array
+    obs_hi: jax.Array
+    reward_lo: jax.Array
+    reward_hi: jax.Array
+
+
+def data_bounds(data: dict[str, np.ndarray], margin: float) -> Bounds:
+    """The real data's range per state dimension (obs and next_obs) and of the reward, widened
+    on each side by ``margin`` times its width (a zero width is widened by ``margin``)."""
+    states = np.concatenate([data["obs"], data["next_obs"]])
+
+    def widen(lo, hi):
+        pad = np.where(hi - lo > 0, margin * (hi - lo), margin)
+        return jnp.asarray(lo - pad, jnp.float32), jnp.asarray(hi + pad, jnp.float32)
+
+    obs_lo, obs_hi = widen(states.min(0), states.max(0))
+    r_lo, r_hi = widen(np.min(data["reward"]), np.max(data["reward"]))
+    return Bounds(obs_lo, obs_hi, r_lo, r_hi)
+
+
+class Imagined(struct.PyTreeNode):
+    """A batch of imagined steps, time-major ``[horizon, envs]``."""
+
+    traj: Transition
+    """What PPO trains on; ``traj.reward`` is eq. 6.3's per-step objective."""
+    task_reward: jax.Array
+    """The model's (bounded) reward prediction."""
+    bonus: jax.Array
+    """The information term per step: variance of the elites' predicted reward."""
+    left_bounds: jax.Array
+    """The step's predicted state left the data's box (and was clipped onto it)."""
+    next_obs: jax.Array
+
+
+def make_imagine(net: GaussianActorCritic, cfg: RP1Config, termination_fn: Callable | None):
+    """``imagine(key, params, model, starts, bounds, lam, n) -> Imagined``: ``n`` imagined
+    environments for ``cfg.model_horizon`` steps each, a finished episode restarting at once
+    from a random real start state (so every step is a training sample). Pure; jit it.
+
+    Per step the policy is rewarded ``(1 - lam) r_hat + lam Var_i[r_hat_i]`` (eq. 6.3 with
+    the reward as the behavioural embedding), so an episode's return is the weighted sum of
+    its predicted task return and the ensemble's reward disagreement along the trajectory.
+    """
+    horizon = cfg.model_horizon
+
+    def imagine(key, params, model: EnsembleModel, starts, bounds: Bounds, lam, n: int):
+        k0, k_scan = jax.random.split(key)
+        hidden0 = net.initial_hidden(n)
+
+        def draw_starts(k):
+            return starts[jax.random.randint(k, (n,), 0, starts.shape[0])]
+
+        def step(carry, k):
+            obs, t, first = carry
+            k_a, k_m, k_s = jax.random.split(k, 3)
+            _, (mean, log_std), value = net.apply(params, hidden0, obs[None], None)
             mean, log_std, value = mean[0], log_std[0], value[0]
             action = gaussian_sample(k_a, mean, log_std)
             ms = model_step(k_m, model, obs, jnp.clip(action, -1, 1), termination_fn)
-            reward = (1 - lam) * ms.reward + lam * ms.disagreement
-            done = ms.done | (t == horizon - 1)
+            nxt = jnp.clip(ms.next_obs, bounds.obs_lo, bounds.obs_hi)
+            left = jnp.any(nxt != ms.next_obs, axis=-1)
+            r_task = jnp.clip(ms.reward, bounds.reward_lo, bounds.reward_hi)
+            reward = (1 - lam) * r_task + lam * ms.reward_variance
+            done = ms.done | left | (t == horizon - 1)
             trans = Transition(
                 obs=obs,
-                start=(t == 0) | jnp.zeros(n, bool),
+                start=first,
                 action=action,
                 log_prob=gaussian_log_prob(mean, log_std, action),
                 value=value,
@@ -227,31 +334,105 @@ def make_model_ppo(net: GaussianActorCritic, cfg: RP1Config, termination_fn: Cal
                 done=done,
                 solved=jnp.zeros(n, bool),
             )
-            return ms.next_obs, (trans, ms.reward, ms.disagreement)
+            fresh = draw_starts(k_s)
+            carry = (
+                jnp.where(done[:, None], fresh, nxt),
+                jnp.where(done, 0, t + 1),
+                done,
+            )
+            return carry, Imagined(trans, r_task, ms.reward_variance, left, nxt)
 
-        steps = (jnp.arange(horizon), jax.random.split(k_scan, horizon))
-        _, (traj, r, dis) = jax.lax.scan(step, obs0, steps)
-        # episodes run to the horizon and stop; a termination freezes nothing else here because
-        # done marks the end for GAE, and the model keeps predicting (as ME-TRPO's rollouts do)
-        last_value = jnp.zeros(n)
-        adv, targets = compute_advantages(traj, last_value, cfg.ppo)
+        carry0 = (draw_starts(k0), jnp.zeros(n, jnp.int32), jnp.ones(n, bool))
+        _, out = jax.lax.scan(step, carry0, jax.random.split(k_scan, horizon))
+        return out
+
+    return imagine
+
+
+def make_model_ppo(net: GaussianActorCritic, cfg: RP1Config, termination_fn: Callable | None):
+    """``train(key, state, model, starts, bounds, lam) -> (state, metrics)``: PPO inside the
+    model as appendix D.1 describes it (after ME-TRPO).
+
+    Each update draws a fresh batch of ``model_envs x model_horizon`` imagined steps (the
+    thesis: 50,000) and runs ``ppo.epochs`` epochs on it, with Monte-Carlo advantages (GAE off:
+    ``ppo.gae_lambda = 1``). After at least ``min_policy_updates`` updates, training stops as
+    ME-TRPO's does: the policy is scored under every elite member separately (its mean action,
+    the member's mean prediction, fixed start states), and once fewer than
+    ``improve_ratio`` of the members see it improve since the previous update, it stops;
+    ``max_policy_updates`` bounds the round.
+    """
+    imagine = make_imagine(net, cfg, termination_fn)
+    n, horizon = cfg.model_envs, cfg.model_horizon
+
+    @jax.jit
+    def update(key, state: TrainState, model, starts, bounds, lam):
+        k_roll, k_upd = jax.random.split(key)
+        im = imagine(k_roll, state.params, model, starts, bounds, lam, n)
+        adv, targets = compute_advantages(im.traj, jnp.zeros(n), cfg.ppo)
         state, metrics = ppo_update(
-            k_upd, state, hidden0, traj, adv, targets, cfg.ppo, loss_fn=gaussian_ppo_loss
+            k_upd,
+            state,
+            net.initial_hidden(n),
+            im.traj,
+            adv,
+            targets,
+            cfg.ppo,
+            loss_fn=gaussian_ppo_loss,
         )
+        episodes = jnp.maximum(im.traj.done.sum(), 1)
         metrics = {
             **metrics,
-            "model/return": r.sum(0).mean(),
-            "model/disagreement": dis.mean(),
+            "model/return": im.task_reward.sum() / episodes,
+            "model/bonus": im.bonus.sum() / episodes,
+            "model/left_bounds": im.left_bounds.mean(),
         }
         return state, metrics
 
     @jax.jit
-    def train(key, state, model, starts, lam):
-        def body(s, k):
-            return one_iter(s, k, model, starts, lam)
+    def validate(params, model: EnsembleModel, val_starts, bounds, lam):
+        """Eq. 6.3's objective of the mean policy under each elite, ``[elites]``."""
+        hidden0 = net.initial_hidden(val_starts.shape[0])
 
-        state, metrics = jax.lax.scan(body, state, jax.random.split(key, cfg.ppo_iters))
-        return state, jax.tree.map(lambda x: x[-1], metrics)
+        def member_return(m):
+            def step(carry, t):
+                obs, alive = carry
+                _, (mean, _), _ = net.apply(params, hidden0, obs[None], None)
+                action = jnp.clip(mean[0], -1, 1)
+                pred = predict(model, obs, action)
+                out = pred.mean[m]
+                nxt = jnp.clip(obs + out[:, 1:], bounds.obs_lo, bounds.obs_hi)
+                left = jnp.any(nxt != obs + out[:, 1:], axis=-1)
+                r = jnp.clip(out[:, 0], bounds.reward_lo, bounds.reward_hi)
+                var = jnp.var(pred.mean[model.elites, :, 0], axis=0)
+                gain = alive * ((1 - lam) * r + lam * var)
+                done = left
+                if termination_fn is not None:
+                    done = done | termination_fn(obs, action, nxt)
+                return (nxt, alive * (1 - done)), gain
+
+            alive0 = jnp.ones(val_starts.shape[0])
+            _, gains = jax.lax.scan(step, (val_starts, alive0), jnp.arange(horizon))
+            return gains.sum(0).mean()
+
+        return jax.vmap(member_return)(model.elites)
+
+    def train(key, state: TrainState, model, starts, bounds, lam):
+        k_val, k_upd = jax.random.split(key)
+        val_starts = starts[jax.random.randint(k_val, (cfg.val_envs,), 0, starts.shape[0])]
+        prev = validate(state.params, model, val_starts, bounds, lam)
+        updates, metrics = 0, {}
+        while updates < cfg.max_policy_updates:
+            state, metrics = update(
+                jax.random.fold_in(k_upd, updates), state, model, starts, bounds, lam
+            )
+            updates += 1
+            score = validate(state.params, model, val_starts, bounds, lam)
+            improved = float(jnp.mean(score > prev))
+            prev = score
+            if updates >= cfg.min_policy_updates and improved < cfg.improve_ratio:
+                break
+        metrics = {k: float(v) for k, v in metrics.items()}
+        return state, {**metrics, "policy_updates": updates}
 
     return train
 
@@ -273,6 +454,9 @@ class RP1State:
     g_history: list[float]
     rounds: list[dict[str, Any]]
 
+
+START_STATES = 1024
+"""Real start states handed to each round's imagined rollouts."""
 
 FIELDS = ("obs", "action", "reward", "next_obs", "terminal")
 
@@ -361,7 +545,7 @@ class RP1Job(driver.Job):
             init=state.model,
         )
         clock.lap("model_fit", model.params)
-        l_val = float(np.mean(np.asarray(minfo["holdout_mse"])[minfo["elites"]]))
+        l_val = float(minfo["holdout_rmse"])  # same statistic and units as g below
         # 2. choose lambda
         probs = ew_probs(state.logits, cfg.epsilon)
         if cfg.method == "rp1":
@@ -370,9 +554,15 @@ class RP1Job(driver.Job):
         else:
             arm, lam = -1, (0.0 if cfg.method == "greedy" else cfg.vr_lambda)
         # 3. train the exploration policy inside the model, from real initial states
-        starts = jnp.asarray(_episode_starts(data), jnp.float32)
-        policy, pm = self.train_policy(k_ppo, state.policy, model, starts, jnp.float32(lam))
-        clock.lap("policy", pm)
+        # a fixed number of real start states (drawn with replacement), so the jitted policy
+        # training keeps one compiled shape while the data grows
+        first = _episode_starts(data)
+        k_starts = jax.random.fold_in(k_ppo, 1)
+        pick = np.asarray(jax.random.randint(k_starts, (START_STATES,), 0, len(first)))
+        starts = jnp.asarray(first[pick], jnp.float32)
+        bounds = data_bounds(data, cfg.state_margin)
+        policy, pm = self.train_policy(k_ppo, state.policy, model, starts, bounds, jnp.float32(lam))
+        clock.lap("policy", policy.params)
         # 4. collect real data with it (early stopping for RP1)
         budget = min(cfg.max_samples, limit)
         noise = cfg.greedy_noise if cfg.method == "greedy" else 0.0
@@ -397,6 +587,7 @@ class RP1Job(driver.Job):
             "arm": arm,
             "probs": probs.tolist(),
             "new_samples": int(len(new["obs"])),
+            "episodes": len(residuals),
             "early_stopped": bool(stopped),
             "residuals": residuals,
             "model_rmse_new": g,
@@ -405,8 +596,11 @@ class RP1Job(driver.Job):
             "ensemble_epochs": minfo["epochs"],
             "ensemble_grad_steps": minfo["grad_steps"],
             "eval_return": ret,
-            "model_return": float(pm["model/return"]),
-            "loss/total": float(pm["loss/total"]),
+            "model_return": pm["model/return"],
+            "model_bonus": pm["model/bonus"],
+            "model_left_bounds": pm["model/left_bounds"],
+            "policy_updates": pm["policy_updates"],
+            "loss/total": pm["loss/total"],
             "phase_seconds": clock.laps,
         }
         new_state = RP1State(
@@ -420,13 +614,19 @@ class RP1Job(driver.Job):
     def finish(self, run_dir: Path, state: RP1State) -> dict[str, Any]:
         rounds = state.rounds
         if rounds:
-            from openended.worldmodels.plots import plot_lambdas
+            from openended.worldmodels.plots import plot_lambda_improvement, plot_lambdas
 
             plot_lambdas(
                 run_dir / "plots" / "lambdas.png",
                 [r["lambda"] for r in rounds],
                 np.asarray([r["probs"] for r in rounds]),
                 self.cfg.lambdas,
+            )
+            # figure 6.1 for this run (the benchmark pools its seeds)
+            plot_lambda_improvement(
+                run_dir / "plots" / "lambda_improvement.png",
+                lambda_improvement([rounds], self.cfg.lambdas),
+                f"{self.cfg.method}, seed {self.cfg.seed}",
             )
         return {"best_return": _best(rounds), "rounds": rounds}
 
@@ -477,6 +677,32 @@ def run_rp1(
 
 def _best(rounds: list[dict]) -> float:
     return max((r["eval_return"] for r in rounds), default=float("-inf"))
+
+
+def lambda_improvement(
+    runs: list[list[dict]], grid: tuple[float, ...]
+) -> dict[float, dict[str, float]]:
+    """Figure 6.1's statistic over RP1 runs: for each lambda, the one-step policy improvement
+    ``eval_return[t] - eval_return[t-1]`` of every round ``t > 1`` that chose it, pooled over
+    the runs; returns ``{lam: {mean, sem, t, n}}`` with ``t`` the one-sample t-statistic of
+    the mean against 0 (nan with fewer than two rounds). The thesis calls it the "normalized
+    change in reward" without saying how it was normalised; these are raw returns.
+    """
+    pooled: dict[float, list[float]] = {float(x): [] for x in grid}
+    for rounds in runs:
+        for prev, cur in zip(rounds, rounds[1:], strict=False):
+            pooled.setdefault(float(cur["lambda"]), []).append(
+                cur["eval_return"] - prev["eval_return"]
+            )
+    out = {}
+    for lam, d in pooled.items():
+        d = np.asarray(d, float)
+        n = len(d)
+        mean = float(d.mean()) if n else float("nan")
+        sem = float(d.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+        t = mean / sem if n > 1 and sem > 0 else float("nan")
+        out[lam] = {"mean": mean, "sem": sem, "t": t, "n": n}
+    return out
 
 
 def best_at(rounds: list[dict], steps: int) -> float:
