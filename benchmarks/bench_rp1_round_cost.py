@@ -39,11 +39,16 @@ import dataclasses  # noqa: E402
 import numpy as np  # noqa: E402
 
 from openended.runs import read_json, write_json  # noqa: E402
-from openended.worldmodels.ensemble import model_rmse, train_ensemble  # noqa: E402
+from openended.worldmodels.ensemble import EnsembleConfig, model_rmse, train_ensemble  # noqa: E402
 from openended.worldmodels.rp1 import RP1Config, run_rp1  # noqa: E402
 
 OUT = REPO / "benchmarks" / "results" / "rp1_round_cost.json"
 ROUND = 3000  # real steps per round in the HalfCheetah benchmark (the thesis' default)
+# The ensemble these costs were measured with (RP1Config's default before issue 14, now the
+# thesis' 2 x 1024 of table D.2); pinned so the recorded numbers stay reproducible.
+MEASURED_ENSEMBLE = EnsembleConfig(
+    num_members=5, num_elites=5, hidden=(200, 200), activation="relu", max_epochs=50
+)
 
 
 def load() -> dict:
@@ -60,7 +65,14 @@ def rounds_part(args, res: dict) -> None:
         return
     from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
 
-    cfg = RP1Config(total_steps=args.real_steps, max_samples=ROUND, alpha=0.0005)
+    cfg = RP1Config(
+        total_steps=args.real_steps,
+        max_samples=ROUND,
+        alpha=0.0005,
+        ensemble=MEASURED_ENSEMBLE,
+        model_envs=64,
+        velocity_state=False,
+    )
     env = MujocoDynamicsEnv("halfcheetah", seed=0)
     out = run_rp1(cfg, env, None, termination_fn("halfcheetah"), episode_steps=100)
     res["rounds"] = [
@@ -101,7 +113,7 @@ def fit_part(args, res: dict) -> None:
     if not todo:
         return
     data = random_cheetah(max(todo) + ROUND)
-    base = RP1Config().ensemble
+    base = MEASURED_ENSEMBLE
     capped = dataclasses.replace(base, max_grad_steps=args.max_grad_steps)
     cut = lambda n: [data[k][:n] for k in ("obs", "action", "reward", "next_obs")]
     for n in todo:
@@ -134,7 +146,7 @@ def chain_part(args, res: dict) -> None:
         return
     n_max = max(args.sizes)
     data = random_cheetah(n_max + ROUND)
-    cfg = dataclasses.replace(RP1Config().ensemble, max_grad_steps=args.max_grad_steps)
+    cfg = dataclasses.replace(MEASURED_ENSEMBLE, max_grad_steps=args.max_grad_steps)
     cut = lambda a, b: [data[k][a:b] for k in ("obs", "action", "reward", "next_obs")]
     model, per_round = None, []
     for n in range(1000, n_max + 1, ROUND):

@@ -52,7 +52,8 @@ OFFLINE = [
 ]
 RP1 = [
     *["--total-steps", "60", "--init-samples", "20", "--max-samples", "20", "--alpha", "1.000001"],
-    *["--model-horizon", "3", "--model-envs", "4", "--ppo-iters", "1", "--policy-hidden", "8"],
+    *["--model-horizon", "3", "--model-envs", "4", "--policy-hidden", "8"],
+    *["--min-policy-updates", "1", "--max-policy-updates", "1", "--val-envs", "2"],
     *["--eval-episodes", "1", "--ppo.epochs", "1", "--ppo.minibatches", "1"],
     *["--ensemble.num-members", "2", "--ensemble.num-elites", "2", "--ensemble.hidden", "8"],
     *["--ensemble.max-epochs", "2"],
