@@ -255,9 +255,9 @@ class Bounds:
     """Per-dimension box an imagined state must stay in, and the range of imagined rewards.
 
     Built from the real data (:func:`data_bounds`): a state that leaves the box ends its
-    imagined episode there (clipped onto the box), as model-based peers bound their rollouts
-    (MOPO/MBPO terminate or clip; ME-TRPO's rlab tasks have bounded states), so a policy
-    cannot profit from the model diverging outside the data.
+    imagined episode there (clipped onto the box), as MBPO and MOPO end imagined rollouts with
+    termination rules on the state's range, so a policy cannot profit from the model diverging
+    outside the data.
     """
 
     obs_lo: jax.Array
@@ -435,9 +435,6 @@ def make_model_ppo(net: GaussianActorCritic, cfg: RP1Config, termination_fn: Cal
         return state, {**metrics, "policy_updates": updates}
 
     return train
-
-
-# -- the loop ---------------------------------------------------------------------------------
 
 
 # -- the run: one chunk is one round of Algorithm 10 ----------------------------------------
