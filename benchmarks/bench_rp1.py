@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -102,7 +103,7 @@ def train_all(args) -> None:
     t0 = time.time()
     out = out_dir(args)
     for seed in range(args.seeds):
-        for method in METHODS:
+        for method in args.methods:
             d = out / f"{method}_s{seed}"
             if (d / "result.json").exists():
                 continue
@@ -150,6 +151,12 @@ def report(args) -> None:
         for p in out.glob(f"{method}_s*/result.json"):
             res = read_json(p)
             finished[method][res["config"]["seed"]] = res["rounds"]
+        # a run still under way counts for the budgets its rounds have reached
+        for p in out.glob(f"{method}_s*/metrics.jsonl"):
+            seed = read_json(p.parent / "config.json")["config"]["seed"]
+            if seed not in finished[method]:
+                rows = [json.loads(x) for x in p.read_text().splitlines() if x.strip()]
+                finished[method][seed] = rows
     for budget in args.budgets:
         # Only seeds that every method has taken to this budget, so that the columns hold the
         # same seeds when the table is made while runs are still going.
@@ -190,12 +197,13 @@ def report(args) -> None:
         )
     print_table(["real steps", "seeds", "Greedy", "V+R", "RP1", "T1", "T2"], rows)
     lam_rows, rp1_runs = [], []
-    for p in sorted(out.glob("rp1_s*/result.json")):
-        rounds = read_json(p)["rounds"]
+    done = {read_json(p)["config"]["seed"] for p in out.glob("rp1_s*/result.json")}
+    for seed, rounds in sorted(finished["rp1"].items()):
         rp1_runs.append(rounds)
         lam_rows.append(
             {
-                "run": p.parent.name,
+                "run": f"rp1_s{seed}",
+                "finished": seed in done,
                 "lambdas": [r["lambda"] for r in rounds],
                 "new_samples": [r["new_samples"] for r in rounds],
                 "early_stopped": [r["early_stopped"] for r in rounds],
@@ -288,6 +296,13 @@ def main() -> None:
         help="cap on ensemble gradient steps per round (results go to <task>_steps<N>/)",
     )
     ap.add_argument("--max-minutes", type=float, default=9.0)
+    ap.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(METHODS),
+        choices=METHODS,
+        help="which methods to train, in this order per seed (the report shows all)",
+    )
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
     if not args.report_only:
