@@ -155,8 +155,8 @@ def report(args) -> None:
         for p in out.glob(f"{method}_s*/metrics.jsonl"):
             seed = read_json(p.parent / "config.json")["config"]["seed"]
             if seed not in finished[method]:
-                rows = [json.loads(x) for x in p.read_text().splitlines() if x.strip()]
-                finished[method][seed] = rows
+                lines = p.read_text().splitlines()
+                finished[method][seed] = [json.loads(x) for x in lines if x.strip()]
     for budget in args.budgets:
         # Only seeds that every method has taken to this budget, so that the columns hold the
         # same seeds when the table is made while runs are still going.
