@@ -38,6 +38,7 @@ def main() -> int:
 
     spec = importlib.util.spec_from_file_location("jaxued_maze_plr", args.example)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up there
     # The example parses its defaults at the bottom under __main__; reuse its parser by running
     # that block with our argv, but stop before it calls main.
     src = open(args.example).read()
