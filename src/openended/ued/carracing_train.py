@@ -64,6 +64,7 @@ from openended.rl.gae import gae
 from openended.rl.gaussian import update
 from openended.rl.ppo import PPOConfig, clipped_objective, make_optimizer
 from openended.ued import buffer as lb
+from openended.ued.host_ued import HostUEDJob, host_leaves, restore_leaves
 from openended.ued.scores import positive_value_loss
 from openended.ued.walker_train import RunningNorm
 
@@ -469,9 +470,8 @@ class CarRacingUED:
     # -- checkpoints ----------------------------------------------------------------------
 
     def state_dict(self) -> dict[str, Any]:
-        leaves = jax.tree.leaves((self.state, self.buffer))
         return {
-            "leaves": [np.asarray(x) for x in jax.device_get(leaves)],
+            "leaves": host_leaves((self.state, self.buffer)),
             "key": np.asarray(self.key),
             "rng": self.rng.bit_generator.state,
             "ret_norm": (self.ret_norm.mean, self.ret_norm.var, self.ret_norm.count),
@@ -484,16 +484,8 @@ class CarRacingUED:
     def load_state_dict(self, d: dict[str, Any]) -> None:
         """Exact restore of the student, buffer, normaliser and random streams; rollouts start
         afresh at each update, so no Box2D state is lost."""
-        treedef = jax.tree.structure((self.state, self.buffer))
-        ours = jax.tree.leaves((self.state, self.buffer))
-        if len(d["leaves"]) != len(ours) or any(
-            np.shape(a) != np.shape(b) for a, b in zip(d["leaves"], ours)
-        ):
-            raise ValueError("checkpoint does not match this carracing config (network or buffer)")
-        leaves = [
-            jnp.asarray(a, dtype=getattr(b, "dtype", None)) for a, b in zip(d["leaves"], ours)
-        ]
-        self.state, self.buffer = jax.tree.unflatten(treedef, leaves)
+        template = (self.state, self.buffer)
+        self.state, self.buffer = restore_leaves(template, d["leaves"], "carracing")
         self.key = jnp.asarray(d["key"])
         self.rng.bit_generator.state = d["rng"]
         self.ret_norm.mean, self.ret_norm.var, self.ret_norm.count = d["ret_norm"]
@@ -503,41 +495,14 @@ class CarRacingUED:
         self.updates = int(d["updates"])
 
 
-class CarRacingJob(driver.Job):
+class CarRacingJob(HostUEDJob):
     """``openended carracing``: one chunk is one rollout and (unless stop-gradient) its PPO
     update; zero-shot curves on fig. 4.3's tracks every ``curve_every`` updates."""
 
     spec = driver.RunSpec(
         "carracing", "total_steps", "agent steps", "aggregate.iqm.point", ("checkpoint_every",)
     )
-    watch = ("loss/",)
-
-    def __init__(self, cfg: CarRacingConfig):
-        self.cfg = cfg.validate()
-        self.chunk = cfg.num_envs * cfg.num_steps
-        self.checkpoint_every = cfg.checkpoint_every
-
-    @property
-    def budget(self) -> int:
-        return -(-self.cfg.total_steps // self.chunk) * self.chunk
-
-    def init(self) -> CarRacingUED:
-        return CarRacingUED(self.cfg)
-
-    def progress(self, tr: CarRacingUED) -> int:
-        return tr.env_steps
-
-    def checkpoint(self, tr: CarRacingUED):
-        return None, tr.state_dict()
-
-    def restore(self, tr: CarRacingUED, tree, host) -> CarRacingUED:
-        try:
-            tr.load_state_dict(host)
-        except (KeyError, ValueError) as e:
-            raise driver.RunDirError(
-                f"the carracing checkpoint does not match this config: {e}"
-            ) from e
-        return tr
+    trainer_cls = CarRacingUED
 
     def advance(self, tr: CarRacingUED, limit: int):
         row = tr.iterate()

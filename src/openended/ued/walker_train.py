@@ -39,6 +39,7 @@ from openended.rl.gaussian import GaussianActorCritic, act, update
 from openended.rl.ppo import PPOConfig, make_optimizer
 from openended.ued import buffer as lb
 from openended.ued.alpgmm import ALPGMM, ALPGMMConfig
+from openended.ued.host_ued import HostUEDJob, host_leaves, restore_leaves
 
 WALKER_ALGOS = ("dr", "plr", "accel", "alp-gmm")
 OBS_DIM, ACTION_DIM = 24, 4
@@ -312,9 +313,8 @@ class WalkerUED:
 
     def state_dict(self) -> dict[str, Any]:
         """Everything the curriculum and the student carry, as host values (see resume notes)."""
-        leaves = jax.tree.leaves((self.state, self.buffer))
         return {
-            "leaves": [np.asarray(x) for x in jax.device_get(leaves)],
+            "leaves": host_leaves((self.state, self.buffer)),
             "key": np.asarray(self.key),
             "rng": self.rng.bit_generator.state,
             "norm": (self.norm.mean, self.norm.var, self.norm.count),
@@ -327,16 +327,8 @@ class WalkerUED:
     def load_state_dict(self, d: dict[str, Any]) -> None:
         """Restore :meth:`state_dict`. Box2D worlds cannot be saved, so each environment restarts
         the level it was playing (from its start, as a fresh episode)."""
-        treedef = jax.tree.structure((self.state, self.buffer))
-        ours = jax.tree.leaves((self.state, self.buffer))
-        if len(d["leaves"]) != len(ours) or any(
-            np.shape(a) != np.shape(b) for a, b in zip(d["leaves"], ours)
-        ):
-            raise ValueError("checkpoint does not match this walker config (network or buffer)")
-        leaves = [
-            jnp.asarray(a, dtype=getattr(b, "dtype", None)) for a, b in zip(d["leaves"], ours)
-        ]
-        self.state, self.buffer = jax.tree.unflatten(treedef, leaves)
+        template = (self.state, self.buffer)
+        self.state, self.buffer = restore_leaves(template, d["leaves"], "walker")
         self.key = jnp.asarray(d["key"])
         self.rng.bit_generator.state = d["rng"]
         self.norm.mean, self.norm.var, self.norm.count = d["norm"]
@@ -403,7 +395,7 @@ class WalkerUED:
 W_END = 200 - 10  # gymnasium's success line: (TERRAIN_LENGTH - TERRAIN_GRASS) terrain steps
 
 
-class WalkerJob(driver.Job):
+class WalkerJob(HostUEDJob):
     """``openended walker``: one chunk is one rollout and its PPO update.
 
     The checkpoint is host state: the student, optimizer, level buffer, ALP-GMM teacher,
@@ -414,34 +406,7 @@ class WalkerJob(driver.Job):
     spec = driver.RunSpec(
         "walker", "total_steps", "env steps", "aggregate.iqm.point", ("checkpoint_every",)
     )
-    watch = ("loss/",)
-
-    def __init__(self, cfg: WalkerConfig):
-        self.cfg = cfg.validate()
-        self.chunk = cfg.num_envs * cfg.num_steps
-        self.checkpoint_every = cfg.checkpoint_every
-
-    @property
-    def budget(self) -> int:  # whole rollouts: the last one may pass total_steps
-        return -(-self.cfg.total_steps // self.chunk) * self.chunk
-
-    def init(self) -> WalkerUED:
-        return WalkerUED(self.cfg)
-
-    def progress(self, tr: WalkerUED) -> int:
-        return tr.env_steps
-
-    def checkpoint(self, tr: WalkerUED):
-        return None, tr.state_dict()
-
-    def restore(self, tr: WalkerUED, tree, host) -> WalkerUED:
-        try:
-            tr.load_state_dict(host)
-        except (KeyError, ValueError) as e:
-            raise driver.RunDirError(
-                f"the walker checkpoint does not match this config: {e}"
-            ) from e
-        return tr
+    trainer_cls = WalkerUED
 
     def advance(self, tr: WalkerUED, limit: int):
         row = tr.iterate()
