@@ -64,7 +64,13 @@ from openended.rl.gae import gae
 from openended.rl.gaussian import update
 from openended.rl.ppo import PPOConfig, clipped_objective, make_optimizer
 from openended.ued import buffer as lb
-from openended.ued.host_ued import HostUEDJob, host_leaves, restore_leaves
+from openended.ued.host_ued import (
+    HostUEDJob,
+    check_integers,
+    check_rollouts,
+    host_leaves,
+    restore_leaves,
+)
 from openended.ued.scores import positive_value_loss
 from openended.ued.walker_train import RunningNorm
 
@@ -134,34 +140,27 @@ class CarRacingConfig:
                 f"algo={self.algo!r} is invalid: allowed {' | '.join(CARRACING_ALGOS)}"
             )
         ued = self.ued
-        for name, v in (
-            ("total_steps", self.total_steps),
-            ("num_envs", self.num_envs),
-            ("num_steps", self.num_steps),
-            ("action_repeat", self.action_repeat),
-            ("frame_stack", self.frame_stack),
-            ("hidden", self.hidden),
-            ("eval_episodes", self.eval_episodes),
-            ("curve_episodes", self.curve_episodes),
-            ("checkpoint_every", self.checkpoint_every),
-            ("ued.buffer_size", ued.buffer_size),
-            ("ued.num_edits", ued.num_edits),
-        ):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= 1")
-        for name, v in (
-            ("eval_max_frames", self.eval_max_frames),
-            ("curve_every", self.curve_every),
-        ):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= 0")
+        check_integers(
+            (
+                ("total_steps", self.total_steps),
+                ("num_envs", self.num_envs),
+                ("num_steps", self.num_steps),
+                ("action_repeat", self.action_repeat),
+                ("frame_stack", self.frame_stack),
+                ("hidden", self.hidden),
+                ("eval_episodes", self.eval_episodes),
+                ("curve_episodes", self.curve_episodes),
+                ("checkpoint_every", self.checkpoint_every),
+                ("ued.buffer_size", ued.buffer_size),
+                ("ued.num_edits", ued.num_edits),
+            ),
+            1,
+        )
+        check_integers(
+            (("eval_max_frames", self.eval_max_frames), ("curve_every", self.curve_every)), 0
+        )
         if self.frame_stack != 4:
             raise ValueError(f"frame_stack={self.frame_stack} is invalid: the CNN takes 4 frames")
-        for name in ("replay_prob", "min_fill", "staleness_coef"):
-            if not 0.0 <= getattr(ued, name) <= 1.0:
-                raise ValueError(f"ued.{name}={getattr(ued, name)!r} is invalid: allowed [0, 1]")
-        if not ued.temperature > 0:
-            raise ValueError(f"ued.temperature={ued.temperature!r} is invalid: allowed > 0")
         if not T.MIN_POINTS <= ued.num_points <= T.MAX_POINTS:
             raise ValueError(
                 f"ued.num_points={ued.num_points} is invalid: allowed "
@@ -171,12 +170,7 @@ class CarRacingConfig:
         unknown = [n for n in self.eval_tracks if n not in allowed]
         if unknown:
             raise ValueError(f"eval_tracks={unknown} is invalid: allowed {', '.join(allowed)}")
-        if (self.num_envs * self.num_steps) % self.ppo.minibatches:
-            raise ValueError(
-                f"ppo.minibatches={self.ppo.minibatches} must divide num_envs x num_steps "
-                f"= {self.num_envs * self.num_steps}"
-            )
-        self.ppo.validate()
+        check_rollouts(self)
         return self
 
 

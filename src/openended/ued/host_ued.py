@@ -18,6 +18,30 @@ import numpy as np
 from openended import driver
 
 
+def check_integers(values: tuple[tuple[str, Any], ...], minimum: int) -> None:
+    """Each ``(name, value)`` must be an int (not a bool) of at least ``minimum``."""
+    for name, v in values:
+        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+            raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= {minimum}")
+
+
+def check_rollouts(cfg: Any) -> None:
+    """The curriculum's probabilities and temperature (``cfg.ued``) and the PPO batch of one
+    rollout (``num_envs x num_steps``, split into ``ppo.minibatches``), then ``cfg.ppo``."""
+    ued = cfg.ued
+    for name in ("replay_prob", "min_fill", "staleness_coef"):
+        if not 0.0 <= getattr(ued, name) <= 1.0:
+            raise ValueError(f"ued.{name}={getattr(ued, name)!r} is invalid: allowed [0, 1]")
+    if not ued.temperature > 0:
+        raise ValueError(f"ued.temperature={ued.temperature!r} is invalid: allowed > 0")
+    if (cfg.num_envs * cfg.num_steps) % cfg.ppo.minibatches:
+        raise ValueError(
+            f"ppo.minibatches={cfg.ppo.minibatches} must divide num_envs x num_steps "
+            f"= {cfg.num_envs * cfg.num_steps}"
+        )
+    cfg.ppo.validate()
+
+
 def host_leaves(tree: Any) -> list[np.ndarray]:
     """The leaves of a pytree as host arrays (for a host-side checkpoint)."""
     return [np.asarray(x) for x in jax.device_get(jax.tree.leaves(tree))]

@@ -39,7 +39,13 @@ from openended.rl.gaussian import GaussianActorCritic, act, update
 from openended.rl.ppo import PPOConfig, make_optimizer
 from openended.ued import buffer as lb
 from openended.ued.alpgmm import ALPGMM, ALPGMMConfig
-from openended.ued.host_ued import HostUEDJob, host_leaves, restore_leaves
+from openended.ued.host_ued import (
+    HostUEDJob,
+    check_integers,
+    check_rollouts,
+    host_leaves,
+    restore_leaves,
+)
 
 WALKER_ALGOS = ("dr", "plr", "accel", "alp-gmm")
 OBS_DIM, ACTION_DIM = 24, 4
@@ -91,34 +97,25 @@ class WalkerConfig:
         if self.algo not in WALKER_ALGOS:
             raise ValueError(f"algo={self.algo!r} is invalid: allowed {' | '.join(WALKER_ALGOS)}")
         ued = self.ued
-        for name, v in (
-            ("total_steps", self.total_steps),
-            ("num_envs", self.num_envs),
-            ("num_steps", self.num_steps),
-            ("max_episode_steps", self.max_episode_steps),
-            ("hidden", self.hidden),
-            ("eval_episodes", self.eval_episodes),
-            ("checkpoint_every", self.checkpoint_every),
-            ("ued.buffer_size", ued.buffer_size),
-            ("ued.num_edits", ued.num_edits),
-            ("ued.alp_fit_rate", ued.alp_fit_rate),
-        ):
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= 1")
-        for name in ("replay_prob", "min_fill", "staleness_coef"):
-            if not 0.0 <= getattr(ued, name) <= 1.0:
-                raise ValueError(f"ued.{name}={getattr(ued, name)!r} is invalid: allowed [0, 1]")
-        if not ued.temperature > 0:
-            raise ValueError(f"ued.temperature={ued.temperature!r} is invalid: allowed > 0")
+        check_integers(
+            (
+                ("total_steps", self.total_steps),
+                ("num_envs", self.num_envs),
+                ("num_steps", self.num_steps),
+                ("max_episode_steps", self.max_episode_steps),
+                ("hidden", self.hidden),
+                ("eval_episodes", self.eval_episodes),
+                ("checkpoint_every", self.checkpoint_every),
+                ("ued.buffer_size", ued.buffer_size),
+                ("ued.num_edits", ued.num_edits),
+                ("ued.alp_fit_rate", ued.alp_fit_rate),
+            ),
+            1,
+        )
         unknown = [n for n in self.eval_levels if n not in W.TEST_SUITE]
         if unknown:
             raise ValueError(f"eval_levels={unknown} is invalid: allowed {sorted(W.TEST_SUITE)}")
-        if (self.num_envs * self.num_steps) % self.ppo.minibatches:
-            raise ValueError(
-                f"ppo.minibatches={self.ppo.minibatches} must divide num_envs x num_steps "
-                f"= {self.num_envs * self.num_steps}"
-            )
-        self.ppo.validate()
+        check_rollouts(self)
         return self
 
 
