@@ -159,10 +159,10 @@ def print_before_after(run_dir: Path, shipped: str | None = None) -> None:
         v = v[np.isfinite(v)]
         return (float(v[0]), float(v[-1])) if len(v) else (float("nan"), float("nan"))
 
+    from openended.ued import pretrained
+
     far: dict[str, float] = {}
     if shipped is not None:
-        from openended.ued import pretrained
-
         played = pretrained.evaluate(shipped, [n for n in levels if n != "mean"])
         far = {k: v["solved_rate"] for k, v in played.items()}
         far["mean"] = float(np.mean(list(far.values())))  # as the curve's mean: over levels
@@ -180,8 +180,6 @@ def print_before_after(run_dir: Path, shipped: str | None = None) -> None:
         print(line + (f"  {far[name]:>8.2f}" if far else ""))
     print("  (a run this short learns its training levels, not the held-out mazes)")
     if far:
-        from openended.ued import pretrained
-
         print(
             f"  shipped: {pretrained.describe(shipped)}, trained by the project"
             f" (src/openended/data/pretrained/{shipped})"
