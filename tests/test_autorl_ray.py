@@ -62,11 +62,15 @@ def _fit(sched, tmp_path, name: str, **tune_config):
     )
     results = tuner.fit()
     assert not results.errors, results.errors
+    # Every trial ran to the stop. Read from each trial's last result, which Tune keeps in
+    # memory: the per-trial result files behind metrics_dataframe are re-copied on every
+    # restore, and in one CI run a trial's file lacked its last rows.
+    final = [r.metrics["training_iteration"] for r in results]
+    assert final == [STEPS] * len(final), final
     return [r.metrics_dataframe for r in results]
 
 
 def _check_run(dfs, sched):
-    assert all(df["training_iteration"].max() == STEPS for df in dfs)
     # Exploits happened and restored another trial's checkpoint (owner changes, restores > 0).
     assert any((df["restores"] > 0).any() for df in dfs)
     assert any(df["owner"].nunique() > 1 for df in dfs) and sched._num_perturbations > 0
