@@ -3,7 +3,6 @@ non-finite stops, checkpoint format and config round trips."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import signal
 import subprocess
@@ -222,8 +221,6 @@ def test_config_json_round_trip_and_unknown_keys():
     assert driver.config_from_json(ToyConfig, {"inner": {"scale": 2}}).inner.scale == 2.0
     with pytest.raises(runs.RunDirError, match=r"config.json.inner: unknown keys \['colour'\]"):
         driver.config_from_json(ToyConfig, {"inner": {"colour": 1}})
-    assert driver.replace_field(cfg, "inner.scale", 9.0).inner.scale == 9.0
-    assert dataclasses.asdict(driver.replace_field(cfg, "seed", 1))["seed"] == 1
 
 
 def test_a_field_added_since_the_run_was_saved_compares_at_its_default(tmp_path):

@@ -12,7 +12,7 @@ from openended import runs
 from openended.rl.ppo import PPOConfig
 from openended.ued import experiment
 from openended.ued import train as train_mod
-from openended.ued.config import TrainConfig, UEDConfig
+from openended.ued.config import TrainConfig, UEDConfig, replace_fields
 from openended.ued.train import EDIT, NEW, REPLAY, UEDTrainer
 
 # One small config shared by most tests, so they share compiled code.
@@ -150,7 +150,7 @@ def test_refuses_to_overwrite_and_to_resume_nothing(tmp_path):
 def test_resume_with_a_changed_config_is_refused(tmp_path):
     d = experiment.train(SMALL, tmp_path / "r", progress=False, evaluate=False, stop_after_chunks=1)
     with pytest.raises(runs.RunDirError, match="ppo.lr: saved 0.0001, given 0.5"):
-        experiment.train(experiment.replace(SMALL, ppo__lr=0.5), d, resume=True, progress=False)
+        experiment.train(replace_fields(SMALL, ppo__lr=0.5), d, resume=True, progress=False)
 
 
 def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):

@@ -141,14 +141,6 @@ def _drop(d: dict[str, Any], dotted: str) -> None:
     d.pop(last, None)
 
 
-def replace_field(cfg: Any, dotted: str, value: Any) -> Any:
-    """``dataclasses.replace`` through nested dataclasses: ``replace_field(c, "a.b", 3)``."""
-    head, _, rest = dotted.partition(".")
-    if rest:
-        return dataclasses.replace(cfg, **{head: replace_field(getattr(cfg, head), rest, value)})
-    return dataclasses.replace(cfg, **{head: value})
-
-
 # -- the job: what a chapter supplies ----------------------------------------------------------
 
 

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from openended import driver, runs
-from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict, replace_fields
+from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
 
 
@@ -358,15 +358,11 @@ def finish_run(run_dir: Path, trainer: UEDTrainer, state: UEDState) -> None:
     write_report(run_dir)
 
 
-replace = replace_fields  # the older name
-
-
 __all__ = [
     "TrainJob",
     "train",
     "evaluate_run",
     "restore_run",
     "finish_run",
-    "replace",
     "NonFiniteLossError",
 ]
