@@ -23,17 +23,15 @@ for the aggregates: the lap fraction per F1 track. Writes ``ROOT/comparison.json
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
+from common import aggregate_markdown, run_grid
 from openended.atomic import atomic_write_text
 from openended.envs.carracing import STOCK
-from openended.evaluate.stats import aggregate_scores, probability_of_improvement
 from openended.ued.carracing_train import CarRacingConfig, CarRacingUEDConfig, train_carracing
 
 ALGOS = ("dr", "plr", "robust-plr")
@@ -75,22 +73,13 @@ def main() -> int:
     )
     ap.add_argument("--no-summary", action="store_true", help="train only (no comparison)")
     args = ap.parse_args()
-    runs: dict[str, list[Path]] = {a: [] for a in args.algos}
-    for seed in args.seeds:
-        for algo in args.algos:
-            run = args.root / f"{algo}-s{seed}-{args.total_steps}"
-            runs[algo].append(run)
-            if (run / "eval.json").exists():
-                print(f"[skip] {run} is complete", flush=True)
-                continue
-            resume = (run / "config.json").exists()
-            t = time.time()
-            print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
-            train_carracing(config(algo, seed, args), run, progress=False, resume=resume)
-            if not (run / "eval.json").exists():  # interrupted: the driver kept a checkpoint
-                print(f"[stopped] {run}; rerun the same command to resume", flush=True)
-                return 130
-            print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
+
+    def train(algo: str, seed: int, run: Path, resume: bool) -> None:
+        train_carracing(config(algo, seed, args), run, progress=False, resume=resume)
+
+    runs = run_grid(args.root, args.algos, args.seeds, args.total_steps, train)
+    if runs is None:
+        return 130
     if args.no_summary:
         return 0
 
@@ -102,9 +91,7 @@ def main() -> int:
         tracks = tracks or [t for t in ev[0] if t != STOCK]
         laps[algo] = np.asarray([[e[t]["lap_fraction"] for t in tracks] for e in ev])
         rets[algo] = np.asarray([[e[t]["return_mean"] for t in [STOCK, *tracks]] for e in ev])
-    agg = aggregate_scores(laps)
-    pairs = list(itertools.combinations(laps, 2))
-    poi = probability_of_improvement(laps, pairs)
+    agg, poi_rows, table = aggregate_markdown(laps, "lap fraction")
     out = {
         "tracks": [STOCK, *tracks],
         "budget_agent_steps": args.total_steps,
@@ -114,25 +101,14 @@ def main() -> int:
         "lap_fraction": {a: v.tolist() for a, v in laps.items()},
         "returns": {a: v.tolist() for a, v in rets.items()},
         "aggregate": agg,
-        "probability_of_improvement": [{"x": x, "y": y, **poi[(x, y)]} for x, y in pairs],
+        "probability_of_improvement": poi_rows,
     }
     atomic_write_text(args.root / "comparison.json", json.dumps(out, indent=1))
     lines = [
         f"# CarRacing F1: {', '.join(runs)} at {args.total_steps} agent steps, seeds {args.seeds}",
         "",
-        "| algorithm | IQM lap fraction | mean | optimality gap |",
-        "|---|---|---|---|",
     ]
-    for a, ms in agg.items():
-        cells = [
-            f"{ms[m]['point']:.3f} [{ms[m]['ci'][0]:.3f}, {ms[m]['ci'][1]:.3f}]"
-            for m in ("iqm", "mean", "optimality_gap")
-        ]
-        lines.append(f"| {a} | " + " | ".join(cells) + " |")
-    lines += ["", "| X | Y | P(X > Y) | 95% CI |", "|---|---|---|---|"]
-    for x, y in pairs:
-        e = poi[(x, y)]
-        lines.append(f"| {x} | {y} | {e['point']:.3f} | [{e['ci'][0]:.3f}, {e['ci'][1]:.3f}] |")
+    lines += table
     lines += ["", "Mean return per track (over seeds):", ""]
     lines += ["| track | " + " | ".join(runs) + " |", "|---|" + "---|" * len(runs)]
     for j, t in enumerate([STOCK, *tracks]):

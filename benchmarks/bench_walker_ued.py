@@ -15,16 +15,14 @@ table. Writes ``ROOT/comparison.json`` and ``ROOT/comparison.md``.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
+from common import aggregate_markdown, run_grid
 from openended.atomic import atomic_write_text
-from openended.evaluate.stats import aggregate_scores, probability_of_improvement
 from openended.ued.walker_train import WALKER_ALGOS, WalkerConfig, train_walker
 
 
@@ -36,27 +34,16 @@ def main() -> int:
     ap.add_argument("--algos", nargs="+", default=list(WALKER_ALGOS), choices=WALKER_ALGOS)
     ap.add_argument("--eval-episodes", type=int, default=2)
     args = ap.parse_args()
-    runs: dict[str, list[Path]] = {a: [] for a in args.algos}
-    for seed in args.seeds:
-        for algo in args.algos:
-            run = args.root / f"{algo}-s{seed}-{args.total_steps}"
-            runs[algo].append(run)
-            if (run / "eval.json").exists():
-                print(f"[skip] {run} is complete", flush=True)
-                continue
-            resume = (run / "config.json").exists()
-            if run.exists() and not resume:
-                n = 0
-                while run.with_name(f"{run.name}.incomplete-{n}").exists():
-                    n += 1
-                run.rename(run.with_name(f"{run.name}.incomplete-{n}"))
-            cfg = WalkerConfig(
-                algo=algo, seed=seed, total_steps=args.total_steps, eval_episodes=args.eval_episodes
-            )
-            t = time.time()
-            print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
-            train_walker(cfg, run, progress=True, resume=resume)
-            print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
+
+    def train(algo: str, seed: int, run: Path, resume: bool) -> None:
+        cfg = WalkerConfig(
+            algo=algo, seed=seed, total_steps=args.total_steps, eval_episodes=args.eval_episodes
+        )
+        train_walker(cfg, run, progress=True, resume=resume)
+
+    runs = run_grid(args.root, args.algos, args.seeds, args.total_steps, train)
+    if runs is None:
+        return 130
 
     levels = None
     raw: dict[str, np.ndarray] = {}
@@ -68,9 +55,7 @@ def main() -> int:
             rows.append([ev["levels"][lv]["return_mean"] for lv in levels])
         raw[algo] = np.asarray(rows)
     scores = {a: np.clip((r + 100.0) / 400.0, 0.0, 1.0) for a, r in raw.items()}
-    agg = aggregate_scores(scores)
-    pairs = list(itertools.combinations(scores, 2))  # every pair, as evaluate.report does
-    poi = probability_of_improvement(scores, pairs)
+    agg, poi_rows, table = aggregate_markdown(scores, "")
     out = {
         "levels": levels,
         "budget_env_steps": args.total_steps,
@@ -78,25 +63,14 @@ def main() -> int:
         "normalisation": "(return + 100) / 400, clipped to [0, 1]",
         "returns": {a: r.tolist() for a, r in raw.items()},
         "aggregate": agg,
-        "probability_of_improvement": [{"x": x, "y": y, **poi[(x, y)]} for x, y in pairs],
+        "probability_of_improvement": poi_rows,
     }
     atomic_write_text(args.root / "comparison.json", json.dumps(out, indent=1))
     lines = [
         f"# Walker: {', '.join(runs)} at {args.total_steps} env steps, seeds {args.seeds}",
         "",
-        "| algorithm | IQM | mean | optimality gap |",
-        "|---|---|---|---|",
     ]
-    for a, ms in agg.items():
-        cells = [
-            f"{ms[m]['point']:.3f} [{ms[m]['ci'][0]:.3f}, {ms[m]['ci'][1]:.3f}]"
-            for m in ("iqm", "mean", "optimality_gap")
-        ]
-        lines.append(f"| {a} | " + " | ".join(cells) + " |")
-    lines += ["", "| X | Y | P(X > Y) | 95% CI |", "|---|---|---|---|"]
-    for x, y in pairs:
-        e = poi[(x, y)]
-        lines.append(f"| {x} | {y} | {e['point']:.3f} | [{e['ci'][0]:.3f}, {e['ci'][1]:.3f}] |")
+    lines += table
     lines += [
         "",
         "Mean return per level (over seeds):",

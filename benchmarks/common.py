@@ -208,3 +208,67 @@ def print_table(headers: list[str], rows: list[list[Any]]) -> None:
     print("  ".join("-" * w for w in widths))
     for r in cells[1:]:
         print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))
+
+
+def run_grid(
+    root: Path,
+    algos: list[str],
+    seeds: list[int],
+    budget: int,
+    train: Any,
+) -> dict[str, list[Path]] | None:
+    """Train every (algorithm, seed) as ``ROOT/ALGO-sSEED-BUDGET``, skipping complete runs (an
+    ``eval.json``) and resuming interrupted ones (a ``config.json``); ``train(algo, seed, run,
+    resume)`` runs one through the driver. A folder without a config (a run stopped before the
+    driver wrote one) is moved aside, never reused. Returns the run folders per algorithm, or
+    None when a run stopped before finishing (Ctrl-C): nothing is summarised from a part."""
+    runs: dict[str, list[Path]] = {a: [] for a in algos}
+    for seed in seeds:
+        for algo in algos:
+            run = root / f"{algo}-s{seed}-{budget}"
+            runs[algo].append(run)
+            if (run / "eval.json").exists():
+                print(f"[skip] {run} is complete", flush=True)
+                continue
+            resume = (run / "config.json").exists()
+            if run.exists() and not resume:
+                n = 0
+                while run.with_name(f"{run.name}.incomplete-{n}").exists():
+                    n += 1
+                run.rename(run.with_name(f"{run.name}.incomplete-{n}"))
+            t = time.time()
+            print(f"[{'resume' if resume else 'start'}] {run}", flush=True)
+            train(algo, seed, run, resume)
+            if not (run / "eval.json").exists():  # interrupted: the driver kept a checkpoint
+                print(f"[stopped] {run}; rerun the same command to resume", flush=True)
+                return None
+            print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
+    return runs
+
+
+def aggregate_markdown(
+    scores: dict[str, Any], score_name: str
+) -> tuple[dict[str, Any], list[dict[str, Any]], list[str]]:
+    """rliable's IQM, mean and optimality gap per algorithm and the probability of improvement
+    of every pair (as ``evaluate.report`` does), with bootstrap CIs: the aggregates, the pairs
+    as JSON rows, and both as markdown tables."""
+    import itertools
+
+    from openended.evaluate.stats import aggregate_scores, probability_of_improvement
+
+    agg = aggregate_scores(scores)
+    pairs = list(itertools.combinations(scores, 2))
+    poi = probability_of_improvement(scores, pairs)
+    iqm = f"IQM {score_name}".strip()
+    lines = [f"| algorithm | {iqm} | mean | optimality gap |", "|---|---|---|---|"]
+    for a, ms in agg.items():
+        cells = [
+            f"{ms[m]['point']:.3f} [{ms[m]['ci'][0]:.3f}, {ms[m]['ci'][1]:.3f}]"
+            for m in ("iqm", "mean", "optimality_gap")
+        ]
+        lines.append(f"| {a} | " + " | ".join(cells) + " |")
+    lines += ["", "| X | Y | P(X > Y) | 95% CI |", "|---|---|---|---|"]
+    for x, y in pairs:
+        e = poi[(x, y)]
+        lines.append(f"| {x} | {y} | {e['point']:.3f} | [{e['ci'][0]:.3f}, {e['ci'][1]:.3f}] |")
+    return agg, [{"x": x, "y": y, **poi[(x, y)]} for x, y in pairs], lines
