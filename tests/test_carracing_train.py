@@ -108,3 +108,60 @@ def test_cli_run_and_resume(tmp_path):
     assert 0 < ev["levels"]["Monaco"]["lap_fraction"] < 1
     assert (out / "plots" / "f1_tracks.png").exists()
     assert (out / "plots" / "episode.gif").exists()
+
+
+class _FakeEnvs:
+    """The vector env's interface with blank frames and random rewards: the curriculum's logic
+    without Box2D. Records the levels each rollout is reset to."""
+
+    def __init__(self, n: int):
+        from openended.envs.carracing import OBS_SHAPE
+
+        self.n, self.shape, self.rng = n, OBS_SHAPE, np.random.default_rng(0)
+        self.resets: list[np.ndarray] = []
+
+    def _obs(self):
+        return np.zeros((self.n, *self.shape), np.uint8)
+
+    def reset(self, seed=None, options=None):
+        if "levels" in options:
+            self.resets.append(np.stack([options["levels"][i] for i in range(self.n)]))
+        return self._obs(), {}
+
+    def step(self, action):
+        assert action.shape == (self.n, 3)
+        info = {"raw_return": np.zeros(self.n), "lap_fraction": np.zeros(self.n)}
+        no = np.zeros(self.n, bool)
+        return self._obs(), self.rng.normal(size=self.n).astype(np.float32), no, no, info
+
+    def close(self):
+        pass
+
+
+def test_accel_edits_the_replayed_tracks_and_scores_them_without_training():
+    from openended.envs import carracing_tracks as T
+    from openended.ued.carracing_train import CarRacingUED, CarRacingUEDConfig
+
+    cfg = CarRacingConfig(
+        algo="accel",
+        num_envs=2,
+        num_steps=4,
+        ppo=PPOConfig(minibatches=2, epochs=1),
+        ued=CarRacingUEDConfig(buffer_size=6, replay_prob=1.0, min_fill=0.3),
+    )
+    envs = _FakeEnvs(2)
+    ued = CarRacingUED(cfg, envs=envs)
+    rows = [ued.iterate() for _ in range(4)]
+    kinds = [next(k.split("/")[1] for k in r if k.startswith("rollout/")) for r in rows]
+    # Fresh (buffer empty), replay (2 >= 0.3 x 6), the replayed tracks edited, replay again.
+    assert kinds == ["fresh", "replay", "edit", "replay"]
+    # Robust PLR's stop-gradient: only replays train; an edit is scored, not trained on.
+    assert [r["train/trained"] for r in rows] == [0.0, 1.0, 0.0, 1.0]
+    parents, kids = envs.resets[1], envs.resets[2]
+    for p, k in zip(parents, kids, strict=True):
+        assert not np.allclose(p, k)  # num_edits=3 changes each track
+        assert T.BezierTrack.from_vector(k).is_valid()
+    # The edited tracks entered the buffer with their scores: 2 fresh + 2 edits.
+    assert rows[2]["buffer/size"] == 4
+    held = np.asarray(ued.buffer.levels)[np.asarray(ued.buffer.filled)]
+    assert all(any(np.allclose(h, k) for h in held) for k in kids)
