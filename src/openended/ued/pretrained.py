@@ -22,6 +22,7 @@ from typing import Any
 
 import flax.serialization
 import jax
+import jax.numpy as jnp
 
 from openended import driver, runs
 from openended.ued.config import TrainConfig
@@ -103,8 +104,13 @@ def load(name: str, root: Path = PRETRAINED_DIR) -> tuple[TrainConfig, Any, Any]
     if hashlib.sha256(blob).hexdigest() != want:
         raise ValueError(f"{folder / PARAMS_FILE} does not match its checksum in {SOURCE_FILE}")
     trainer = make_trainer(cfg)
-    template = trainer.init(jax.random.PRNGKey(cfg.seed)).train_state.params
-    return cfg, trainer, flax.serialization.from_bytes(template, blob)
+    # The parameters' tree from a trace of the trainer's init: building the whole UED state
+    # (buffer, levels, optimizer) only to read its structure took seconds.
+    template = jax.eval_shape(
+        lambda k: trainer.init(k).train_state.params, jax.random.PRNGKey(cfg.seed)
+    )
+    params = flax.serialization.from_bytes(template, blob)
+    return cfg, trainer, jax.tree.map(jnp.asarray, params)
 
 
 def describe(name: str, root: Path = PRETRAINED_DIR) -> str:
