@@ -407,12 +407,39 @@ def _no_doors() -> dict[str, jax.Array]:
     }
 
 
-def _uniform_cell(key: jax.Array, allowed: jax.Array) -> jax.Array:
-    """A uniformly random ``(row, col)`` among the True cells of ``allowed`` (rejection sampling
-    over the grid, as MiniGrid's ``place_obj`` does, has this distribution)."""
-    w = allowed.shape[1]
-    flat = jax.random.categorical(key, jnp.where(allowed.reshape(-1), 0.0, -jnp.inf))
-    return jnp.stack([flat // w, flat % w]).astype(jnp.int32)
+class _Draws:
+    """Random integers handed out from one block of random bits.
+
+    Every ``jax.random`` call compiles its own copy of the PRNG, which cost about 0.4 s each on
+    this project's CPU; a MultiRoom level needs about 180 draws. So a generator makes one call and
+    takes integers from it: ``lo + bits % (hi - lo)``, whose bias (span / 2^32 < 2e-7 here) is
+    far below anything a level distribution could show.
+    """
+
+    def __init__(self, bits: jax.Array):
+        self.bits, self.used = bits, 0
+
+    def ints(self, lo: Any, hi: Any, shape: tuple[int, ...] = ()) -> jax.Array:
+        size = int(np.prod(shape))
+        if self.used + size > self.bits.shape[-1]:
+            raise RuntimeError(f"{self.used + size} draws requested, {self.bits.shape[-1]} drawn")
+        b = self.bits[..., self.used : self.used + size].reshape(self.bits.shape[:-1] + shape)
+        self.used += size
+        span = jnp.maximum(jnp.asarray(hi) - jnp.asarray(lo), 1).astype(jnp.uint32)
+        return jnp.asarray(lo, jnp.int32) + (b % span).astype(jnp.int32)
+
+    def cell(self, allowed: jax.Array) -> jax.Array:
+        """A uniform ``(row, col)`` among the True cells of ``allowed``: the distribution of
+        MiniGrid's ``place_obj``, which rejection-samples the grid until it hits one."""
+        w = allowed.shape[1]
+        flat = allowed.reshape(-1)
+        r = self.ints(0, jnp.sum(flat))
+        i = jnp.argmax(jnp.cumsum(flat) > r)  # the (r + 1)-th allowed cell
+        return jnp.stack([i // w, i % w]).astype(jnp.int32)
+
+
+def _bits(key: jax.Array, n: int) -> jax.Array:
+    return jax.random.bits(key, (n,), jnp.uint32)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -430,11 +457,11 @@ def sample_fourrooms(key: jax.Array) -> MiniGridLevel:
     """
     n = FOURROOMS_SIZE
     half = n // 2
-    k_gaps, k_agent, k_dir, k_goal = jax.random.split(key, 4)
+    draw = _Draws(_bits(key, 7))
     walls = np.zeros((n, n), bool)
     walls[[0, -1], :] = walls[:, [0, -1]] = True
     walls[half, :] = walls[:, half] = True
-    g = jax.random.randint(k_gaps, (4,), 1, half)  # offsets 1..8 inside each segment
+    g = draw.ints(1, half, (4,))  # offsets 1..8 inside each segment
     walls = (
         jnp.asarray(walls)
         .at[g[0], half]  # upper vertical segment
@@ -446,15 +473,12 @@ def sample_fourrooms(key: jax.Array) -> MiniGridLevel:
         .at[half + g[3], half]  # lower vertical segment
         .set(False)
     )
-    agent = _uniform_cell(k_agent, ~walls)
+    agent = draw.cell(~walls)
+    agent_dir = draw.ints(0, 4)
     not_agent = jnp.ones((n, n), bool).at[agent[0], agent[1]].set(False)
-    goal = _uniform_cell(k_goal, ~walls & not_agent)
+    goal = draw.cell(~walls & not_agent)
     return MiniGridLevel(
-        wall_map=walls,
-        goal_pos=goal,
-        agent_pos=agent,
-        agent_dir=jax.random.randint(k_dir, (), 0, 4),
-        **_no_doors(),
+        wall_map=walls, goal_pos=goal, agent_pos=agent, agent_dir=agent_dir, **_no_doors()
     )
 
 
@@ -464,6 +488,7 @@ def sample_fourrooms(key: jax.Array) -> MiniGridLevel:
 
 # MultiRoomEnv's wall numbering for doors: 0 right (east), 1 bottom (south), 2 left, 3 top.
 _TRIES_PER_ROOM = 8  # MultiRoomEnv._placeRoom tries 8 times to attach the next room
+_DRAWS_PER_TRY = 7  # exit wall, door offset along x and along y, width, height, room offsets
 # Full chains tried at once. MiniGrid retries until one reaches num_rooms; with N4-S5 one try
 # succeeds with probability ~0.68 (3000 official resets needed 1.47 tries on average), so 32
 # fail together with probability ~0.32^32 ~ 1e-16.
@@ -471,7 +496,7 @@ _CHAIN_ATTEMPTS = 32
 
 
 def _place_next(
-    key: jax.Array,
+    draw: _Draws,
     parent: jax.Array,
     entry_wall: jax.Array,
     rooms: jax.Array,
@@ -481,26 +506,26 @@ def _place_next(
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """One ``_placeRoom`` step after the first room: up to 8 tries to attach a room to ``parent``.
 
-    Rooms are ``(x, y, w, h)`` in MiniGrid's coordinates, walls included. Returns whether a try
-    succeeded, the new room, its entry door ``(x, y)`` and its entry wall. The tries are drawn
-    together and the first valid one is taken, which is the distribution of trying in sequence.
+    Rooms are ``(x, y, w, h)`` in MiniGrid's coordinates, walls included; the new room must keep
+    clear of the rooms marked in ``others``. Returns whether a try succeeded, the new room, its
+    entry door ``(x, y)`` and its entry wall. The tries are drawn together and the first valid
+    one is taken, which is the distribution of trying them in sequence.
     """
     px, py, pw, ph = parent[0], parent[1], parent[2], parent[3]
-    k_wall, k_door, k_size, k_off = jax.random.split(key, 4)
-    t = _TRIES_PER_ROOM
+    t = (_TRIES_PER_ROOM,)
     # The exit wall is uniform over the three walls other than the parent's entry wall.
-    r = jax.random.randint(k_wall, (t,), 0, 3)
+    r = draw.ints(0, 3, t)
     exit_wall = r + (r >= entry_wall)
-    along_x = px + jax.random.randint(k_door, (t,), 1, pw - 1)  # door on a top/bottom wall
-    along_y = py + jax.random.randint(jax.random.fold_in(k_door, 1), (t,), 1, ph - 1)
+    along_x = px + draw.ints(1, pw - 1, t)  # a door on the top or bottom wall
+    along_y = py + draw.ints(1, ph - 1, t)  # a door on the left or right wall
     door_x = jnp.select([exit_wall == 0, exit_wall == 2], [px + pw - 1, px], along_x)
     door_y = jnp.select([exit_wall == 1, exit_wall == 3], [py + ph - 1, py], along_y)
-    w, h = (jax.random.randint(k, (t,), 4, max_size + 1) for k in jax.random.split(k_size))
+    w = draw.ints(4, max_size + 1, t)
+    h = draw.ints(4, max_size + 1, t)
     entry = (exit_wall + 2) % 4
     # The door sits strictly inside the new room's entry wall: offset uniform in [d - s + 2, d - 1].
-    k_ox, k_oy = jax.random.split(k_off)
-    off_x = jax.random.randint(k_ox, (t,), door_x - w + 2, door_x)
-    off_y = jax.random.randint(k_oy, (t,), door_y - h + 2, door_y)
+    off_x = draw.ints(door_x - w + 2, door_x, t)
+    off_y = draw.ints(door_y - h + 2, door_y, t)
     x = jnp.select([entry == 0, entry == 2], [door_x - w + 1, door_x], off_x)
     y = jnp.select([entry == 1, entry == 3], [door_y - h + 1, door_y], off_y)
     ok = _room_fits(x, y, w, h, rooms, others, size)
@@ -512,37 +537,54 @@ def _place_next(
 
 def _room_fits(x, y, w, h, rooms, others, size) -> jax.Array:
     """MultiRoomEnv's checks, kept exactly (including their asymmetries): inside the grid (with
-    ``y + h < size`` but ``x + w <= size``) and clear of every room in ``others`` (all rooms but
-    the parent), where a gap of one cell is needed on the new room's right and bottom sides and
-    none on its left and top."""
+    ``y + h < size`` but ``x + w <= size``) and clear of every room of ``rooms[K, 4]`` marked in
+    ``others[K]`` (those placed before the parent), where a gap of one cell is needed on the new
+    room's right and bottom sides and none on its left and top."""
     inside = (x >= 0) & (y >= 0) & (x + w <= size) & (y + h < size)
     rx, ry, rw, rh = (rooms[:, i][:, None] for i in range(4))
     apart = (x + w < rx) | (rx + rw <= x) | (y + h < ry) | (ry + rh <= y)
     return inside & jnp.all(apart | ~others[:, None], axis=0)
 
 
-def _chain(key: jax.Array, num_rooms: int, max_size: int, size: int):
+def _chain_draws(num_rooms: int) -> int:
+    return 4 + (num_rooms - 1) * _TRIES_PER_ROOM * _DRAWS_PER_TRY
+
+
+def _chain(bits: jax.Array, num_rooms: int, max_size: int, size: int):
     """One try at the random walk of rooms: rooms[N, 4], doors[N, 2] (entry of each), count."""
-    k_first, k_size, *k_next = jax.random.split(key, num_rooms + 1)
+    draw = _Draws(bits[:4])
     # The first room's top-left corner is its "entry door", uniform in [0, size - 2).
-    x0, y0 = jax.random.randint(k_first, (2,), 0, size - 2)
-    w0, h0 = jax.random.randint(k_size, (2,), 4, max_size + 1)
-    rooms = jnp.zeros((num_rooms, 4), jnp.int32).at[0].set(jnp.stack([x0, y0, w0, h0]))
-    doors = jnp.full((num_rooms, 2), -1, jnp.int32)
-    alive = _room_fits(
-        x0[None], y0[None], w0[None], h0[None], rooms, jnp.zeros(num_rooms, bool), size
-    )[0]
-    count = alive.astype(jnp.int32)
-    entry_wall = jnp.int32(2)  # the first room is entered "from the left": it never exits there
-    for k in range(1, num_rooms):
+    x0, y0 = draw.ints(0, size - 2), draw.ints(0, size - 2)
+    w0, h0 = draw.ints(4, max_size + 1), draw.ints(4, max_size + 1)
+    first = jnp.stack([x0, y0, w0, h0])
+    rooms = jnp.zeros((num_rooms, 4), jnp.int32).at[0].set(first)
+    alive = (x0 + w0 <= size) & (y0 + h0 < size)  # _room_fits with no other rooms
+    # The first room is entered "from the left" (wall 2), so it never exits there.
+    carry0 = (
+        rooms,
+        jnp.full((num_rooms, 2), -1, jnp.int32),
+        alive,
+        alive.astype(jnp.int32),
+        jnp.int32(2),
+    )
+    per_room = _TRIES_PER_ROOM * _DRAWS_PER_TRY
+
+    def attach(carry, xs):
+        # A scan over rooms rather than a Python loop: one compiled body instead of N - 1.
+        rooms, doors, alive, count, entry_wall = carry
+        k, room_bits = xs
+        # The parent (room k - 1) shares a wall with the new room, so it is left out.
         others = jnp.arange(num_rooms) < k - 1
         ok, room, door, entry_wall = _place_next(
-            k_next[k - 1], rooms[k - 1], entry_wall, rooms, others, max_size, size
+            _Draws(room_bits), rooms[k - 1], entry_wall, rooms, others, max_size, size
         )
         alive = alive & ok
         rooms = rooms.at[k].set(jnp.where(alive, room, 0))
         doors = doors.at[k].set(jnp.where(alive, door, -1))
-        count = count + alive
+        return (rooms, doors, alive, count + alive, entry_wall), None
+
+    xs = (jnp.arange(1, num_rooms), bits[4:].reshape(num_rooms - 1, per_room))
+    (rooms, doors, _, count, _), _ = jax.lax.scan(attach, carry0, xs)
     return rooms, doors, count
 
 
@@ -578,10 +620,11 @@ def sample_multiroom(key: jax.Array, num_rooms: int = 4, max_room_size: int = 5)
             f"at least 4), got {max_room_size!r}"
         )
     n, size = int(num_rooms), MULTIROOM_SIZE
-    k_chain, k_color, k_agent, k_dir, k_goal = jax.random.split(key, 5)
-    rooms, doors, count = jax.vmap(lambda k: _chain(k, n, int(max_room_size), size))(
-        jax.random.split(k_chain, _CHAIN_ATTEMPTS)
-    )
+    per_chain = _chain_draws(n)
+    bits = _bits(key, _CHAIN_ATTEMPTS * per_chain + n + 2)
+    chains = bits[: _CHAIN_ATTEMPTS * per_chain].reshape(_CHAIN_ATTEMPTS, per_chain)
+    draw = _Draws(bits[_CHAIN_ATTEMPTS * per_chain :])
+    rooms, doors, count = jax.vmap(lambda b: _chain(b, n, int(max_room_size), size))(chains)
     best = jnp.argmax(count)  # the first complete chain, else the first longest
     rooms, doors, count = rooms[best], doors[best], count[best]
     used = jnp.arange(n) < count
@@ -598,26 +641,25 @@ def sample_multiroom(key: jax.Array, num_rooms: int = 4, max_room_size: int = 5)
     walls = walls & ~jnp.any((rows == r) & (cols == c) & door_mask[:, None, None], axis=0)
 
     # Colours: the first uniform over 6, each next uniform over the 5 others than the previous.
-    draws = jax.random.randint(k_color, (max(n - 1, 1),), 0, NUM_COLORS - 1)
-
-    def next_color(prev, r):
-        c = jnp.where(prev < 0, jax.random.randint(jax.random.fold_in(k_color, 1), (), 0, 6), r)
-        c = jnp.where((prev >= 0) & (c >= prev), c + 1, c)
-        return c, c
-
-    _, colors = jax.lax.scan(next_color, jnp.int32(-1), draws[: n - 1])
+    colors = []
+    for k in range(n - 1):
+        if k == 0:
+            colors.append(draw.ints(0, NUM_COLORS))
+        else:
+            c = draw.ints(0, NUM_COLORS - 1)
+            colors.append(c + (c >= colors[-1]))
+    colors = jnp.stack(colors) if colors else jnp.zeros((0,), jnp.int32)
 
     interior = in_box & ~border
-    first_room = interior[0]
-    last_room = interior[jnp.maximum(count - 1, 0)]
-    agent = _uniform_cell(k_agent, first_room)
+    agent = draw.cell(interior[0])
+    agent_dir = draw.ints(0, 4)
     not_agent = jnp.ones((size, size), bool).at[agent[0], agent[1]].set(False)
-    goal = _uniform_cell(k_goal, last_room & not_agent)
+    goal = draw.cell(interior[jnp.maximum(count - 1, 0)] & not_agent)
     return MiniGridLevel(
         wall_map=walls,
         goal_pos=goal,
         agent_pos=agent,
-        agent_dir=jax.random.randint(k_dir, (), 0, 4),
+        agent_dir=agent_dir,
         door_pos=jnp.where(door_mask[:, None], door_rc, -1).astype(jnp.int32),
         door_color=colors.astype(jnp.int32),
         door_open=jnp.zeros(n - 1, bool),
