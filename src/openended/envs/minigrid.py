@@ -37,6 +37,7 @@ outer "try again until the chain of rooms is complete" loop is bounded here (see
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -274,24 +275,25 @@ def _process_vis(see: jax.Array) -> jax.Array:
     """
     v = see.shape[0]
     idx = jnp.arange(v)
-    rows = []
-    marked = idx == v // 2  # the agent's cell
-    for j in range(v - 1, -1, -1):
-        s = see[:, j]
+
+    def row(marked, s):
         after_fwd = _reach(marked, s)
         after_bwd = _reach(after_fwd[::-1], s[::-1])[::-1]
-        rows.append(after_bwd)
         # The forward pass visits i < v - 1 and marks (i, j-1), (i+1, j-1); the backward pass
         # visits i > 0 and marks (i-1, j-1), (i, j-1).
         src_fwd = after_fwd & s & (idx < v - 1)
         src_bwd = after_bwd & s & (idx > 0)
-        marked = (
+        above = (
             src_fwd
             | jnp.concatenate([jnp.zeros(1, bool), src_fwd[:-1]])
             | src_bwd
             | jnp.concatenate([src_bwd[1:], jnp.zeros(1, bool)])
         )
-    return jnp.stack(rows[::-1], axis=1)
+        return above, after_bwd
+
+    # A scan over rows (one compiled body), from the agent's row v - 1 to row 0.
+    _, rows = jax.lax.scan(row, idx == v // 2, see.T[::-1])
+    return rows[::-1].T
 
 
 # ---------------------------------------------------------------------------------------------
@@ -757,7 +759,13 @@ def heldout_levels(env: str, n: int) -> MiniGridLevel:
         raise ValueError(f"n must be a positive integer, got {n!r}")
     base = jax.random.key(HELDOUT_SEED + sorted(DOMAINS).index(env))
     keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(int(n)))
-    return jax.jit(jax.vmap(domain.sample))(keys)
+    return _batched(domain.sample)(keys)
+
+
+@functools.cache
+def _batched(sample: Callable[[jax.Array], MiniGridLevel]) -> Callable:
+    # One jitted sampler per domain, so repeated calls do not trace and compile again.
+    return jax.jit(jax.vmap(sample))
 
 
 def stack_levels(levels: list[MiniGridLevel]) -> MiniGridLevel:
