@@ -144,8 +144,16 @@ def _play_official(official, level, seed_rng, guided: bool):
     )
 
 
-@pytest.mark.parametrize("name", ["fourrooms", "multiroom"])
-def test_episodes_match_official_minigrid(name):
+@pytest.mark.parametrize(
+    "name,num_seeds",
+    [
+        ("fourrooms", 8),
+        ("multiroom", 8),
+        pytest.param("fourrooms", 200, marks=pytest.mark.slow),
+        pytest.param("multiroom", 200, marks=pytest.mark.slow),
+    ],
+)
+def test_episodes_match_official_minigrid(name, num_seeds):
     official, max_doors = _official(name)
     params = mg.make_minigrid(name)[1]
     assert params.max_steps == official.max_steps  # MiniGrid's defaults: 100 and 20 * 4
@@ -169,7 +177,7 @@ def test_episodes_match_official_minigrid(name):
 
     rng = np.random.default_rng(0)
     seen = collections.Counter()
-    for seed in range(8):
+    for seed in range(num_seeds):
         obs0, _ = official.reset(seed=seed)
         level = mg.from_minigrid(official, max_doors)
         actions, ref, toggled = _play_official(official, level, rng, guided=seed % 2 == 1)
