@@ -1,0 +1,457 @@
+"""CASCADE's objectives and its population of explorers (thesis section 6.2.3, appendix D.2).
+
+Read top to bottom:
+
+1. **InfoGain** (:class:`Disagreement`): Plan2Explore's ensemble of one-step models from
+   (h_t, z_t, a_t) to the next stochastic state z_{t+1}, trained alongside the RSSM on posterior
+   features and otherwise unused. The intrinsic reward of an imagined step is the variance of
+   the members' predictions, averaged over the predicted dimensions.
+2. **PopDiv** (:func:`popdiv`): eq. 6.8's surrogate, the mean squared distance between the
+   final deterministic latent h_H of an explorer's imagined trajectory and the final latents of
+   the imagined trajectories of explorers 1..i-1, normalised by 1 / (|D| - 1). Which earlier
+   explorers an explorer sees is a mask (:func:`cascade_mask`), so all B explorers train in one
+   vmapped program and the greedy cascade is expressed by the mask, the other explorers' latents
+   held under stop-gradient.
+3. **Explorers** (:class:`Explorers`): B DreamerV2 actor-critics trained in imagination on
+   ``lam * PopDiv + (1 - lam) * InfoGain`` (eq. 6.9): lambda-returns over the imagined horizon
+   with the model's predicted discounts, a critic regressed on them against a slow target
+   critic, and a REINFORCE actor with the slow critic as baseline and an entropy bonus
+   (DreamerV2's choices for discrete actions). PopDiv, a property of a whole trajectory, is
+   paid at the last imagined step; InfoGain at every step, so the sum over the trajectory is
+   eq. 6.9's InfoGain(pi).
+4. **Lemma 8, exactly** (:func:`tabular_information_gain`): the joint information gain of a set
+   of deterministic policies over a posterior of deterministic tabular models, the entropy of
+   the tuple of their final states, and the greedy cascade that maximises it one policy at a
+   time.
+
+Hyperparameters default to DreamerV2's and Plan2Explore's published values (danijar/dreamerv2
+``configs.yaml``: imagination horizon 15, discount 0.99, lambda 0.95, actor lr 8e-5, critic lr
+2e-4, entropy 2e-3, slow critic copied every 100 updates; Plan2Explore: 10 members, lr 3e-4)
+except the network widths, which are sized for a CPU (table D.3's ensemble is 4 x 400).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from openended.rl.mlp import MLP
+from openended.worldmodels.rssm import RSSM, RSSMState, feat
+
+Params = Any
+
+METHODS = ("cascade", "p2e", "pp2e", "random")
+
+
+# -- InfoGain: the latent disagreement ensemble -------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DisagreementConfig:
+    members: int = 10
+    """Ensemble size (table D.3, Plan2Explore: 10)."""
+    hidden: tuple[int, ...] = (128, 128)
+    """Hidden layers of each member (table D.3: 4 x 400)."""
+    lr: float = 3e-4
+    eps: float = 1e-5
+    clip: float = 100.0
+
+    def validate(self) -> None:
+        if self.members < 2:
+            raise ValueError(
+                f"disagreement.members={self.members}: the variance across members needs at least 2"
+            )
+
+
+class Disagreement:
+    """``members`` MLPs from ``[feat_t, onehot(a_t)]`` to the flattened z_{t+1}, with distinct
+    initialisations, vmapped over members (parameters stacked on a leading axis)."""
+
+    def __init__(self, cfg: DisagreementConfig, feat_size: int, target_size: int, num_actions: int):
+        cfg.validate()
+        self.cfg, self.feat_size, self.num_actions = cfg, feat_size, num_actions
+        self.net = MLP(cfg.hidden, target_size, activation=nn.elu)
+        self.optimizer = optax.chain(
+            optax.clip_by_global_norm(cfg.clip), optax.adam(cfg.lr, eps=cfg.eps)
+        )
+
+    def init(self, key: jax.Array) -> Params:
+        x = jnp.zeros((1, self.feat_size + self.num_actions))
+        keys = jax.random.split(key, self.cfg.members)
+        return jax.vmap(lambda k: self.net.init(k, x))(keys)
+
+    def predict(self, params: Params, f: jax.Array, action: jax.Array) -> jax.Array:
+        """Every member's prediction, ``[members, ..., target]``."""
+        x = jnp.concatenate([f, jax.nn.one_hot(action, self.num_actions)], -1)
+        return jax.vmap(lambda p: self.net.apply(p, x))(params)
+
+    def intrinsic(self, params: Params, f: jax.Array, action: jax.Array) -> jax.Array:
+        """InfoGain's per-step reward: the variance across members, mean over dimensions."""
+        return jnp.var(self.predict(params, f, action), axis=0).mean(-1)
+
+    def loss(self, params: Params, f: jax.Array, action: jax.Array, target: jax.Array) -> jax.Array:
+        """Each member's MSE on (feat_t, a_t) -> z_{t+1}, summed over members (every member
+        sees the same data; their disagreement comes from the initialisations)."""
+        pred = self.predict(params, f, action)
+        return jnp.mean(
+            jnp.sum((pred - target[None]) ** 2, -1), axis=tuple(range(1, pred.ndim - 1))
+        ).sum()
+
+
+def transitions(post: RSSMState, prev_action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The ensemble's training data from a posterior sequence ``[T, B]``: inputs feat_t and the
+    action a_t taken at t (stored as ``prev_action_{t+1}``), target the sample z_{t+1}."""
+    f = jax.lax.stop_gradient(feat(post))
+    z = jax.lax.stop_gradient(post.stoch).reshape(*post.stoch.shape[:-2], -1)
+    return f[:-1], prev_action[1:], z[1:]
+
+
+# -- the world model: RSSM and ensemble, trained together ----------------------------------------
+
+
+class WorldModel:
+    """An RSSM and its disagreement ensemble, with one jittable training step for both."""
+
+    def __init__(self, rssm: RSSM, disagreement: Disagreement):
+        self.rssm, self.disagreement = rssm, disagreement
+
+    @classmethod
+    def create(cls, rssm_cfg, dis_cfg: DisagreementConfig, obs_dim: int, num_actions: int):
+        rssm = RSSM(rssm_cfg, obs_dim, num_actions)
+        dis = Disagreement(
+            dis_cfg, rssm_cfg.feat_size, rssm_cfg.stoch * rssm_cfg.classes, num_actions
+        )
+        return cls(rssm, dis)
+
+    def init(self, key: jax.Array) -> dict[str, Any]:
+        k_m, k_e = jax.random.split(key)
+        model, ens = self.rssm.init(k_m), self.disagreement.init(k_e)
+        return {
+            "model": model,
+            "model_opt": self.rssm.optimizer.init(model),
+            "ensemble": ens,
+            "ensemble_opt": self.disagreement.optimizer.init(ens),
+        }
+
+    def train_step(
+        self, wm: dict[str, Any], batch: dict[str, jax.Array], key: jax.Array
+    ) -> tuple[dict[str, Any], dict[str, jax.Array]]:
+        (_, (post, metrics)), grads = jax.value_and_grad(self.rssm.loss, has_aux=True)(
+            wm["model"], batch, key
+        )
+        upd, model_opt = self.rssm.optimizer.update(grads, wm["model_opt"], wm["model"])
+        model = optax.apply_updates(wm["model"], upd)
+        f, a, target = transitions(post, batch["prev_action"])
+        ens_loss, ens_grads = jax.value_and_grad(self.disagreement.loss)(
+            wm["ensemble"], f, a, target
+        )
+        upd, ens_opt = self.disagreement.optimizer.update(
+            ens_grads, wm["ensemble_opt"], wm["ensemble"]
+        )
+        ens = optax.apply_updates(wm["ensemble"], upd)
+        metrics = {**metrics, "ensemble_loss": ens_loss}
+        return {
+            "model": model,
+            "model_opt": model_opt,
+            "ensemble": ens,
+            "ensemble_opt": ens_opt,
+        }, metrics
+
+
+# -- PopDiv ---------------------------------------------------------------------------------------
+
+
+def cascade_mask(population: int) -> jax.Array:
+    """``mask[i, j]``: explorer i sees explorer j's latents, for j < i (eq. 6.8's greedy order)."""
+    return jnp.tril(jnp.ones((population, population), bool), k=-1)
+
+
+def popdiv(final: jax.Array, mask: jax.Array) -> jax.Array:
+    """PopDiv of every imagined trajectory: ``final[B, N, d]`` (each explorer's N final latents),
+    ``mask[B, B]``. Entry ``[i, n]`` is
+
+        1 / (|D_i| - 1) * sum_{j : mask[i, j]} sum_m ||final[i, n] - final[j, m]||^2,
+
+    with ``|D_i| = N * #{j : mask[i, j]}`` (the normaliser floored at 1), and 0 for an explorer
+    that sees no one. The latents of D are held under stop-gradient. The sum over m expands to
+    ``N |x|^2 - 2 x . sum_m y_m + sum_m |y_m|^2``, so the cost is linear in |D|."""
+    y = jax.lax.stop_gradient(final)
+    n = final.shape[1]
+    s1 = y.sum(1)  # [B, d]
+    s2 = jnp.sum(y**2, (1, 2))  # [B]
+    w = mask.astype(final.dtype)
+    seen = w.sum(1)  # [B]
+    sq = jnp.sum(final**2, -1)  # [B, N]
+    # sum_j w_ij (N |x_in|^2 - 2 x_in . s1_j + s2_j)
+    total = seen[:, None] * n * sq - 2 * jnp.einsum("bnd,bd->bn", final, w @ s1) + (w @ s2)[:, None]
+    size = seen * n
+    return jnp.where(seen[:, None] > 0, total / jnp.maximum(size - 1, 1)[:, None], 0.0)
+
+
+# -- the explorers ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ExplorerConfig:
+    horizon: int = 15
+    discount: float = 0.99
+    lambda_: float = 0.95
+    actor_lr: float = 8e-5
+    critic_lr: float = 2e-4
+    eps: float = 1e-5
+    clip: float = 100.0
+    entropy: float = 2e-3
+    hidden: tuple[int, ...] = (128, 128)
+    """Actor and critic hidden layers (DreamerV2: 4 x 400)."""
+    slow_every: int = 100
+    """Updates between copies of the critic into the slow target critic."""
+
+    def validate(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(f"explorer.horizon={self.horizon} must be at least 1")
+        if not (0 < self.discount <= 1 and 0 <= self.lambda_ <= 1):
+            raise ValueError(
+                f"explorer.discount={self.discount} must be in (0, 1] and explorer.lambda_="
+                f"{self.lambda_} in [0, 1]"
+            )
+        if self.slow_every < 1:
+            raise ValueError(f"explorer.slow_every={self.slow_every} must be at least 1")
+
+
+def lambda_return(
+    reward: jax.Array, value: jax.Array, discount: jax.Array, lam: float
+) -> jax.Array:
+    """TD(lambda) targets over a horizon, time-major: ``reward[H]`` of transitions t -> t + 1,
+    ``value[H + 1]`` of the states, ``discount[H]`` (gamma times the continuation of t + 1).
+    ``R_t = r_t + d_t ((1 - lam) v_{t+1} + lam R_{t+1})``, bootstrapped by ``R_H = v_H``."""
+
+    def step(nxt, xs):
+        r, d, v1 = xs
+        ret = r + d * ((1 - lam) * v1 + lam * nxt)
+        return ret, ret
+
+    _, rets = jax.lax.scan(step, value[-1], (reward, discount, value[1:]), reverse=True)
+    return rets
+
+
+class Explorers:
+    """B actor-critics with parameters stacked on a leading population axis."""
+
+    def __init__(self, cfg: ExplorerConfig, world: WorldModel, population: int):
+        cfg.validate()
+        if population < 1:
+            raise ValueError(f"population={population} must be at least 1")
+        self.cfg, self.world, self.population = cfg, world, population
+        self.num_actions = world.rssm.num_actions
+        self.actor = MLP(cfg.hidden, self.num_actions, activation=nn.elu)
+        self.critic = MLP(cfg.hidden, 1, activation=nn.elu)
+        self.actor_opt = optax.chain(
+            optax.clip_by_global_norm(cfg.clip), optax.adam(cfg.actor_lr, eps=cfg.eps)
+        )
+        self.critic_opt = optax.chain(
+            optax.clip_by_global_norm(cfg.clip), optax.adam(cfg.critic_lr, eps=cfg.eps)
+        )
+
+    def init(self, key: jax.Array) -> dict[str, Any]:
+        x = jnp.zeros((1, self.world.rssm.cfg.feat_size))
+
+        def one(k):
+            k_a, k_c = jax.random.split(k)
+            actor, critic = self.actor.init(k_a, x), self.critic.init(k_c, x)
+            return {
+                "actor": actor,
+                "critic": critic,
+                "slow_critic": critic,
+                "actor_opt": self.actor_opt.init(actor),
+                "critic_opt": self.critic_opt.init(critic),
+            }
+
+        pop = jax.vmap(one)(jax.random.split(key, self.population))
+        return {**pop, "updates": jnp.zeros((), jnp.int32)}
+
+    def act(self, actor: Params, f: jax.Array, key: jax.Array) -> jax.Array:
+        return jax.random.categorical(key, self.actor.apply(actor, f), -1)
+
+    def rewards(
+        self,
+        ensemble: Params,
+        states: RSSMState,
+        actions: jax.Array,
+        mask: jax.Array,
+        w_info: float,
+        w_div: float,
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """eq. 6.9's per-step reward for imagined rollouts of every explorer: ``states``
+        ``[B, H + 1, N]``, ``actions [B, H, N]`` -> ``[B, H, N]``."""
+        f = feat(states)
+        info = self.world.disagreement.intrinsic(ensemble, f[:, :-1], actions)
+        div = popdiv(states.deter[:, -1], mask)
+        reward = w_info * info
+        reward = reward.at[:, -1].add(w_div * div)
+        stats = {
+            "infogain": info.sum(1).mean(1),  # eq. 6.9's InfoGain(pi_i), per explorer
+            "popdiv": div.mean(1),
+        }
+        return reward, stats
+
+    def _loss(self, ac, slow_critic, f, actions, reward, disc):
+        """One explorer's actor and critic losses on its imagined rollout (``f[H + 1, N]``)."""
+        c = self.cfg
+        sg = jax.lax.stop_gradient
+        v_slow = self.critic.apply(slow_critic, f)[..., 0]
+        ret = sg(lambda_return(reward, v_slow, disc, c.lambda_))
+        # weight of step t: the probability the imagined episode is still running at t
+        weight = sg(jnp.cumprod(jnp.concatenate([jnp.ones_like(disc[:1]), disc[:-1]]), 0))
+        logits = self.actor.apply(ac["actor"], f[:-1])
+        logp_all = jax.nn.log_softmax(logits, -1)
+        logp = jnp.take_along_axis(logp_all, actions[..., None], -1)[..., 0]
+        entropy = -jnp.sum(jnp.exp(logp_all) * logp_all, -1)
+        adv = sg(ret - v_slow[:-1])
+        actor_loss = -jnp.mean(weight * (logp * adv + c.entropy * entropy))
+        v = self.critic.apply(ac["critic"], f[:-1])[..., 0]
+        critic_loss = jnp.mean(weight * 0.5 * (v - ret) ** 2)
+        return actor_loss + critic_loss, {
+            "actor_loss": actor_loss,
+            "critic_loss": critic_loss,
+            "entropy": entropy.mean(),
+            "return": ret[0].mean(),
+        }
+
+    def imagine(self, wm: dict[str, Any], pop: dict[str, Any], start: RSSMState, key: jax.Array):
+        """Every explorer's imagined rollouts from the same starts: states ``[B, H + 1, N]``,
+        actions ``[B, H, N]``, all under stop-gradient (the actor learns by REINFORCE)."""
+        rssm = self.world.rssm
+
+        def one(actor, k):
+            def policy(f, kk):
+                return self.act(actor, f, kk)
+
+            return rssm.imagine(wm["model"], policy, start, k, self.cfg.horizon)
+
+        keys = jax.random.split(key, self.population)
+        states, actions = jax.vmap(one)(pop["actor"], keys)
+        return jax.lax.stop_gradient(states), actions
+
+    def train_step(
+        self,
+        wm: dict[str, Any],
+        pop: dict[str, Any],
+        start: RSSMState,
+        key: jax.Array,
+        mask: jax.Array,
+        w_info: float,
+        w_div: float,
+    ) -> tuple[dict[str, Any], dict[str, jax.Array]]:
+        """One update of all B explorers from the posterior states ``start[N]`` (frozen model)."""
+        c = self.cfg
+        states, actions = self.imagine(wm, pop, start, key)
+        reward, stats = self.rewards(wm["ensemble"], states, actions, mask, w_info, w_div)
+        f = feat(states)
+        _, _, disc_logit = self.world.rssm.heads(wm["model"], f[:, 1:])
+        disc = c.discount * jax.nn.sigmoid(disc_logit)
+
+        def update(ac, f_i, a_i, r_i, d_i):
+            params = {"actor": ac["actor"], "critic": ac["critic"]}
+            (_, m), g = jax.value_and_grad(self._loss, has_aux=True)(
+                params, ac["slow_critic"], f_i, a_i, r_i, d_i
+            )
+            upd, a_opt = self.actor_opt.update(g["actor"], ac["actor_opt"], ac["actor"])
+            actor = optax.apply_updates(ac["actor"], upd)
+            upd, c_opt = self.critic_opt.update(g["critic"], ac["critic_opt"], ac["critic"])
+            critic = optax.apply_updates(ac["critic"], upd)
+            return {
+                **ac,
+                "actor": actor,
+                "critic": critic,
+                "actor_opt": a_opt,
+                "critic_opt": c_opt,
+            }, m
+
+        members = {k: v for k, v in pop.items() if k != "updates"}
+        members, metrics = jax.vmap(update)(members, f, actions, reward, disc)
+        updates = pop["updates"] + 1
+        copy = updates % c.slow_every == 0
+        members["slow_critic"] = jax.tree.map(
+            lambda s, n: jnp.where(copy, n, s), members["slow_critic"], members["critic"]
+        )
+        return {**members, "updates": updates}, {**metrics, **stats}
+
+
+def objective_weights(method: str, lam: float) -> tuple[float, float, bool]:
+    """(InfoGain weight, PopDiv weight, cascade mask?) of a method: CASCADE weighs eq. 6.9,
+    P2E and PP2E maximise InfoGain alone (PP2E's explorers independently)."""
+    if method not in METHODS:
+        raise ValueError(f"method {method!r} unknown; allowed: {', '.join(METHODS)}")
+    if method == "cascade":
+        if not 0.0 <= lam <= 1.0:
+            raise ValueError(f"--lam {lam} must be in [0, 1]")
+        return 1.0 - lam, lam, True
+    return 1.0, 0.0, False
+
+
+# -- Lemma 8, exactly, on tabular models -------------------------------------------------------
+
+
+def final_states(
+    transitions: np.ndarray, policy: np.ndarray, start: int, horizon: int
+) -> np.ndarray:
+    """Final state of a deterministic policy ``policy[S] -> action`` in every deterministic
+    world ``transitions[W, S, A] -> next state``, after ``horizon`` steps from ``start``."""
+    s = np.full(transitions.shape[0], start)
+    w = np.arange(transitions.shape[0])
+    for _ in range(horizon):
+        s = transitions[w, s, policy[s]]
+    return s
+
+
+def tabular_information_gain(
+    transitions: np.ndarray,
+    prior: np.ndarray,
+    policies: np.ndarray,
+    start: int = 0,
+    horizon: int = 1,
+) -> float:
+    """eq. 6.6 for deterministic tabular worlds and deterministic policies: the conditional
+    entropy given the world is 0, so the information gain is the entropy (nats) of the tuple of
+    the B policies' final states (Phi(tau) = s_H) under the posterior ``prior[W]`` over worlds.
+    ``policies[B, S]``."""
+    prior = np.asarray(prior, float)
+    if np.any(prior < 0) or not math.isclose(prior.sum(), 1.0, rel_tol=1e-9):
+        raise ValueError(f"prior must be a probability vector over the worlds, got {prior}")
+    tuples = np.stack([final_states(transitions, p, start, horizon) for p in policies], 1)
+    mass: dict[tuple[int, ...], float] = {}
+    for t, p in zip(map(tuple, tuples), prior, strict=True):
+        mass[t] = mass.get(t, 0.0) + p
+    probs = np.array([p for p in mass.values() if p > 0])
+    return float(-(probs * np.log(probs)).sum())
+
+
+def all_deterministic_policies(num_states: int, num_actions: int) -> np.ndarray:
+    """Every map from states to actions, ``[A^S, S]``."""
+    return np.array(list(itertools.product(range(num_actions), repeat=num_states)))
+
+
+def greedy_population(
+    transitions: np.ndarray, prior: np.ndarray, population: int, start: int = 0, horizon: int = 1
+) -> tuple[np.ndarray, float]:
+    """The greedy cascade of eq. 6.8 over all deterministic policies: policy i maximises the
+    joint information gain given policies 1..i-1 (ties to the first). Returns the policies
+    ``[B, S]`` and their joint information gain."""
+    cands = all_deterministic_policies(transitions.shape[1], transitions.shape[2])
+    chosen: list[np.ndarray] = []
+    for _ in range(population):
+        gains = [
+            tabular_information_gain(transitions, prior, np.stack([*chosen, c]), start, horizon)
+            for c in cands
+        ]
+        chosen.append(cands[int(np.argmax(gains))])
+    pols = np.stack(chosen)
+    return pols, tabular_information_gain(transitions, prior, pols, start, horizon)
