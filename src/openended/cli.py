@@ -248,6 +248,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "rp1_main",
         "Ready Policy One | greedy | V+R, model-based exploration",
     ),
+    "cascade": (
+        "openended.worldmodels.cascade_run",
+        "cascade_main",
+        "CASCADE | P2E | PP2E | random: reward-free deployments of explorers in a world model",
+    ),
 }
 
 

@@ -1,0 +1,528 @@
+"""``openended cascade``: reward-free, deployment-efficient exploration (thesis 6.2.3).
+
+One chunk of the driver is one deployment:
+
+    collect   the frozen explorers (uniform random actions in deployment 0 and for Random) act
+              in ``num_envs`` copies of the real environment, filtering their observations
+              through the RSSM, for ``deployment_size`` transitions split evenly across the
+              explorers; every episode is a fresh procedurally generated level
+    coverage  the same frozen policies, one episode on each held-out level
+    model     ``model_steps`` updates of the RSSM and the ensemble on all deployments' data
+    explore   ``explorer_steps`` updates of the B explorers in imagination (eq. 6.9); none for
+              Random
+
+so a deployment's explorers are the ones trained after the previous deployment and nothing is
+updated while they collect. The checkpoint after each deployment holds the model, the
+explorers and the data, so ``--resume`` continues at the next deployment; a copy of the world
+model goes to ``deployments/<d>/world_model.msgpack``.
+
+Domains are one small table (:data:`DOMAINS`): the UED maze until the MiniGrid domains land.
+Data layout: streams ``[num_envs * deployments, T]`` (T = deployment_size / num_envs) in
+DreamerV2's step convention (see :mod:`openended.worldmodels.rssm`); observations are stored
+as uint8 (each domain's observation vector is binary).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from openended import driver
+from openended.atomic import atomic_write_bytes
+from openended.worldmodels.cascade import (
+    DisagreementConfig,
+    ExplorerConfig,
+    Explorers,
+    WorldModel,
+    cascade_mask,
+    objective_weights,
+)
+from openended.worldmodels.rssm import RSSMConfig, feat, initial_state
+
+# -- domains -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Domain:
+    """What the deployment loop needs of an environment family."""
+
+    env: Any
+    params: Any
+    sample_level: Callable[[jax.Array], Any]
+    """A fresh training level (procedural generation)."""
+    obs_vec: Callable[[Any], jax.Array]
+    """The observation as a flat binary vector (stored as uint8)."""
+    obs_dim: int
+    num_actions: int
+    position: Callable[[Any], jax.Array]
+    """The agent's cell ``int32[2]`` in an env state, for state coverage."""
+    free_cells: Callable[[Any], jax.Array]
+    """Number of cells an agent could occupy in a level (coverage's denominator)."""
+    max_steps: int
+    lam: float
+    """Table D.3's CASCADE weight for this domain."""
+
+
+def _maze(max_steps: int) -> Domain:
+    from openended.envs.maze import Maze, MazeParams
+    from openended.envs.maze_gen import sample_dr
+
+    env = Maze()
+    params = MazeParams(max_steps=max_steps)
+    v = params.view_size
+
+    def obs_vec(obs):
+        d = jax.nn.one_hot(obs.agent_dir, 4)
+        return jnp.concatenate([obs.image.reshape(-1), d]).astype(jnp.uint8)
+
+    return Domain(
+        env=env,
+        params=params,
+        sample_level=sample_dr,
+        obs_vec=obs_vec,
+        obs_dim=v * v * 3 + 4,
+        num_actions=env.num_actions,
+        position=lambda s: s.agent_pos,
+        free_cells=lambda lv: jnp.sum(~lv.wall_map),
+        max_steps=max_steps,
+        lam=0.1,  # FourRooms' value; the maze is the stand-in for it
+    )
+
+
+# name -> builder(max_steps or None for the domain's default). MiniGrid FourRooms and
+# MultiRoom-N4-S5 join here (table D.3: lam 0.1 and 0.3).
+DOMAINS: dict[str, Callable[[int | None], Domain]] = {
+    "maze": lambda max_steps: _maze(max_steps or 250),
+}
+
+
+def make_domain(name: str, max_steps: int | None = None) -> Domain:
+    if name not in DOMAINS:
+        raise ValueError(f"--env {name!r} unknown; allowed: {', '.join(DOMAINS)}")
+    return DOMAINS[name](max_steps)
+
+
+# -- config ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CascadeConfig:
+    """Reward-free deployments with a population of explorers in a learned world model. The
+    defaults are table D.3's MiniGrid protocol (5 deployments of 200k transitions, 20k model and
+    10k explorer updates) and DreamerV2's batch of 16 sequences of 50 steps."""
+
+    method: Literal["cascade", "p2e", "pp2e", "random"] = "cascade"
+    env: Literal["maze"] = "maze"
+    deployments: int = 5
+    """The budget: reward-free deployments, the first one random."""
+    deployment_size: int = 200_000
+    """Transitions collected per deployment (table D.3's batch size), split across explorers."""
+    population: int | None = None
+    """Explorers B; default 10 (the published CASCADE MiniGrid configs), 1 for P2E."""
+    lam: float | None = None
+    """CASCADE weight lambda of PopDiv; default table D.3's value for the domain."""
+    model_steps: int = 20_000
+    explorer_steps: int = 10_000
+    num_envs: int = 10
+    """Parallel environment copies per deployment (a multiple of the population)."""
+    batch_size: int = 16
+    seq_len: int = 50
+    max_steps: int | None = None
+    """Episode length; default the domain's own (the maze: 250)."""
+    eval_levels: int = 8
+    """Held-out levels for state coverage (drawn once, independently of the seed)."""
+    seed: int = 0
+    rssm: RSSMConfig = field(default_factory=RSSMConfig)
+    disagreement: DisagreementConfig = field(default_factory=DisagreementConfig)
+    explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
+
+    def resolved(self) -> CascadeConfig:
+        """The config with ``population`` and ``lam`` filled in, checked."""
+        pop = self.population
+        if pop is None:
+            pop = 1 if self.method == "p2e" else 10
+        if self.method == "p2e" and pop != 1:
+            raise ValueError(f"--population {pop}: P2E is one explorer; use pp2e for several")
+        lam = make_domain(self.env).lam if self.lam is None else self.lam
+        cfg = dataclasses.replace(self, population=pop, lam=lam)
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        objective_weights(self.method, float(self.lam if self.lam is not None else 0.0))
+        for name in ("deployments", "deployment_size", "num_envs", "batch_size", "seq_len"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"--{name.replace('_', '-')} {v!r} must be a positive integer")
+        for name in ("model_steps", "explorer_steps", "eval_levels"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"--{name.replace('_', '-')} {v!r} must be an integer >= 0")
+        pop = self.population or 1
+        if pop < 1:
+            raise ValueError(f"--population {pop} must be at least 1")
+        if self.num_envs % pop:
+            raise ValueError(
+                f"--num-envs {self.num_envs} must be a multiple of --population {pop} "
+                "(each explorer gets the same number of environments)"
+            )
+        if self.deployment_size % self.num_envs:
+            raise ValueError(
+                f"--deployment-size {self.deployment_size} must be a multiple of --num-envs "
+                f"{self.num_envs}"
+            )
+        if self.deployment_size // self.num_envs < self.seq_len:
+            raise ValueError(
+                f"--deployment-size {self.deployment_size} / --num-envs {self.num_envs} = "
+                f"{self.deployment_size // self.num_envs} steps per stream is shorter than "
+                f"--seq-len {self.seq_len}"
+            )
+
+
+# -- the job -----------------------------------------------------------------------------------
+
+
+@dataclass
+class CascadeState:
+    train: dict[str, Any]
+    """Pytree: ``wm`` (RSSM, ensemble, optimisers) and ``explorers``."""
+    data: dict[str, np.ndarray]
+    """Host arrays ``[streams, T, ...]``; the first ``deployment * num_envs`` streams are filled."""
+    deployment: int
+    found: int
+    """Rewarding episodes found so far, over all deployments."""
+
+
+DATA_KEYS = ("obs", "prev_action", "reward", "terminal", "is_first")
+
+
+class CascadeJob(driver.Job):
+    spec = driver.RunSpec("cascade", budget="deployments", unit="deployments", primary="coverage")
+    watch = ("model_loss", "recon", "kl", "ensemble_loss", "actor_loss", "critic_loss")
+
+    def __init__(self, cfg: CascadeConfig):
+        self.cfg = cfg = cfg.resolved()
+        self.chunk = 1
+        self.domain = make_domain(cfg.env, cfg.max_steps)
+        d = self.domain
+        self.world = WorldModel.create(cfg.rssm, cfg.disagreement, d.obs_dim, d.num_actions)
+        self.explorers = Explorers(cfg.explorer, self.world, cfg.population)
+        self.w_info, self.w_div, use_mask = objective_weights(cfg.method, cfg.lam)
+        pop = cfg.population
+        self.mask = cascade_mask(pop) if use_mask else jnp.zeros((pop, pop), bool)
+        self.steps_per_env = cfg.deployment_size // cfg.num_envs
+        self._collect = jax.jit(self._collect_impl, static_argnames=("random", "steps", "fixed"))
+        self._train_model = jax.jit(self._train_model_impl, static_argnames="n")
+        self._train_explorers = jax.jit(self._train_explorers_impl, static_argnames="n")
+        # held-out levels: drawn once from a key independent of the seed
+        keys = jax.random.split(jax.random.key(2**31 - 1), max(cfg.eval_levels, 1))
+        self.eval_levels = jax.vmap(d.sample_level)(keys)
+
+    # -- state ----------------------------------------------------------------------------
+
+    def init(self) -> CascadeState:
+        k_wm, k_ex = jax.random.split(jax.random.key(self.cfg.seed))
+        train = {"wm": self.world.init(k_wm), "explorers": self.explorers.init(k_ex)}
+        return CascadeState(train, self._empty_data(self.budget), 0, 0)
+
+    def _empty_data(self, deployments: int) -> dict[str, np.ndarray]:
+        n, t = deployments * self.cfg.num_envs, self.steps_per_env
+        return {
+            "obs": np.zeros((n, t, self.domain.obs_dim), np.uint8),
+            "prev_action": np.zeros((n, t), np.int32),
+            "reward": np.zeros((n, t), np.float32),
+            "terminal": np.zeros((n, t), bool),
+            "is_first": np.zeros((n, t), bool),
+        }
+
+    def progress(self, state: CascadeState) -> int:
+        return state.deployment
+
+    def checkpoint(self, state: CascadeState):
+        filled = state.deployment * self.cfg.num_envs
+        host = {
+            "data": {k: v[:filled] for k, v in state.data.items()},
+            "deployment": state.deployment,
+            "found": state.found,
+        }
+        return state.train, host
+
+    def restore(self, template: CascadeState, tree, host) -> CascadeState:
+        data = self._empty_data(max(self.budget, int(host["deployment"])))
+        for k in DATA_KEYS:
+            saved = np.asarray(host["data"][k])
+            data[k][: len(saved)] = saved
+        return CascadeState(tree, data, int(host["deployment"]), int(host["found"]))
+
+    def extend(self, state: CascadeState, budget: int) -> CascadeState:
+        need = budget * self.cfg.num_envs
+        if len(state.data["obs"]) < need:  # a raised budget: room for the new deployments
+            data = self._empty_data(budget)
+            for k in DATA_KEYS:
+                data[k][: len(state.data[k])] = state.data[k]
+            state = dataclasses.replace(state, data=data)
+        return state
+
+    # -- one deployment -------------------------------------------------------------------
+
+    def advance(self, state: CascadeState, limit: int):
+        cfg, d = self.cfg, state.deployment
+        k_col, k_cov, k_model, k_expl = jax.random.split(
+            jax.random.fold_in(jax.random.key(cfg.seed), d + 1), 4
+        )
+        random = d == 0 or cfg.method == "random"
+        train = state.train
+        model, actors = train["wm"]["model"], train["explorers"]["actor"]
+
+        t0 = time.perf_counter()
+        new = self._collect(
+            model, actors, k_col, random=random, steps=self.steps_per_env, fixed=False
+        )
+        new = jax.device_get(new)
+        collect_s = time.perf_counter() - t0
+        lo, hi = d * cfg.num_envs, (d + 1) * cfg.num_envs
+        for k in DATA_KEYS:
+            state.data[k][lo:hi] = new[k]
+        rewarding = int(np.sum(new["reward"] > 0))
+        episodes = int(np.sum(new["is_first"]))
+        row: dict[str, Any] = {
+            "deployment": d,
+            "policy": "random" if random else cfg.method,
+            "transitions": (d + 1) * cfg.deployment_size,
+            "episodes": episodes,
+            "rewarding_episodes": rewarding,
+            "rewarding_total": state.found + rewarding,
+            **self._coverage(model, actors, k_cov, random),
+            "collect_s": collect_s,
+        }
+
+        data = {k: jnp.asarray(v) for k, v in state.data.items()}
+        filled = jnp.int32(hi)
+        wm = train["wm"]
+        if cfg.model_steps:
+            t0 = time.perf_counter()
+            wm, m = self._train_model(wm, data, filled, k_model, n=cfg.model_steps)
+            m = jax.device_get(m)
+            dt = time.perf_counter() - t0
+            row.update({k: float(v) for k, v in m.items()})
+            row["model_updates_per_s"] = cfg.model_steps / dt
+        explorers = train["explorers"]
+        if cfg.explorer_steps and cfg.method != "random":
+            t0 = time.perf_counter()
+            explorers, m = self._train_explorers(
+                wm, explorers, data, filled, k_expl, n=cfg.explorer_steps
+            )
+            m = jax.device_get(m)
+            dt = time.perf_counter() - t0
+            for k, v in m.items():
+                row[k] = float(np.mean(v))
+                if k in ("infogain", "popdiv"):
+                    row[f"{k}_per_explorer"] = [float(x) for x in v]
+            row["explorer_updates_per_s"] = cfg.explorer_steps / dt
+        train = {"wm": wm, "explorers": explorers}
+        self._save_world_model(d, wm)
+        state = CascadeState(train, state.data, d + 1, state.found + rewarding)
+        return state, row
+
+    def _save_world_model(self, d: int, wm: dict[str, Any]) -> None:
+        path = Path(self.run_dir) / "deployments" / f"{d}" / "world_model.msgpack"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tree = {"model": wm["model"], "ensemble": wm["ensemble"]}
+        atomic_write_bytes(path, flax.serialization.to_bytes(jax.device_get(tree)))
+
+    # -- collection in the real environment -----------------------------------------------
+
+    def _collect_impl(self, model, actors, key, *, random: bool, steps: int, fixed: bool):
+        """Run the frozen policies (or uniform actions) in ``num_envs`` envs (``fixed``: on the
+        held-out levels, one row per (level, explorer)) for ``steps`` steps each."""
+        cfg, dom, rssm = self.cfg, self.domain, self.world.rssm
+        env, params = dom.env, dom.params
+        pop = cfg.population
+        if fixed:
+            n_lv = self.eval_levels.agent_pos.shape[0]
+            levels = jax.tree.map(lambda x: jnp.repeat(x, pop, 0), self.eval_levels)
+            who = jnp.tile(jnp.arange(pop), n_lv)
+            n = n_lv * pop
+        else:
+            n = cfg.num_envs
+            levels = None
+            who = jnp.arange(n) // (n // pop)
+        my_actor = jax.tree.map(lambda p: p[who], actors)
+
+        def one_env(actor, level, k):
+            k_lvl, k_reset, k_run = jax.random.split(k, 3)
+
+            def new_level(kk):
+                return level if fixed else dom.sample_level(kk)
+
+            obs, st = env.reset_to_level(k_reset, new_level(k_lvl), params)
+            carry = (
+                st, dom.obs_vec(obs), jnp.int32(0), jnp.float32(0), jnp.bool_(False),
+                jnp.bool_(True), jnp.bool_(False), initial_state(rssm.cfg),
+            )  # fmt: skip
+
+            def step(c, kk):
+                st, ov, pa, r, term, first, done, h = c
+                k_obs, k_act, k_env, k_lv, k_rs = jax.random.split(kk, 5)
+                rec = {
+                    "obs": ov, "prev_action": pa, "reward": r, "terminal": term,
+                    "is_first": first, "pos": dom.position(st),
+                }  # fmt: skip
+                if random:
+                    action = jax.random.randint(k_act, (), 0, dom.num_actions)
+                else:
+                    embed = rssm.encode(model, ov.astype(jnp.float32))
+                    h, _ = rssm.obs_step(model, h, pa, embed, first, k_obs)
+                    action = self.explorers.act(actor, feat(h), k_act)
+                obs2, st2, r2, d2, info = env.step(k_env, st, action, params)
+                obs0, st0 = env.reset_to_level(k_rs, new_level(k_lv), params)
+                stepped = (st2, dom.obs_vec(obs2), action.astype(jnp.int32),
+                           r2.astype(jnp.float32), jnp.asarray(info["solved"], bool),
+                           jnp.bool_(False), jnp.asarray(d2, bool))  # fmt: skip
+                reset = (st0, dom.obs_vec(obs0), jnp.int32(0), jnp.float32(0),
+                         jnp.bool_(False), jnp.bool_(True), jnp.bool_(False))  # fmt: skip
+                nxt = jax.tree.map(lambda a, b: jnp.where(done, a, b), reset, stepped)
+                return (*nxt, h), rec
+
+            _, recs = jax.lax.scan(step, carry, jax.random.split(k_run, steps))
+            return recs
+
+        keys = jax.random.split(key, n)
+        if fixed:
+            return jax.vmap(one_env)(my_actor, levels, keys)
+        return jax.vmap(lambda a, k: one_env(a, None, k))(my_actor, keys)
+
+    def _coverage(self, model, actors, key, random: bool) -> dict[str, Any]:
+        """State coverage of the deployment's policies: one episode per held-out level."""
+        cfg = self.cfg
+        if cfg.eval_levels == 0:
+            return {}
+        recs = jax.device_get(
+            self._collect(model, actors, key, random=random, steps=self.domain.max_steps + 1,
+                          fixed=True)
+        )  # fmt: skip
+        pop = cfg.population
+        first_ep = np.cumsum(recs["is_first"], 1) == 1  # [n, T]: steps of the first episode
+        free = np.asarray(jax.vmap(self.domain.free_cells)(self.eval_levels))
+        union, per = 0, np.zeros(pop)
+        for lv in range(cfg.eval_levels):
+            cells = set()
+            for i in range(pop):
+                r = lv * pop + i
+                mine = {tuple(p) for p in recs["pos"][r][first_ep[r]]}
+                per[i] += len(mine) / free[lv]
+                cells |= mine
+            union += len(cells) / free[lv]
+        return {
+            "coverage": float(union / cfg.eval_levels),
+            "coverage_per_explorer": float(per.mean() / cfg.eval_levels),
+        }
+
+    # -- training -------------------------------------------------------------------------
+
+    def _sample_batch(self, data, filled, key):
+        """DreamerV2's batch: ``batch_size`` random windows of ``seq_len`` steps, time-major;
+        the first step of each is treated as an episode start (zero recurrent state)."""
+        cfg = self.cfg
+        k_s, k_t = jax.random.split(key)
+        stream = jax.random.randint(k_s, (cfg.batch_size,), 0, filled)
+        start = jax.random.randint(k_t, (cfg.batch_size,), 0, self.steps_per_env - cfg.seq_len + 1)
+
+        def window(x):
+            def one(s, t):
+                return jax.lax.dynamic_slice_in_dim(x[s], t, cfg.seq_len, 0)
+
+            return jnp.swapaxes(jax.vmap(one)(stream, start), 0, 1)
+
+        batch = {k: window(data[k]) for k in DATA_KEYS}
+        batch["obs"] = batch["obs"].astype(jnp.float32)
+        batch["is_first"] = batch["is_first"].at[0].set(True)
+        return batch
+
+    def _train_model_impl(self, wm, data, filled, key, *, n: int):
+        def step(wm, k):
+            k_b, k_m = jax.random.split(k)
+            return self.world.train_step(wm, self._sample_batch(data, filled, k_b), k_m)
+
+        wm, metrics = jax.lax.scan(step, wm, jax.random.split(key, n))
+        tail = max(1, n // 10)  # the mean over the last tenth of the updates
+        return wm, jax.tree.map(lambda m: m[-tail:].mean(), metrics)
+
+    def _train_explorers_impl(self, wm, explorers, data, filled, key, *, n: int):
+        def step(pop, k):
+            k_b, k_o, k_i = jax.random.split(k, 3)
+            batch = self._sample_batch(data, filled, k_b)
+            post, _ = self.world.rssm.observe(
+                wm["model"], batch["obs"], batch["prev_action"], batch["is_first"], k_o
+            )
+            start = jax.tree.map(lambda x: jax.lax.stop_gradient(x.reshape(-1, *x.shape[2:])), post)
+            return self.explorers.train_step(
+                wm, pop, start, k_i, self.mask, self.w_info, self.w_div
+            )
+
+        explorers, metrics = jax.lax.scan(step, explorers, jax.random.split(key, n))
+        tail = max(1, n // 10)
+        return explorers, jax.tree.map(lambda m: m[-tail:].mean(0), metrics)
+
+    # -- the end --------------------------------------------------------------------------
+
+    def finish(self, run_dir: Path, state: CascadeState) -> dict[str, Any]:
+        rows = [r for r in _read_metrics(run_dir) if "deployment" in r]
+        curve = {
+            k: [r.get(k) for r in rows]
+            for k in ("coverage", "coverage_per_explorer", "rewarding_episodes", "rewarding_total")
+        }
+        last = rows[-1] if rows else {}
+        return {
+            "method": self.cfg.method,
+            "env": self.cfg.env,
+            "population": self.cfg.population,
+            "lam": self.cfg.lam,
+            "coverage": last.get("coverage"),
+            "rewarding_total": state.found,
+            "per_deployment": curve,
+        }
+
+    def postfix(self, row):
+        out = {}
+        if "coverage" in row:
+            out["cov"] = f"{row['coverage']:.3f}"
+        if "model_loss" in row:
+            out["model"] = f"{row['model_loss']:.3g}"
+        return out
+
+    def summary(self, result):
+        cov = result.get("coverage")
+        cov_s = f"coverage {cov:.3f}, " if isinstance(cov, float) else ""
+        return f"{cov_s}rewarding episodes {result.get('rewarding_total')}"
+
+
+def _read_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    import json
+
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def cascade_main(argv: list[str]) -> int:
+    """``openended cascade``: CASCADE | P2E | PP2E | Random reward-free deployments."""
+    from openended.commands import run_command
+
+    doc = (
+        "Reward-free, deployment-efficient exploration (thesis 6.2.3): a population of explorers "
+        "trained in a DreamerV2-style world model on lam * PopDiv + (1 - lam) * InfoGain "
+        "(cascade), InfoGain alone (p2e: one explorer; pp2e: independent explorers), or "
+        "uniform random actions (random). The budget is --deployments."
+    )
+    return run_command("openended cascade", CascadeConfig, CascadeConfig(), doc, CascadeJob, argv)
