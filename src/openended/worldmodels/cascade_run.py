@@ -220,7 +220,7 @@ class CascadeJob(driver.Job):
         pop = cfg.population
         self.mask = cascade_mask(pop) if use_mask else jnp.zeros((pop, pop), bool)
         self.steps_per_env = cfg.deployment_size // cfg.num_envs
-        self._collect = jax.jit(self._collect_impl, static_argnames=("random", "steps", "fixed"))
+        self._collect = jax.jit(self._collect_impl, static_argnames=("steps", "fixed"))
         self._train_model = jax.jit(self._train_model_impl, static_argnames="n")
         self._train_explorers = jax.jit(self._train_explorers_impl, static_argnames="n")
         # held-out levels: drawn once from a key independent of the seed
@@ -285,7 +285,7 @@ class CascadeJob(driver.Job):
 
         t0 = time.perf_counter()
         new = self._collect(
-            model, actors, k_col, random=random, steps=self.steps_per_env, fixed=False
+            model, actors, k_col, jnp.bool_(random), steps=self.steps_per_env, fixed=False
         )
         new = jax.device_get(new)
         collect_s = time.perf_counter() - t0
@@ -341,9 +341,10 @@ class CascadeJob(driver.Job):
 
     # -- collection in the real environment -----------------------------------------------
 
-    def _collect_impl(self, model, actors, key, *, random: bool, steps: int, fixed: bool):
-        """Run the frozen policies (or uniform actions) in ``num_envs`` envs (``fixed``: on the
-        held-out levels, one row per (level, explorer)) for ``steps`` steps each."""
+    def _collect_impl(self, model, actors, key, random, *, steps: int, fixed: bool):
+        """Run the frozen policies (or uniform actions, where ``random``) in ``num_envs`` envs
+        (``fixed``: on the held-out levels, one row per (level, explorer)) for ``steps`` steps
+        each. ``random`` is traced, so deployment 0 and the rest share one compilation."""
         cfg, dom, rssm = self.cfg, self.domain, self.world.rssm
         env, params = dom.env, dom.params
         pop = cfg.population
@@ -377,12 +378,14 @@ class CascadeJob(driver.Job):
                     "obs": ov, "prev_action": pa, "reward": r, "terminal": term,
                     "is_first": first, "pos": dom.position(st),
                 }  # fmt: skip
-                if random:
-                    action = jax.random.randint(k_act, (), 0, dom.num_actions)
-                else:
-                    embed = rssm.encode(model, ov.astype(jnp.float32))
-                    h, _ = rssm.obs_step(model, h, pa, embed, first, k_obs)
-                    action = self.explorers.act(actor, feat(h), k_act)
+                k_act, k_uniform = jax.random.split(k_act)
+                embed = rssm.encode(model, ov.astype(jnp.float32))
+                h, _ = rssm.obs_step(model, h, pa, embed, first, k_obs)
+                action = jnp.where(
+                    random,
+                    jax.random.randint(k_uniform, (), 0, dom.num_actions),
+                    self.explorers.act(actor, feat(h), k_act),
+                )
                 obs2, st2, r2, d2, info = env.step(k_env, st, action, params)
                 obs0, st0 = env.reset_to_level(k_rs, new_level(k_lv), params)
                 stepped = (st2, dom.obs_vec(obs2), action.astype(jnp.int32),
@@ -407,7 +410,7 @@ class CascadeJob(driver.Job):
         if cfg.eval_levels == 0:
             return {}
         recs = jax.device_get(
-            self._collect(model, actors, key, random=random, steps=self.domain.max_steps + 1,
+            self._collect(model, actors, key, jnp.bool_(random), steps=self.domain.max_steps + 1,
                           fixed=True)
         )  # fmt: skip
         pop = cfg.population
