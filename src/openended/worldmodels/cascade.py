@@ -95,7 +95,10 @@ class Disagreement:
 
     def intrinsic(self, params: Params, f: jax.Array, action: jax.Array) -> jax.Array:
         """InfoGain's per-step reward: the variance across members, mean over dimensions."""
-        return jnp.var(self.predict(params, f, action), axis=0).mean(-1)
+        pred = self.predict(params, f, action)
+        # shifted by member 0 (exactly 0 when the members agree, and better conditioned)
+        d = pred - pred[:1]
+        return (jnp.mean(d**2, 0) - jnp.mean(d, 0) ** 2).mean(-1)
 
     def loss(self, params: Params, f: jax.Array, action: jax.Array, target: jax.Array) -> jax.Array:
         """Each member's MSE on (feat_t, a_t) -> z_{t+1}, summed over members (every member

@@ -274,11 +274,14 @@ class CascadeJob(driver.Job):
 
     # -- one deployment -------------------------------------------------------------------
 
+    def keys(self, d: int) -> jax.Array:
+        """Deployment d's keys (collect, coverage, model, explorers): a function of the seed and
+        d alone, so a resumed run repeats an uninterrupted one."""
+        return jax.random.split(jax.random.fold_in(jax.random.key(self.cfg.seed), d + 1), 4)
+
     def advance(self, state: CascadeState, limit: int):
         cfg, d = self.cfg, state.deployment
-        k_col, k_cov, k_model, k_expl = jax.random.split(
-            jax.random.fold_in(jax.random.key(cfg.seed), d + 1), 4
-        )
+        k_col, k_cov, k_model, k_expl = self.keys(d)
         random = d == 0 or cfg.method == "random"
         train = state.train
         model, actors = train["wm"]["model"], train["explorers"]["actor"]

@@ -1,0 +1,304 @@
+"""CASCADE: the RSSM, InfoGain, PopDiv, the explorer population, Lemma 8, and the deployment run."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from openended import cli, runs
+from openended.worldmodels.cascade import (
+    Disagreement,
+    DisagreementConfig,
+    ExplorerConfig,
+    Explorers,
+    WorldModel,
+    all_deterministic_policies,
+    cascade_mask,
+    greedy_population,
+    lambda_return,
+    objective_weights,
+    popdiv,
+    tabular_information_gain,
+)
+from openended.worldmodels.rssm import RSSMConfig, feat
+
+TINY = RSSMConfig(deter=32, stoch=4, classes=4, hidden=32, embed=32, mlp=(32,), lr=3e-3)
+TINY_FLAGS = [
+    "--rssm.deter", "32", "--rssm.stoch", "4", "--rssm.classes", "4", "--rssm.hidden", "32",
+    "--rssm.embed", "32", "--rssm.mlp", "32", "--disagreement.hidden", "32",
+    "--explorer.hidden", "32", "--explorer.horizon", "5",
+    "--deployment-size", "160", "--num-envs", "4", "--population", "2",
+    "--model-steps", "10", "--explorer-steps", "4", "--seq-len", "16", "--batch-size", "4",
+    "--eval-levels", "2", "--max-steps", "24", "--no-progress",
+]  # fmt: skip
+
+
+def chain_data(key, n=24, t=20, k=6):
+    """A deterministic world: state s' = (s + a) mod k, observed as one-hot(s)."""
+    k_s, k_a = jax.random.split(key)
+    s0 = jax.random.randint(k_s, (n,), 0, k)
+    acts = jax.random.randint(k_a, (t, n), 0, 3)
+
+    def step(s, a):
+        return (s + a) % k, s
+
+    _, states = jax.lax.scan(step, s0, acts)
+    prev = jnp.concatenate([jnp.zeros((1, n), jnp.int32), acts[:-1]])
+    return {
+        "obs": jax.nn.one_hot(states, k),
+        "prev_action": prev,
+        "reward": (states == 0).astype(jnp.float32),
+        "terminal": jnp.zeros((t, n), bool),
+        "is_first": jnp.zeros((t, n), bool).at[0].set(True),
+    }
+
+
+@pytest.fixture(scope="module")
+def trained():
+    """A tiny RSSM + ensemble trained on the chain world, with its loss curve."""
+    world = WorldModel.create(TINY, DisagreementConfig(members=4, hidden=(32,)), 6, 3)
+    data = chain_data(jax.random.key(0))
+
+    @jax.jit
+    def train(wm, key):
+        def step(wm, k):
+            return world.train_step(wm, data, k)
+
+        return jax.lax.scan(step, wm, jax.random.split(key, 300))
+
+    wm, metrics = train(world.init(jax.random.key(1)), jax.random.key(2))
+    return world, wm, jax.device_get(metrics), data
+
+
+def test_rssm_reconstruction_and_kl_fall(trained):
+    _, _, m, _ = trained
+    recon, kl = m["recon"], m["kl"]
+    assert recon[-20:].mean() < 0.2 * recon[:5].mean()
+    # the posterior first learns to encode o_t (KL up), then the prior learns the deterministic
+    # dynamics and catches up (KL down)
+    peak = int(np.argmax(kl))
+    assert peak < len(kl) - 50
+    assert kl[-20:].mean() < 0.6 * kl[peak]
+    assert m["ensemble_loss"][-20:].mean() < 0.5 * m["ensemble_loss"][:5].mean()
+
+
+def test_imagined_rollouts_shapes_and_finite(trained):
+    world, wm, _, data = trained
+    rssm = world.rssm
+    post, _ = rssm.observe(
+        wm["model"], data["obs"], data["prev_action"], data["is_first"], jax.random.key(3)
+    )
+    start = jax.tree.map(lambda x: x[-1], post)  # [N]
+    n, h = start.deter.shape[0], 7
+
+    def policy(f, k):
+        return jax.random.randint(k, f.shape[:-1], 0, 3)
+
+    states, actions = rssm.imagine(wm["model"], policy, start, jax.random.key(4), h)
+    assert states.deter.shape == (h + 1, n, TINY.deter)
+    assert states.stoch.shape == (h + 1, n, TINY.stoch, TINY.classes)
+    assert actions.shape == (h, n)
+    assert feat(states).shape == (h + 1, n, TINY.feat_size)
+    np.testing.assert_array_equal(states.deter[0], start.deter)
+    assert np.all(np.isfinite(np.asarray(feat(states))))
+    np.testing.assert_allclose(np.asarray(states.stoch[1:]).sum(-1), 1.0, atol=1e-6)
+    # the prior predicts the observation it has not seen: decode imagined one-hot states
+    obs_hat, _, _ = rssm.heads(wm["model"], feat(states))
+    assert np.all(np.isfinite(np.asarray(obs_hat)))
+
+
+def test_ensemble_variance_zero_for_equal_members_and_grows_off_data():
+    dis = Disagreement(DisagreementConfig(members=5, hidden=(32,), lr=3e-3), 4, 3, 2)
+    params = dis.init(jax.random.key(0))
+    x = jax.random.normal(jax.random.key(1), (256, 4))
+    a = jax.random.randint(jax.random.key(2), (256,), 0, 2)
+    same = jax.tree.map(lambda p: jnp.broadcast_to(p[:1], p.shape), params)
+    assert float(jnp.max(dis.intrinsic(same, x, a))) == 0.0
+    assert float(jnp.min(dis.intrinsic(params, x, a))) > 0.0
+
+    target = jnp.stack([jnp.sin(x[:, 0]), x[:, 1] * a, jnp.cos(x[:, 2])], -1)
+
+    @jax.jit
+    def fit(p):
+        opt = dis.optimizer.init(p)
+
+        def step(c, _):
+            p, o = c
+            g = jax.grad(dis.loss)(p, x, a, target)
+            u, o = dis.optimizer.update(g, o, p)
+            return (jax.tree.map(jnp.add, p, u), o), None
+
+        return jax.lax.scan(step, (p, opt), None, length=400)[0][0]
+
+    params = fit(params)
+    inside = float(dis.intrinsic(params, x, a).mean())
+    outside = float(dis.intrinsic(params, x + 6.0, a).mean())
+    assert outside > 10 * inside
+
+
+def popdiv_reference(final: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    b, n, _ = final.shape
+    out = np.zeros((b, n))
+    for i in range(b):
+        dataset = [final[j, m] for j in range(b) if mask[i, j] for m in range(n)]
+        if not dataset:
+            continue
+        for t in range(n):
+            sq = sum(float(np.sum((final[i, t] - y) ** 2)) for y in dataset)
+            out[i, t] = sq / max(len(dataset) - 1, 1)
+    return out
+
+
+def test_popdiv_matches_numpy_reference():
+    rng = np.random.default_rng(0)
+    final = rng.normal(size=(4, 5, 3)).astype(np.float32)
+    mask = np.asarray(cascade_mask(4))
+    np.testing.assert_array_equal(mask, np.tril(np.ones((4, 4), bool), -1))
+    got = np.asarray(popdiv(jnp.asarray(final), jnp.asarray(mask)))
+    np.testing.assert_allclose(got, popdiv_reference(final, mask), rtol=1e-5, atol=1e-5)
+    assert np.all(got[0] == 0) and np.all(got[1:] > 0)
+    # hand-made: explorer 2's final latents at distance 3 from explorer 1's two identical ones
+    hand = np.zeros((2, 2, 2), np.float32)
+    hand[1] = [3.0, 0.0]
+    np.testing.assert_allclose(np.asarray(popdiv(jnp.asarray(hand), cascade_mask(2)))[1], 18.0)
+    # an arbitrary mask (PP2E sees no one)
+    other = rng.random((4, 4)) < 0.5
+    got = np.asarray(popdiv(jnp.asarray(final), jnp.asarray(other)))
+    np.testing.assert_allclose(got, popdiv_reference(final, other), rtol=1e-5, atol=1e-5)
+    assert float(jnp.abs(popdiv(jnp.asarray(final), jnp.zeros((4, 4), bool))).max()) == 0.0
+
+
+def test_popdiv_gradient_only_through_own_latents():
+    final = jax.random.normal(jax.random.key(0), (3, 4, 2))
+    g = jax.grad(lambda f: popdiv(f, cascade_mask(3))[2].sum())(final)
+    # explorer 3's PopDiv moves only explorer 3's latents; 1 and 2 are under stop-gradient
+    assert float(jnp.abs(g[:2]).max()) == 0.0 and float(jnp.abs(g[2]).max()) > 0.0
+
+
+def test_objective_first_explorer_is_infogain_only(trained):
+    world, wm, _, data = trained
+    ex = Explorers(ExplorerConfig(horizon=5, hidden=(16,)), world, 3)
+    pop = ex.init(jax.random.key(5))
+    post, _ = world.rssm.observe(
+        wm["model"], data["obs"], data["prev_action"], data["is_first"], jax.random.key(6)
+    )
+    start = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), post)
+    states, actions = ex.imagine(wm, pop, start, jax.random.key(7))
+    assert states.deter.shape == (3, 6, start.deter.shape[0], TINY.deter)
+    w_info, w_div, use_mask = objective_weights("cascade", 0.3)
+    assert (w_info, w_div, use_mask) == (0.7, 0.3, True)
+    reward, stats = ex.rewards(wm["ensemble"], states, actions, cascade_mask(3), w_info, w_div)
+    info = world.disagreement.intrinsic(wm["ensemble"], feat(states)[:, :-1], actions)
+    np.testing.assert_allclose(np.asarray(reward[0]), 0.7 * np.asarray(info[0]), rtol=1e-6)
+    assert float(stats["popdiv"][0]) == 0.0 and float(stats["popdiv"][2]) > 0.0
+    # later explorers get PopDiv on the last imagined step only
+    np.testing.assert_allclose(np.asarray(reward[2, :-1]), 0.7 * np.asarray(info[2, :-1]), 1e-6)
+    div = popdiv(states.deter[:, -1], cascade_mask(3))
+    np.testing.assert_allclose(
+        np.asarray(reward[2, -1]), np.asarray(0.7 * info[2, -1] + 0.3 * div[2]), rtol=1e-5
+    )
+    assert objective_weights("p2e", 0.3) == (1.0, 0.0, False)
+    with pytest.raises(ValueError, match="allowed"):
+        objective_weights("greedy", 0.1)
+
+
+def test_lambda_return_known_values():
+    r = jnp.array([1.0, 0.0, 2.0])
+    v = jnp.array([0.0, 1.0, 1.0, 4.0])
+    d = jnp.full(3, 0.5)
+    # lam = 1: discounted Monte-Carlo with bootstrap v_H; lam = 0: one-step TD targets
+    np.testing.assert_allclose(lambda_return(r, v, d, 1.0), [1 + 0.25 * 2 + 0.125 * 4, 2, 4])
+    np.testing.assert_allclose(lambda_return(r, v, d, 0.0), [1.5, 0.5, 4.0])
+
+
+def test_lemma8_identical_policies_gain_strictly_less():
+    # Two actions, one step from state 0. Four equally likely deterministic worlds differ in
+    # where each action leads (state 1 or 2): one policy's final state splits them in two.
+    trans = np.zeros((4, 3, 2), int)
+    for w, (s0, s1) in enumerate([(1, 1), (1, 2), (2, 1), (2, 2)]):
+        trans[w, 0] = [s0, s1]
+        trans[w, 1:] = [[1, 1], [2, 2]]
+    prior = np.full(4, 0.25)
+    pols = all_deterministic_policies(3, 2)
+    single = max(tabular_information_gain(trans, prior, p[None]) for p in pols)
+    identical = max(tabular_information_gain(trans, prior, np.stack([p, p])) for p in pols)
+    best = max(tabular_information_gain(trans, prior, np.stack([p, q])) for p in pols for q in pols)
+    np.testing.assert_allclose([single, identical, best], [np.log(2), np.log(2), np.log(4)])
+    assert identical < best
+    chosen, gain = greedy_population(trans, prior, 2)
+    assert chosen[0][0] != chosen[1][0] and gain == pytest.approx(best)
+    with pytest.raises(ValueError, match="probability"):
+        tabular_information_gain(trans, np.ones(4), pols[:1])
+
+
+def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert cli.main(["cascade", "--out", str(full), "--deployments", "2", *TINY_FLAGS]) == 0
+    assert cli.main(["cascade", "--out", str(part), "--deployments", "1", *TINY_FLAGS]) == 0
+    assert (
+        cli.main(["cascade", "--out", str(part), "--deployments", "2", "--resume", "--no-progress"])
+        == 0
+    )
+    from openended import driver
+
+    def rows(d):
+        return driver.without_timings(
+            [
+                {k: v for k, v in r.items() if not k.endswith("_per_s") and k != "collect_s"}
+                for r in map(json.loads, (d / "metrics.jsonl").read_text().splitlines())
+            ]
+        )
+
+    assert [r["deployment"] for r in rows(full)] == [0, 1]
+    assert rows(part) == rows(full)
+    res = json.loads((part / "eval.json").read_text())
+    assert res["deployments"] == 2 and res["method"] == "cascade" and 0 < res["coverage"] <= 1
+    assert (part / "deployments" / "1" / "world_model.msgpack").exists()
+    r0, r1 = rows(full)
+    assert r0["policy"] == "random" and r1["policy"] == "cascade"
+    assert r1["transitions"] == 320 and r1["popdiv_per_explorer"][0] == 0.0
+
+    # deployment 1's data is what the explorers saved after deployment 0 produce, untouched
+    from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
+
+    cfg = driver.config_from_json(CascadeConfig, runs.read_json(full / "config.json")["config"])
+    job = CascadeJob(cfg)
+    job.run_dir = full
+    state0 = job.init()
+
+    def load(d):
+        manifest = runs.checkpoint_stem(full, d).with_suffix(".json")
+        return job.restore(state0, *runs.load_checkpoint(manifest, job.template(state0))[1:])
+
+    after0, final = load(1), load(2)
+    train = after0.train
+    redo = job._collect(
+        train["wm"]["model"], train["explorers"]["actor"], job.keys(1)[0], jnp.bool_(False),
+        steps=job.steps_per_env, fixed=False,
+    )  # fmt: skip
+    for k in ("obs", "prev_action", "is_first"):
+        np.testing.assert_array_equal(np.asarray(redo[k]), final.data[k][4:8])
+    np.testing.assert_array_equal(final.data["obs"][:4], after0.data["obs"][:4])
+    # and the explorers did change between deployments (they were trained after collecting)
+    a0 = jax.tree.leaves(after0.train["explorers"]["actor"])[0]
+    a1 = jax.tree.leaves(final.train["explorers"]["actor"])[0]
+    assert not np.array_equal(np.asarray(a0), np.asarray(a1))
+
+
+def test_cascade_config_errors():
+    from openended.worldmodels.cascade_run import CascadeConfig
+
+    with pytest.raises(ValueError, match="P2E is one explorer"):
+        CascadeConfig(method="p2e", population=3).resolved()
+    with pytest.raises(ValueError, match="multiple of --population"):
+        CascadeConfig(population=3, num_envs=10).resolved()
+    with pytest.raises(ValueError, match="shorter than"):
+        CascadeConfig(deployment_size=100, num_envs=10).resolved()
+    with pytest.raises(ValueError, match=r"--lam 1.5"):
+        CascadeConfig(lam=1.5).resolved()
+    cfg = CascadeConfig(method="p2e").resolved()
+    assert cfg.population == 1 and cfg.lam == 0.1
