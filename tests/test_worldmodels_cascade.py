@@ -187,7 +187,7 @@ def test_objective_first_explorer_is_infogain_only(trained):
         wm["model"], data["obs"], data["prev_action"], data["is_first"], jax.random.key(6)
     )
     start = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), post)
-    states, actions = ex.imagine(wm, pop, start, jax.random.key(7))
+    states, actions = jax.jit(ex.imagine)(wm, pop, start, jax.random.key(7))
     assert states.deter.shape == (3, 6, start.deter.shape[0], TINY.deter)
     w_info, w_div, use_mask = objective_weights("cascade", 0.3)
     assert (w_info, w_div, use_mask) == (0.7, 0.3, True)
@@ -236,14 +236,19 @@ def test_lemma8_identical_policies_gain_strictly_less():
 
 
 def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
+    from openended import commands, driver
+    from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
+
     full, part = tmp_path / "full", tmp_path / "part"
-    assert cli.main(["cascade", "--out", str(full), "--deployments", "2", *TINY_FLAGS]) == 0
-    assert cli.main(["cascade", "--out", str(part), "--deployments", "1", *TINY_FLAGS]) == 0
-    assert (
-        cli.main(["cascade", "--out", str(part), "--deployments", "2", "--resume", "--no-progress"])
-        == 0
+    argv = ["--deployments", "2", *TINY_FLAGS]
+    assert cli.main(["cascade", "--out", str(full), *argv]) == 0
+    # the same run stopped after its first deployment (as by Ctrl-C), then resumed by the CLI
+    cmd = commands.parse(
+        "openended cascade", CascadeConfig, CascadeConfig(), "", ["--out", str(part), *argv]
     )
-    from openended import driver
+    res = driver.run(CascadeJob(cmd.config), part, progress=False, on_chunk=lambda c, r: True)
+    assert res.status == "interrupted" and not (part / "eval.json").exists()
+    assert cli.main(["cascade", "--out", str(part), "--resume", "--no-progress"]) == 0
 
     def rows(d):
         return driver.without_timings(
@@ -263,8 +268,6 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     assert r1["transitions"] == 320 and r1["popdiv_per_explorer"][0] == 0.0
 
     # deployment 1's data is what the explorers saved after deployment 0 produce, untouched
-    from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
-
     cfg = driver.config_from_json(CascadeConfig, runs.read_json(full / "config.json")["config"])
     job = CascadeJob(cfg)
     job.run_dir = full
@@ -276,8 +279,9 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
 
     after0, final = load(1), load(2)
     train = after0.train
-    redo = job._collect(
-        train["wm"]["model"], train["explorers"]["actor"], job.keys(1)[0], jnp.bool_(False),
+    redo = job.prog.collect(
+        train["wm"]["model"], train["explorers"]["actor"], job.prog.keys(cfg.seed, 1)[0],
+        jnp.bool_(False),
         steps=job.steps_per_env, fixed=False,
     )  # fmt: skip
     for k in ("obs", "prev_action", "is_first"):

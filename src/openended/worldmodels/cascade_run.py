@@ -25,6 +25,7 @@ as uint8 (each domain's observation vector is binary).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -205,13 +206,12 @@ class CascadeState:
 DATA_KEYS = ("obs", "prev_action", "reward", "terminal", "is_first")
 
 
-class CascadeJob(driver.Job):
-    spec = driver.RunSpec("cascade", budget="deployments", unit="deployments", primary="coverage")
-    watch = ("model_loss", "recon", "kl", "ensemble_loss", "actor_loss", "critic_loss")
+class CascadeProgram:
+    """The jitted parts of a deployment for one (resolved) config: collection in the real
+    environment, state coverage, world-model and explorer training."""
 
     def __init__(self, cfg: CascadeConfig):
-        self.cfg = cfg = cfg.resolved()
-        self.chunk = 1
+        self.cfg = cfg
         self.domain = make_domain(cfg.env, cfg.max_steps)
         d = self.domain
         self.world = WorldModel.create(cfg.rssm, cfg.disagreement, d.obs_dim, d.num_actions)
@@ -220,127 +220,20 @@ class CascadeJob(driver.Job):
         pop = cfg.population
         self.mask = cascade_mask(pop) if use_mask else jnp.zeros((pop, pop), bool)
         self.steps_per_env = cfg.deployment_size // cfg.num_envs
-        self._collect = jax.jit(self._collect_impl, static_argnames=("steps", "fixed"))
-        self._train_model = jax.jit(self._train_model_impl, static_argnames="n")
-        self._train_explorers = jax.jit(self._train_explorers_impl, static_argnames="n")
+        self.collect = jax.jit(self._collect_impl, static_argnames=("steps", "fixed"))
+        self.train_model = jax.jit(self._train_model_impl, static_argnames="n")
+        self.train_explorers = jax.jit(self._train_explorers_impl, static_argnames="n")
         # held-out levels: drawn once from a key independent of the seed
         keys = jax.random.split(jax.random.key(2**31 - 1), max(cfg.eval_levels, 1))
-        self.eval_levels = jax.vmap(d.sample_level)(keys)
+        self.eval_levels = jax.jit(jax.vmap(d.sample_level))(keys)
+        self.init = jax.jit(
+            lambda k_wm, k_ex: {"wm": self.world.init(k_wm), "explorers": self.explorers.init(k_ex)}
+        )  # un-jitted, flax's init runs op by op: seconds on a CPU
 
-    # -- state ----------------------------------------------------------------------------
-
-    def init(self) -> CascadeState:
-        k_wm, k_ex = jax.random.split(jax.random.key(self.cfg.seed))
-        train = {"wm": self.world.init(k_wm), "explorers": self.explorers.init(k_ex)}
-        return CascadeState(train, self._empty_data(self.budget), 0, 0)
-
-    def _empty_data(self, deployments: int) -> dict[str, np.ndarray]:
-        n, t = deployments * self.cfg.num_envs, self.steps_per_env
-        return {
-            "obs": np.zeros((n, t, self.domain.obs_dim), np.uint8),
-            "prev_action": np.zeros((n, t), np.int32),
-            "reward": np.zeros((n, t), np.float32),
-            "terminal": np.zeros((n, t), bool),
-            "is_first": np.zeros((n, t), bool),
-        }
-
-    def progress(self, state: CascadeState) -> int:
-        return state.deployment
-
-    def checkpoint(self, state: CascadeState):
-        filled = state.deployment * self.cfg.num_envs
-        host = {
-            "data": {k: v[:filled] for k, v in state.data.items()},
-            "deployment": state.deployment,
-            "found": state.found,
-        }
-        return state.train, host
-
-    def restore(self, template: CascadeState, tree, host) -> CascadeState:
-        data = self._empty_data(max(self.budget, int(host["deployment"])))
-        for k in DATA_KEYS:
-            saved = np.asarray(host["data"][k])
-            data[k][: len(saved)] = saved
-        return CascadeState(tree, data, int(host["deployment"]), int(host["found"]))
-
-    def extend(self, state: CascadeState, budget: int) -> CascadeState:
-        need = budget * self.cfg.num_envs
-        if len(state.data["obs"]) < need:  # a raised budget: room for the new deployments
-            data = self._empty_data(budget)
-            for k in DATA_KEYS:
-                data[k][: len(state.data[k])] = state.data[k]
-            state = dataclasses.replace(state, data=data)
-        return state
-
-    # -- one deployment -------------------------------------------------------------------
-
-    def keys(self, d: int) -> jax.Array:
+    def keys(self, seed: int, d: int) -> jax.Array:
         """Deployment d's keys (collect, coverage, model, explorers): a function of the seed and
         d alone, so a resumed run repeats an uninterrupted one."""
-        return jax.random.split(jax.random.fold_in(jax.random.key(self.cfg.seed), d + 1), 4)
-
-    def advance(self, state: CascadeState, limit: int):
-        cfg, d = self.cfg, state.deployment
-        k_col, k_cov, k_model, k_expl = self.keys(d)
-        random = d == 0 or cfg.method == "random"
-        train = state.train
-        model, actors = train["wm"]["model"], train["explorers"]["actor"]
-
-        t0 = time.perf_counter()
-        new = self._collect(
-            model, actors, k_col, jnp.bool_(random), steps=self.steps_per_env, fixed=False
-        )
-        new = jax.device_get(new)
-        collect_s = time.perf_counter() - t0
-        lo, hi = d * cfg.num_envs, (d + 1) * cfg.num_envs
-        for k in DATA_KEYS:
-            state.data[k][lo:hi] = new[k]
-        rewarding = int(np.sum(new["reward"] > 0))
-        episodes = int(np.sum(new["is_first"]))
-        row: dict[str, Any] = {
-            "deployment": d,
-            "policy": "random" if random else cfg.method,
-            "transitions": (d + 1) * cfg.deployment_size,
-            "episodes": episodes,
-            "rewarding_episodes": rewarding,
-            "rewarding_total": state.found + rewarding,
-            **self._coverage(model, actors, k_cov, random),
-            "collect_s": collect_s,
-        }
-
-        data = {k: jnp.asarray(v) for k, v in state.data.items()}
-        filled = jnp.int32(hi)
-        wm = train["wm"]
-        if cfg.model_steps:
-            t0 = time.perf_counter()
-            wm, m = self._train_model(wm, data, filled, k_model, n=cfg.model_steps)
-            m = jax.device_get(m)
-            dt = time.perf_counter() - t0
-            row.update({k: float(v) for k, v in m.items()})
-            row["model_updates_per_s"] = cfg.model_steps / dt
-        explorers = train["explorers"]
-        if cfg.explorer_steps and cfg.method != "random":
-            t0 = time.perf_counter()
-            explorers, m = self._train_explorers(
-                wm, explorers, data, filled, k_expl, n=cfg.explorer_steps
-            )
-            m = jax.device_get(m)
-            dt = time.perf_counter() - t0
-            for k, v in m.items():
-                row[k] = float(np.mean(v))
-                if k in ("infogain", "popdiv"):
-                    row[f"{k}_per_explorer"] = [float(x) for x in v]
-            row["explorer_updates_per_s"] = cfg.explorer_steps / dt
-        train = {"wm": wm, "explorers": explorers}
-        self._save_world_model(d, wm)
-        state = CascadeState(train, state.data, d + 1, state.found + rewarding)
-        return state, row
-
-    def _save_world_model(self, d: int, wm: dict[str, Any]) -> None:
-        path = Path(self.run_dir) / "deployments" / f"{d}" / "world_model.msgpack"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tree = {"model": wm["model"], "ensemble": wm["ensemble"]}
-        atomic_write_bytes(path, flax.serialization.to_bytes(jax.device_get(tree)))
+        return jax.random.split(jax.random.fold_in(jax.random.key(seed), d + 1), 4)
 
     # -- collection in the real environment -----------------------------------------------
 
@@ -407,18 +300,18 @@ class CascadeJob(driver.Job):
             return jax.vmap(one_env)(my_actor, levels, keys)
         return jax.vmap(lambda a, k: one_env(a, None, k))(my_actor, keys)
 
-    def _coverage(self, model, actors, key, random: bool) -> dict[str, Any]:
+    def coverage(self, model, actors, key, random: bool) -> dict[str, Any]:
         """State coverage of the deployment's policies: one episode per held-out level."""
         cfg = self.cfg
         if cfg.eval_levels == 0:
             return {}
         recs = jax.device_get(
-            self._collect(model, actors, key, jnp.bool_(random), steps=self.domain.max_steps + 1,
+            self.collect(model, actors, key, jnp.bool_(random), steps=self.domain.max_steps + 1,
                           fixed=True)
         )  # fmt: skip
         pop = cfg.population
         first_ep = np.cumsum(recs["is_first"], 1) == 1  # [n, T]: steps of the first episode
-        free = np.asarray(jax.vmap(self.domain.free_cells)(self.eval_levels))
+        free = np.asarray(jax.jit(jax.vmap(self.domain.free_cells))(self.eval_levels))
         union, per = 0, np.zeros(pop)
         for lv in range(cfg.eval_levels):
             cells = set()
@@ -478,6 +371,133 @@ class CascadeJob(driver.Job):
         explorers, metrics = jax.lax.scan(step, explorers, jax.random.split(key, n))
         tail = max(1, n // 10)
         return explorers, jax.tree.map(lambda m: m[-tail:].mean(0), metrics)
+
+
+@functools.lru_cache(maxsize=8)
+def program(cfg: CascadeConfig) -> CascadeProgram:
+    return CascadeProgram(cfg)
+
+
+class CascadeJob(driver.Job):
+    spec = driver.RunSpec("cascade", budget="deployments", unit="deployments", primary="coverage")
+    watch = ("model_loss", "recon", "kl", "ensemble_loss", "actor_loss", "critic_loss")
+
+    def __init__(self, cfg: CascadeConfig):
+        self.cfg = cfg = cfg.resolved()
+        self.chunk = 1
+        # the compiled programs do not depend on the budget or the seed: a resumed run in the
+        # same process (tests, sweeps) reuses them
+        self.prog = program(dataclasses.replace(cfg, deployments=1, seed=0))
+        self.steps_per_env = self.prog.steps_per_env
+
+    # -- state ----------------------------------------------------------------------------
+
+    def init(self) -> CascadeState:
+        k_wm, k_ex = jax.random.split(jax.random.key(self.cfg.seed))
+        return CascadeState(self.prog.init(k_wm, k_ex), self._empty_data(self.budget), 0, 0)
+
+    def _empty_data(self, deployments: int) -> dict[str, np.ndarray]:
+        n, t = deployments * self.cfg.num_envs, self.steps_per_env
+        return {
+            "obs": np.zeros((n, t, self.prog.domain.obs_dim), np.uint8),
+            "prev_action": np.zeros((n, t), np.int32),
+            "reward": np.zeros((n, t), np.float32),
+            "terminal": np.zeros((n, t), bool),
+            "is_first": np.zeros((n, t), bool),
+        }
+
+    def progress(self, state: CascadeState) -> int:
+        return state.deployment
+
+    def checkpoint(self, state: CascadeState):
+        filled = state.deployment * self.cfg.num_envs
+        host = {
+            "data": {k: v[:filled] for k, v in state.data.items()},
+            "deployment": state.deployment,
+            "found": state.found,
+        }
+        return state.train, host
+
+    def restore(self, template: CascadeState, tree, host) -> CascadeState:
+        data = self._empty_data(max(self.budget, int(host["deployment"])))
+        for k in DATA_KEYS:
+            saved = np.asarray(host["data"][k])
+            data[k][: len(saved)] = saved
+        return CascadeState(tree, data, int(host["deployment"]), int(host["found"]))
+
+    def extend(self, state: CascadeState, budget: int) -> CascadeState:
+        need = budget * self.cfg.num_envs
+        if len(state.data["obs"]) < need:  # a raised budget: room for the new deployments
+            data = self._empty_data(budget)
+            for k in DATA_KEYS:
+                data[k][: len(state.data[k])] = state.data[k]
+            state = dataclasses.replace(state, data=data)
+        return state
+
+    # -- one deployment -------------------------------------------------------------------
+
+    def advance(self, state: CascadeState, limit: int):
+        cfg, d = self.cfg, state.deployment
+        k_col, k_cov, k_model, k_expl = self.prog.keys(cfg.seed, d)
+        random = d == 0 or cfg.method == "random"
+        train = state.train
+        model, actors = train["wm"]["model"], train["explorers"]["actor"]
+
+        t0 = time.perf_counter()
+        new = self.prog.collect(
+            model, actors, k_col, jnp.bool_(random), steps=self.steps_per_env, fixed=False
+        )
+        new = jax.device_get(new)
+        collect_s = time.perf_counter() - t0
+        lo, hi = d * cfg.num_envs, (d + 1) * cfg.num_envs
+        for k in DATA_KEYS:
+            state.data[k][lo:hi] = new[k]
+        rewarding = int(np.sum(new["reward"] > 0))
+        episodes = int(np.sum(new["is_first"]))
+        row: dict[str, Any] = {
+            "deployment": d,
+            "policy": "random" if random else cfg.method,
+            "transitions": (d + 1) * cfg.deployment_size,
+            "episodes": episodes,
+            "rewarding_episodes": rewarding,
+            "rewarding_total": state.found + rewarding,
+            **self.prog.coverage(model, actors, k_cov, random),
+            "collect_s": collect_s,
+        }
+
+        data = {k: jnp.asarray(v) for k, v in state.data.items()}
+        filled = jnp.int32(hi)
+        wm = train["wm"]
+        if cfg.model_steps:
+            t0 = time.perf_counter()
+            wm, m = self.prog.train_model(wm, data, filled, k_model, n=cfg.model_steps)
+            m = jax.device_get(m)
+            dt = time.perf_counter() - t0
+            row.update({k: float(v) for k, v in m.items()})
+            row["model_updates_per_s"] = cfg.model_steps / dt
+        explorers = train["explorers"]
+        if cfg.explorer_steps and cfg.method != "random":
+            t0 = time.perf_counter()
+            explorers, m = self.prog.train_explorers(
+                wm, explorers, data, filled, k_expl, n=cfg.explorer_steps
+            )
+            m = jax.device_get(m)
+            dt = time.perf_counter() - t0
+            for k, v in m.items():
+                row[k] = float(np.mean(v))
+                if k in ("infogain", "popdiv"):
+                    row[f"{k}_per_explorer"] = [float(x) for x in v]
+            row["explorer_updates_per_s"] = cfg.explorer_steps / dt
+        train = {"wm": wm, "explorers": explorers}
+        self._save_world_model(d, wm)
+        state = CascadeState(train, state.data, d + 1, state.found + rewarding)
+        return state, row
+
+    def _save_world_model(self, d: int, wm: dict[str, Any]) -> None:
+        path = Path(self.run_dir) / "deployments" / f"{d}" / "world_model.msgpack"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tree = {"model": wm["model"], "ensemble": wm["ensemble"]}
+        atomic_write_bytes(path, flax.serialization.to_bytes(jax.device_get(tree)))
 
     # -- the end --------------------------------------------------------------------------
 
