@@ -70,7 +70,7 @@ def trained():
 
         return jax.lax.scan(step, wm, jax.random.split(key, 300))
 
-    wm, metrics = train(world.init(jax.random.key(1)), jax.random.key(2))
+    wm, metrics = train(jax.jit(world.init)(jax.random.key(1)), jax.random.key(2))
     return world, wm, jax.device_get(metrics), data
 
 
@@ -113,7 +113,7 @@ def test_imagined_rollouts_shapes_and_finite(trained):
 
 def test_ensemble_variance_zero_for_equal_members_and_grows_off_data():
     dis = Disagreement(DisagreementConfig(members=5, hidden=(32,), lr=3e-3), 4, 3, 2)
-    params = dis.init(jax.random.key(0))
+    params = jax.jit(dis.init)(jax.random.key(0))
     x = jax.random.normal(jax.random.key(1), (256, 4))
     a = jax.random.randint(jax.random.key(2), (256,), 0, 2)
     same = jax.tree.map(lambda p: jnp.broadcast_to(p[:1], p.shape), params)
@@ -155,26 +155,27 @@ def popdiv_reference(final: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 def test_popdiv_matches_numpy_reference():
     rng = np.random.default_rng(0)
+    jpopdiv = jax.jit(popdiv)
     final = rng.normal(size=(4, 5, 3)).astype(np.float32)
     mask = np.asarray(cascade_mask(4))
     np.testing.assert_array_equal(mask, np.tril(np.ones((4, 4), bool), -1))
-    got = np.asarray(popdiv(jnp.asarray(final), jnp.asarray(mask)))
+    got = np.asarray(jpopdiv(jnp.asarray(final), jnp.asarray(mask)))
     np.testing.assert_allclose(got, popdiv_reference(final, mask), rtol=1e-5, atol=1e-5)
     assert np.all(got[0] == 0) and np.all(got[1:] > 0)
     # hand-made: explorer 2's final latents at distance 3 from explorer 1's two identical ones
     hand = np.zeros((2, 2, 2), np.float32)
     hand[1] = [3.0, 0.0]
-    np.testing.assert_allclose(np.asarray(popdiv(jnp.asarray(hand), cascade_mask(2)))[1], 18.0)
+    np.testing.assert_allclose(np.asarray(jpopdiv(jnp.asarray(hand), cascade_mask(2)))[1], 18.0)
     # an arbitrary mask (PP2E sees no one)
     other = rng.random((4, 4)) < 0.5
-    got = np.asarray(popdiv(jnp.asarray(final), jnp.asarray(other)))
+    got = np.asarray(jpopdiv(jnp.asarray(final), jnp.asarray(other)))
     np.testing.assert_allclose(got, popdiv_reference(final, other), rtol=1e-5, atol=1e-5)
-    assert float(jnp.abs(popdiv(jnp.asarray(final), jnp.zeros((4, 4), bool))).max()) == 0.0
+    assert float(jnp.abs(jpopdiv(jnp.asarray(final), jnp.zeros((4, 4), bool))).max()) == 0.0
 
 
 def test_popdiv_gradient_only_through_own_latents():
     final = jax.random.normal(jax.random.key(0), (3, 4, 2))
-    g = jax.grad(lambda f: popdiv(f, cascade_mask(3))[2].sum())(final)
+    g = jax.jit(jax.grad(lambda f: popdiv(f, cascade_mask(3))[2].sum()))(final)
     # explorer 3's PopDiv moves only explorer 3's latents; 1 and 2 are under stop-gradient
     assert float(jnp.abs(g[:2]).max()) == 0.0 and float(jnp.abs(g[2]).max()) > 0.0
 
@@ -182,7 +183,7 @@ def test_popdiv_gradient_only_through_own_latents():
 def test_objective_first_explorer_is_infogain_only(trained):
     world, wm, _, data = trained
     ex = Explorers(ExplorerConfig(horizon=5, hidden=(16,)), world, 3)
-    pop = ex.init(jax.random.key(5))
+    pop = jax.jit(ex.init)(jax.random.key(5))
     post, _ = world.rssm.observe(
         wm["model"], data["obs"], data["prev_action"], data["is_first"], jax.random.key(6)
     )
@@ -191,8 +192,10 @@ def test_objective_first_explorer_is_infogain_only(trained):
     assert states.deter.shape == (3, 6, start.deter.shape[0], TINY.deter)
     w_info, w_div, use_mask = objective_weights("cascade", 0.3)
     assert (w_info, w_div, use_mask) == (0.7, 0.3, True)
-    reward, stats = ex.rewards(wm["ensemble"], states, actions, cascade_mask(3), w_info, w_div)
-    info = world.disagreement.intrinsic(wm["ensemble"], feat(states)[:, :-1], actions)
+    reward, stats = jax.jit(ex.rewards, static_argnums=(4, 5))(
+        wm["ensemble"], states, actions, cascade_mask(3), w_info, w_div
+    )
+    info = jax.jit(world.disagreement.intrinsic)(wm["ensemble"], feat(states)[:, :-1], actions)
     np.testing.assert_allclose(np.asarray(reward[0]), 0.7 * np.asarray(info[0]), rtol=1e-6)
     assert float(stats["popdiv"][0]) == 0.0 and float(stats["popdiv"][2]) > 0.0
     # later explorers get PopDiv on the last imagined step only
