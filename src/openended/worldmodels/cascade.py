@@ -95,10 +95,20 @@ class Disagreement:
 
     def intrinsic(self, params: Params, f: jax.Array, action: jax.Array) -> jax.Array:
         """InfoGain's per-step reward: the variance across members, mean over dimensions."""
-        pred = self.predict(params, f, action)
-        # shifted by member 0 (exactly 0 when the members agree, and better conditioned)
-        d = pred - pred[:1]
-        return (jnp.mean(d**2, 0) - jnp.mean(d, 0) ** 2).mean(-1)
+        # A scan over members keeps one prediction in memory at a time instead of all of them
+        # (members x explorers x horizon x starts x target floats is gigabytes at table D.3's
+        # sizes). Differences from member 0 make it exactly 0 when the members agree.
+        x = jnp.concatenate([f, jax.nn.one_hot(action, self.num_actions)], -1)
+        first = self.net.apply(jax.tree.map(lambda p: p[0], params), x)
+
+        def add(acc, p):
+            d = self.net.apply(p, x) - first
+            return (acc[0] + d, acc[1] + d**2), None
+
+        zero = jnp.zeros_like(first)
+        (s1, s2), _ = jax.lax.scan(add, (zero, zero), params)
+        m = self.cfg.members
+        return (s2 / m - (s1 / m) ** 2).mean(-1)
 
     def loss(self, params: Params, f: jax.Array, action: jax.Array, target: jax.Array) -> jax.Array:
         """Each member's MSE on (feat_t, a_t) -> z_{t+1}, summed over members (every member
@@ -216,6 +226,9 @@ class ExplorerConfig:
     """Actor and critic hidden layers (DreamerV2: 4 x 400)."""
     slow_every: int = 100
     """Updates between copies of the critic into the slow target critic."""
+    starts: int = 0
+    """Imagination start states per update, drawn from the batch's posterior states; 0 uses
+    all of them (DreamerV2: 16 x 50 = 800). The ensemble's cost is linear in it."""
 
     def validate(self) -> None:
         if self.horizon < 1:
@@ -225,6 +238,8 @@ class ExplorerConfig:
                 f"explorer.discount={self.discount} must be in (0, 1] and explorer.lambda_="
                 f"{self.lambda_} in [0, 1]"
             )
+        if self.starts < 0:
+            raise ValueError(f"explorer.starts={self.starts} must be >= 0 (0: all)")
         if self.slow_every < 1:
             raise ValueError(f"explorer.slow_every={self.slow_every} must be at least 1")
 

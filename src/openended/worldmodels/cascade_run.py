@@ -358,12 +358,16 @@ class CascadeProgram:
 
     def _train_explorers_impl(self, wm, explorers, data, filled, key, *, n: int):
         def step(pop, k):
-            k_b, k_o, k_i = jax.random.split(k, 3)
+            k_b, k_o, k_i, k_p = jax.random.split(k, 4)
             batch = self._sample_batch(data, filled, k_b)
             post, _ = self.world.rssm.observe(
                 wm["model"], batch["obs"], batch["prev_action"], batch["is_first"], k_o
             )
             start = jax.tree.map(lambda x: jax.lax.stop_gradient(x.reshape(-1, *x.shape[2:])), post)
+            n_start = self.cfg.explorer.starts
+            if 0 < n_start < start.deter.shape[0]:
+                pick = jax.random.permutation(k_p, start.deter.shape[0])[:n_start]
+                start = jax.tree.map(lambda x: x[pick], start)
             return self.explorers.train_step(
                 wm, pop, start, k_i, self.mask, self.w_info, self.w_div
             )

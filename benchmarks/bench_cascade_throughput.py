@@ -1,0 +1,101 @@
+"""CASCADE's training throughput: world-model updates/s, explorer updates/s, collection steps/s.
+
+Times the three jitted parts of a deployment (:class:`CascadeProgram`) at a config's sizes,
+after one warm-up call each (compilation excluded), and extrapolates the thesis protocol
+(table D.3: 5 deployments of 200k transitions, 20k model and 10k explorer updates per
+deployment; the first deployment random, so 4 of explorer training):
+
+    nice -n 10 env PYTHONPATH=src python benchmarks/bench_cascade_throughput.py \
+        --population 10 --model-steps 20 --explorer-steps 5 --out benchmarks/results/cascade
+
+Data is one random deployment of ``--deployment-size`` transitions (training cost does not
+depend on how much data there is: batches are 16 x 50 windows).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from openended.worldmodels.cascade import ExplorerConfig
+from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--population", type=int, default=10)
+    ap.add_argument("--deployment-size", type=int, default=20_000)
+    ap.add_argument("--model-steps", type=int, default=20)
+    ap.add_argument("--explorer-steps", type=int, default=5)
+    ap.add_argument("--starts", type=int, default=0, help="imagination starts (0: all 800)")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+
+    cfg = CascadeConfig(
+        population=args.population,
+        deployment_size=args.deployment_size,
+        num_envs=args.population,
+        deployments=1,
+        explorer=ExplorerConfig(starts=args.starts),
+    )
+    job = CascadeJob(cfg)
+    prog = job.prog
+    state = job.init()
+    train = state.train
+    model, actors = train["wm"]["model"], train["explorers"]["actor"]
+    key = jax.random.key(0)
+
+    def timed(fn, *a, **kw):
+        jax.block_until_ready(fn(*a, **kw))  # compile and warm up
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*a, **kw))
+        return out, time.perf_counter() - t0
+
+    new, t_collect = timed(
+        prog.collect, model, actors, key, jnp.bool_(False), steps=job.steps_per_env, fixed=False
+    )
+    for k in state.data:
+        state.data[k][: cfg.num_envs] = jax.device_get(new[k])
+    data = {k: jnp.asarray(v) for k, v in state.data.items()}
+    filled = jnp.int32(cfg.num_envs)
+    _, t_model = timed(prog.train_model, train["wm"], data, filled, key, n=args.model_steps)
+    _, t_expl = timed(
+        prog.train_explorers, train["wm"], train["explorers"], data, filled, key,
+        n=args.explorer_steps,
+    )  # fmt: skip
+
+    model_ups = args.model_steps / t_model
+    expl_ups = args.explorer_steps / t_expl
+    collect_sps = cfg.deployment_size / t_collect
+    d = job.cfg
+    protocol_s = (
+        5 * d.model_steps / model_ups
+        + 4 * d.explorer_steps / expl_ups
+        + 5 * d.deployment_size / collect_sps
+    )
+    res = {
+        "device": jax.devices()[0].device_kind,
+        "population": d.population,
+        "rssm": vars(d.rssm) | {"mlp": list(d.rssm.mlp)},
+        "batch": [d.batch_size, d.seq_len],
+        "horizon": d.explorer.horizon,
+        "starts": d.explorer.starts or d.batch_size * d.seq_len,
+        "model_updates_per_s": model_ups,
+        "explorer_updates_per_s": expl_ups,
+        "collect_steps_per_s": collect_sps,
+        "thesis_protocol_hours": protocol_s / 3600,
+    }
+    print(json.dumps(res, indent=1))
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        tag = f"{res['device'].replace(' ', '_')}_B{d.population}"
+        (args.out / f"throughput_{tag}.json").write_text(json.dumps(res, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
