@@ -33,7 +33,8 @@ TINY_FLAGS = [
     "--explorer.hidden", "32", "--explorer.horizon", "5",
     "--deployment-size", "160", "--num-envs", "4", "--population", "2",
     "--model-steps", "10", "--explorer-steps", "4", "--seq-len", "16", "--batch-size", "4",
-    "--eval-levels", "2", "--max-steps", "24", "--no-progress",
+    "--eval-levels", "2", "--max-steps", "24", "--zero-shot-reward-steps", "4",
+    "--zero-shot-task-steps", "3", "--no-progress",
 ]  # fmt: skip
 
 
@@ -256,7 +257,7 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     def rows(d):
         return driver.without_timings(
             [
-                {k: v for k, v in r.items() if not k.endswith("_per_s") and k != "collect_s"}
+                {k: v for k, v in r.items() if not k.endswith("_s")}
                 for r in map(json.loads, (d / "metrics.jsonl").read_text().splitlines())
             ]
         )
@@ -269,6 +270,11 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     r0, r1 = rows(full)
     assert r0["policy"] == "random" and r1["policy"] == "cascade"
     assert r1["transitions"] == 320 and r1["popdiv_per_explorer"][0] == 0.0
+    assert 0 <= r1["zero_shot_success"] <= 1 and np.isfinite(r1["reward_head_loss"])
+    assert res["per_deployment"]["zero_shot_success"] == [
+        r0["zero_shot_success"],
+        r1["zero_shot_success"],
+    ]
 
     # deployment 1's data is what the explorers saved after deployment 0 produce, untouched
     cfg = driver.config_from_json(CascadeConfig, runs.read_json(full / "config.json")["config"])

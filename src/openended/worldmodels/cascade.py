@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -320,6 +321,12 @@ class Explorers:
         }
         return reward, stats
 
+    def objective(self, wm: dict[str, Any], mask: jax.Array, w_info: float, w_div: float):
+        """eq. 6.9 as a ``reward_fn`` for :meth:`train_step`."""
+        return lambda states, actions: self.rewards(
+            wm["ensemble"], states, actions, mask, w_info, w_div
+        )
+
     def _loss(self, ac, slow_critic, f, actions, reward, disc):
         """One explorer's actor and critic losses on its imagined rollout (``f[H + 1, N]``)."""
         c = self.cfg
@@ -364,14 +371,14 @@ class Explorers:
         pop: dict[str, Any],
         start: RSSMState,
         key: jax.Array,
-        mask: jax.Array,
-        w_info: float,
-        w_div: float,
+        reward_fn: Callable[[RSSMState, jax.Array], tuple[jax.Array, dict[str, jax.Array]]],
     ) -> tuple[dict[str, Any], dict[str, jax.Array]]:
-        """One update of all B explorers from the posterior states ``start[N]`` (frozen model)."""
+        """One update of all B actor-critics from the posterior states ``start[N]`` (frozen
+        model) on ``reward_fn(states [B, H + 1, N], actions [B, H, N]) -> (reward [B, H, N],
+        stats)``: :meth:`objective` for exploration, a task reward head for zero-shot."""
         c = self.cfg
         states, actions = self.imagine(wm, pop, start, key)
-        reward, stats = self.rewards(wm["ensemble"], states, actions, mask, w_info, w_div)
+        reward, stats = reward_fn(states, actions)
         f = feat(states)
         _, _, disc_logit = self.world.rssm.heads(wm["model"], f[:, 1:])
         disc = c.discount * jax.nn.sigmoid(disc_logit)

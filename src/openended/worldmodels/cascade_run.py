@@ -32,13 +32,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import flax.linen as nn
 import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from openended import driver
 from openended.atomic import atomic_write_bytes
+from openended.rl.mlp import MLP
 from openended.worldmodels.cascade import (
     DisagreementConfig,
     ExplorerConfig,
@@ -140,9 +143,15 @@ class CascadeConfig:
     max_steps: int | None = None
     """Episode length; default the domain's own (the maze: 250)."""
     eval_levels: int = 8
-    """Held-out levels for state coverage (drawn once, independently of the seed)."""
+    """Held-out levels for state coverage and zero-shot tests (drawn once, seed-independent)."""
+    zero_shot_reward_steps: int = 5_000
+    """Updates of the task reward head on the frozen latents, after each deployment."""
+    zero_shot_task_steps: int = 10_000
+    """Updates of the task policy in imagination (0: no zero-shot evaluation)."""
     seed: int = 0
-    rssm: RSSMConfig = field(default_factory=RSSMConfig)
+    rssm: RSSMConfig = field(default_factory=lambda: RSSMConfig(reward_scale=0.0))
+    """Reward-free: the world model's own reward head is off (scale 0), so the latents never
+    see rewards; zero-shot evaluation fits a separate head on them."""
     disagreement: DisagreementConfig = field(default_factory=DisagreementConfig)
     explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
 
@@ -164,7 +173,10 @@ class CascadeConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"--{name.replace('_', '-')} {v!r} must be a positive integer")
-        for name in ("model_steps", "explorer_steps", "eval_levels"):
+        for name in (
+            "model_steps", "explorer_steps", "eval_levels", "zero_shot_reward_steps",
+            "zero_shot_task_steps",
+        ):  # fmt: skip
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"--{name.replace('_', '-')} {v!r} must be an integer >= 0")
@@ -223,6 +235,10 @@ class CascadeProgram:
         self.collect = jax.jit(self._collect_impl, static_argnames=("steps", "fixed"))
         self.train_model = jax.jit(self._train_model_impl, static_argnames="n")
         self.train_explorers = jax.jit(self._train_explorers_impl, static_argnames="n")
+        self.task = Explorers(cfg.explorer, self.world, 1)
+        self.reward_net = MLP(cfg.rssm.mlp, 1, activation=nn.elu)
+        self.reward_opt = self.world.rssm.optimizer
+        self.zero_shot = jax.jit(self._zero_shot_impl, static_argnames=("n_reward", "n_task"))
         # held-out levels: drawn once from a key independent of the seed
         keys = jax.random.split(jax.random.key(2**31 - 1), max(cfg.eval_levels, 1))
         self.eval_levels = jax.jit(jax.vmap(d.sample_level))(keys)
@@ -231,9 +247,9 @@ class CascadeProgram:
         )  # un-jitted, flax's init runs op by op: seconds on a CPU
 
     def keys(self, seed: int, d: int) -> jax.Array:
-        """Deployment d's keys (collect, coverage, model, explorers): a function of the seed and
-        d alone, so a resumed run repeats an uninterrupted one."""
-        return jax.random.split(jax.random.fold_in(jax.random.key(seed), d + 1), 4)
+        """Deployment d's keys (collect, coverage, model, explorers, zero-shot): a function of
+        the seed and d alone, so a resumed run repeats an uninterrupted one."""
+        return jax.random.split(jax.random.fold_in(jax.random.key(seed), d + 1), 5)
 
     # -- collection in the real environment -----------------------------------------------
 
@@ -243,7 +259,7 @@ class CascadeProgram:
         each. ``random`` is traced, so deployment 0 and the rest share one compilation."""
         cfg, dom, rssm = self.cfg, self.domain, self.world.rssm
         env, params = dom.env, dom.params
-        pop = cfg.population
+        pop = jax.tree.leaves(actors)[0].shape[0]  # explorers, or 1 task policy
         if fixed:
             n_lv = self.eval_levels.agent_pos.shape[0]
             levels = jax.tree.map(lambda x: jnp.repeat(x, pop, 0), self.eval_levels)
@@ -356,25 +372,79 @@ class CascadeProgram:
         tail = max(1, n // 10)  # the mean over the last tenth of the updates
         return wm, jax.tree.map(lambda m: m[-tail:].mean(), metrics)
 
+    def _starts(self, wm, data, filled, key):
+        """Imagination start states: the frozen posterior over a batch, flattened (``[N]``)."""
+        k_b, k_o, k_p = jax.random.split(key, 3)
+        batch = self._sample_batch(data, filled, k_b)
+        post, _ = self.world.rssm.observe(
+            wm["model"], batch["obs"], batch["prev_action"], batch["is_first"], k_o
+        )
+        start = jax.tree.map(lambda x: jax.lax.stop_gradient(x.reshape(-1, *x.shape[2:])), post)
+        n_start = self.cfg.explorer.starts
+        if 0 < n_start < start.deter.shape[0]:
+            pick = jax.random.permutation(k_p, start.deter.shape[0])[:n_start]
+            start = jax.tree.map(lambda x: x[pick], start)
+        return start, batch, post
+
     def _train_explorers_impl(self, wm, explorers, data, filled, key, *, n: int):
+        objective = self.explorers.objective(wm, self.mask, self.w_info, self.w_div)
+
         def step(pop, k):
-            k_b, k_o, k_i, k_p = jax.random.split(k, 4)
-            batch = self._sample_batch(data, filled, k_b)
-            post, _ = self.world.rssm.observe(
-                wm["model"], batch["obs"], batch["prev_action"], batch["is_first"], k_o
-            )
-            start = jax.tree.map(lambda x: jax.lax.stop_gradient(x.reshape(-1, *x.shape[2:])), post)
-            n_start = self.cfg.explorer.starts
-            if 0 < n_start < start.deter.shape[0]:
-                pick = jax.random.permutation(k_p, start.deter.shape[0])[:n_start]
-                start = jax.tree.map(lambda x: x[pick], start)
-            return self.explorers.train_step(
-                wm, pop, start, k_i, self.mask, self.w_info, self.w_div
-            )
+            k_s, k_i = jax.random.split(k)
+            start, _, _ = self._starts(wm, data, filled, k_s)
+            return self.explorers.train_step(wm, pop, start, k_i, objective)
 
         explorers, metrics = jax.lax.scan(step, explorers, jax.random.split(key, n))
         tail = max(1, n // 10)
         return explorers, jax.tree.map(lambda m: m[-tail:].mean(0), metrics)
+
+    # -- zero-shot evaluation -------------------------------------------------------------
+
+    def _zero_shot_impl(self, wm, data, filled, key, *, n_reward: int, n_task: int):
+        """The thesis' zero-shot test: reward labels are given, a reward head is fitted on the
+        frozen world model's posterior features, a task policy is trained in imagination on
+        it, and that policy is tested on the held-out levels (one episode each)."""
+        sg = jax.lax.stop_gradient
+        k_h, k_p, k_r, k_t, k_e = jax.random.split(key, 5)
+        head = self.reward_net.init(k_h, jnp.zeros((1, self.world.rssm.cfg.feat_size)))
+
+        def head_loss(h, f, r):
+            return 0.5 * jnp.mean((self.reward_net.apply(h, f)[..., 0] - r) ** 2)
+
+        def r_step(c, k):
+            h, opt = c
+            _, batch, post = self._starts(wm, data, filled, k)
+            loss, g = jax.value_and_grad(head_loss)(h, sg(feat(post)), batch["reward"])
+            upd, opt = self.reward_opt.update(g, opt, h)
+            return (optax.apply_updates(h, upd), opt), loss
+
+        (head, _), losses = jax.lax.scan(
+            r_step, (head, self.reward_opt.init(head)), jax.random.split(k_r, n_reward)
+        )
+
+        def task_reward(states, actions):
+            r = self.reward_net.apply(head, feat(states)[:, 1:])[..., 0]  # reward of t -> t+1
+            return r, {"task_return": r.sum(1).mean(1)}
+
+        def t_step(pop, k):
+            k_s, k_i = jax.random.split(k)
+            start, _, _ = self._starts(wm, data, filled, k_s)
+            return self.task.train_step(wm, pop, start, k_i, task_reward)
+
+        task, m = jax.lax.scan(t_step, self.task.init(k_p), jax.random.split(k_t, n_task))
+        recs = self._collect_impl(
+            wm["model"], task["actor"], k_e, jnp.bool_(False),
+            steps=self.domain.max_steps + 1, fixed=True,
+        )  # fmt: skip
+        first = jnp.cumsum(recs["is_first"], 1) == 1
+        ret = jnp.sum(recs["reward"] * first, 1)
+        tail = max(1, n_task // 10)
+        return {
+            "zero_shot_success": jnp.mean(ret > 0),
+            "zero_shot_return": jnp.mean(ret),
+            "reward_head_loss": losses[-max(1, n_reward // 10) :].mean(),
+            "task_return_imagined": m["task_return"][-tail:].mean(),
+        }
 
 
 @functools.lru_cache(maxsize=8)
@@ -442,7 +512,7 @@ class CascadeJob(driver.Job):
 
     def advance(self, state: CascadeState, limit: int):
         cfg, d = self.cfg, state.deployment
-        k_col, k_cov, k_model, k_expl = self.prog.keys(cfg.seed, d)
+        k_col, k_cov, k_model, k_expl, k_zero = self.prog.keys(cfg.seed, d)
         random = d == 0 or cfg.method == "random"
         train = state.train
         model, actors = train["wm"]["model"], train["explorers"]["actor"]
@@ -492,6 +562,14 @@ class CascadeJob(driver.Job):
                 if k in ("infogain", "popdiv"):
                     row[f"{k}_per_explorer"] = [float(x) for x in v]
             row["explorer_updates_per_s"] = cfg.explorer_steps / dt
+        if cfg.zero_shot_task_steps:
+            t0 = time.perf_counter()
+            zs = self.prog.zero_shot(
+                wm, data, filled, k_zero,
+                n_reward=cfg.zero_shot_reward_steps, n_task=cfg.zero_shot_task_steps,
+            )  # fmt: skip
+            row.update({k: float(v) for k, v in jax.device_get(zs).items()})
+            row["zero_shot_s"] = time.perf_counter() - t0
         train = {"wm": wm, "explorers": explorers}
         self._save_world_model(d, wm)
         state = CascadeState(train, state.data, d + 1, state.found + rewarding)
@@ -509,8 +587,11 @@ class CascadeJob(driver.Job):
         rows = [r for r in _read_metrics(run_dir) if "deployment" in r]
         curve = {
             k: [r.get(k) for r in rows]
-            for k in ("coverage", "coverage_per_explorer", "rewarding_episodes", "rewarding_total")
-        }
+            for k in (
+                "coverage", "coverage_per_explorer", "rewarding_episodes", "rewarding_total",
+                "zero_shot_success", "zero_shot_return",
+            )
+        }  # fmt: skip
         last = rows[-1] if rows else {}
         return {
             "method": self.cfg.method,
@@ -519,6 +600,7 @@ class CascadeJob(driver.Job):
             "lam": self.cfg.lam,
             "coverage": last.get("coverage"),
             "rewarding_total": state.found,
+            "zero_shot_success": last.get("zero_shot_success"),
             "per_deployment": curve,
         }
 
