@@ -127,6 +127,19 @@ COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
     "augwm": (OFFLINE, ["--eval.episodes", "2"], "eval.episodes: saved 1, given 2"),
     "rp1": (RP1, ["--eta", "0.5"], "eta: saved 0.1, given 0.5"),
 }
+COMMANDS["cascade"] = (
+    [
+        *["--deployments", "2", "--deployment-size", "64", "--num-envs", "2"],
+        *["--population", "2", "--model-steps", "2", "--explorer-steps", "2", "--seq-len", "8"],
+        *["--batch-size", "2", "--eval-levels", "1", "--max-steps", "8"],
+        *["--zero-shot-reward-steps", "2", "--zero-shot-task-steps", "2"],
+        *["--rssm.deter", "8", "--rssm.stoch", "2", "--rssm.classes", "2", "--rssm.hidden", "8"],
+        *["--rssm.embed", "8", "--rssm.mlp", "8", "--disagreement.members", "2"],
+        *["--disagreement.hidden", "8", "--explorer.hidden", "8", "--explorer.horizon", "2"],
+    ],
+    ["--lam", "0.5"],
+    "lam: saved 0.1, given 0.5",
+)
 NOT_IDENTICAL = {"walker"}
 
 
@@ -184,6 +197,7 @@ ARTEFACTS = {
     "mopo": ["model.msgpack", "model.json", "plots/grid.png", "plots/change.png"],
     "augwm": ["model.msgpack", "plots/grid.png", "plots/context.png"],
     "rp1": ["plots/lambdas.png"],
+    "cascade": ["deployments/0/world_model.msgpack", "deployments/1/world_model.msgpack"],
 }
 
 

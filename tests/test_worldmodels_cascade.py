@@ -255,12 +255,7 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     assert cli.main(["cascade", "--out", str(part), "--resume", "--no-progress"]) == 0
 
     def rows(d):
-        return driver.without_timings(
-            [
-                {k: v for k, v in r.items() if not k.endswith("_s")}
-                for r in map(json.loads, (d / "metrics.jsonl").read_text().splitlines())
-            ]
-        )
+        return driver.without_timings(runs.MetricsLog(d).read())
 
     assert [r["deployment"] for r in rows(full)] == [0, 1]
     assert rows(part) == rows(full)

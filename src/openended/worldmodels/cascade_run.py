@@ -522,7 +522,7 @@ class CascadeJob(driver.Job):
             model, actors, k_col, jnp.bool_(random), steps=self.steps_per_env, fixed=False
         )
         new = jax.device_get(new)
-        collect_s = time.perf_counter() - t0
+        seconds = {"collect": time.perf_counter() - t0}
         lo, hi = d * cfg.num_envs, (d + 1) * cfg.num_envs
         for k in DATA_KEYS:
             state.data[k][lo:hi] = new[k]
@@ -536,7 +536,6 @@ class CascadeJob(driver.Job):
             "rewarding_episodes": rewarding,
             "rewarding_total": state.found + rewarding,
             **self.prog.coverage(model, actors, k_cov, random),
-            "collect_s": collect_s,
         }
 
         data = {k: jnp.asarray(v) for k, v in state.data.items()}
@@ -546,9 +545,8 @@ class CascadeJob(driver.Job):
             t0 = time.perf_counter()
             wm, m = self.prog.train_model(wm, data, filled, k_model, n=cfg.model_steps)
             m = jax.device_get(m)
-            dt = time.perf_counter() - t0
+            seconds["model"] = time.perf_counter() - t0
             row.update({k: float(v) for k, v in m.items()})
-            row["model_updates_per_s"] = cfg.model_steps / dt
         explorers = train["explorers"]
         if cfg.explorer_steps and cfg.method != "random":
             t0 = time.perf_counter()
@@ -556,12 +554,11 @@ class CascadeJob(driver.Job):
                 wm, explorers, data, filled, k_expl, n=cfg.explorer_steps
             )
             m = jax.device_get(m)
-            dt = time.perf_counter() - t0
+            seconds["explorers"] = time.perf_counter() - t0
             for k, v in m.items():
                 row[k] = float(np.mean(v))
                 if k in ("infogain", "popdiv"):
                     row[f"{k}_per_explorer"] = [float(x) for x in v]
-            row["explorer_updates_per_s"] = cfg.explorer_steps / dt
         if cfg.zero_shot_task_steps:
             t0 = time.perf_counter()
             zs = self.prog.zero_shot(
@@ -569,7 +566,9 @@ class CascadeJob(driver.Job):
                 n_reward=cfg.zero_shot_reward_steps, n_task=cfg.zero_shot_task_steps,
             )  # fmt: skip
             row.update({k: float(v) for k, v in jax.device_get(zs).items()})
-            row["zero_shot_s"] = time.perf_counter() - t0
+            seconds["zero_shot"] = time.perf_counter() - t0
+        # wall-clock numbers under a timing key, so resumed and uninterrupted logs compare
+        row["phase_seconds"] = seconds
         train = {"wm": wm, "explorers": explorers}
         self._save_world_model(d, wm)
         state = CascadeState(train, state.data, d + 1, state.found + rewarding)
