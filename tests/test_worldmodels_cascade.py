@@ -308,5 +308,7 @@ def test_cascade_config_errors():
         CascadeConfig(deployment_size=100, num_envs=10).resolved()
     with pytest.raises(ValueError, match=r"--lam 1.5"):
         CascadeConfig(lam=1.5).resolved()
+    with pytest.raises(ValueError, match="--env 'atari' unknown; allowed: maze"):
+        CascadeConfig(env="atari", lam=0.1).resolved()
     cfg = CascadeConfig(method="p2e").resolved()
     assert cfg.population == 1 and cfg.lam == 0.1

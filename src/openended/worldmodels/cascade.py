@@ -111,21 +111,32 @@ class Disagreement:
         m = self.cfg.members
         return (s2 / m - (s1 / m) ** 2).mean(-1)
 
-    def loss(self, params: Params, f: jax.Array, action: jax.Array, target: jax.Array) -> jax.Array:
+    def loss(
+        self,
+        params: Params,
+        f: jax.Array,
+        action: jax.Array,
+        target: jax.Array,
+        valid: jax.Array | None = None,
+    ) -> jax.Array:
         """Each member's MSE on (feat_t, a_t) -> z_{t+1}, summed over members (every member
-        sees the same data; their disagreement comes from the initialisations)."""
+        sees the same data; their disagreement comes from the initialisations). ``valid``
+        masks out rows that are not transitions (t + 1 starts a new episode)."""
         pred = self.predict(params, f, action)
-        return jnp.mean(
-            jnp.sum((pred - target[None]) ** 2, -1), axis=tuple(range(1, pred.ndim - 1))
-        ).sum()
+        err = jnp.sum((pred - target[None]) ** 2, -1)  # [members, ...]
+        w = jnp.ones(err.shape[1:]) if valid is None else valid.astype(err.dtype)
+        return (jnp.sum(err * w, axis=tuple(range(1, err.ndim))) / jnp.maximum(w.sum(), 1)).sum()
 
 
-def transitions(post: RSSMState, prev_action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+def transitions(
+    post: RSSMState, prev_action: jax.Array, is_first: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """The ensemble's training data from a posterior sequence ``[T, B]``: inputs feat_t and the
-    action a_t taken at t (stored as ``prev_action_{t+1}``), target the sample z_{t+1}."""
+    action a_t taken at t (stored as ``prev_action_{t+1}``), target the sample z_{t+1}, and
+    whether t -> t + 1 is a transition (t + 1 does not start an episode)."""
     f = jax.lax.stop_gradient(feat(post))
     z = jax.lax.stop_gradient(post.stoch).reshape(*post.stoch.shape[:-2], -1)
-    return f[:-1], prev_action[1:], z[1:]
+    return f[:-1], prev_action[1:], z[1:], ~is_first[1:]
 
 
 # -- the world model: RSSM and ensemble, trained together ----------------------------------------
@@ -163,9 +174,9 @@ class WorldModel:
         )
         upd, model_opt = self.rssm.optimizer.update(grads, wm["model_opt"], wm["model"])
         model = optax.apply_updates(wm["model"], upd)
-        f, a, target = transitions(post, batch["prev_action"])
+        f, a, target, valid = transitions(post, batch["prev_action"], batch["is_first"])
         ens_loss, ens_grads = jax.value_and_grad(self.disagreement.loss)(
-            wm["ensemble"], f, a, target
+            wm["ensemble"], f, a, target, valid
         )
         upd, ens_opt = self.disagreement.optimizer.update(
             ens_grads, wm["ensemble_opt"], wm["ensemble"]

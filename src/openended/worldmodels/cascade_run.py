@@ -125,7 +125,8 @@ class CascadeConfig:
     10k explorer updates) and DreamerV2's batch of 16 sequences of 50 steps."""
 
     method: Literal["cascade", "p2e", "pp2e", "random"] = "cascade"
-    env: Literal["maze"] = "maze"
+    env: str = "maze"
+    """A key of :data:`DOMAINS`."""
     deployments: int = 5
     """The budget: reward-free deployments, the first one random."""
     deployment_size: int = 200_000
@@ -168,6 +169,8 @@ class CascadeConfig:
         return cfg
 
     def validate(self) -> None:
+        if self.env not in DOMAINS:
+            raise ValueError(f"--env {self.env!r} unknown; allowed: {', '.join(DOMAINS)}")
         objective_weights(self.method, float(self.lam if self.lam is not None else 0.0))
         for name in ("deployments", "deployment_size", "num_envs", "batch_size", "seq_len"):
             v = getattr(self, name)
