@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -89,6 +90,7 @@ def main() -> None:
         "explorer_updates_per_s": expl_ups,
         "collect_steps_per_s": collect_sps,
         "thesis_protocol_hours": protocol_s / 3600,
+        "load_average": os.getloadavg(),
     }
     print(json.dumps(res, indent=1))
     if args.out is not None:
