@@ -261,7 +261,11 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     assert rows(part) == rows(full)
     res = json.loads((part / "eval.json").read_text())
     assert res["deployments"] == 2 and res["method"] == "cascade" and 0 < res["coverage"] <= 1
-    assert (part / "deployments" / "1" / "world_model.msgpack").exists()
+    for name in ("world_model.msgpack", "coverage.npz", "coverage.png"):
+        assert (part / "deployments" / "1" / name).exists(), name
+    heat = np.load(part / "deployments" / "1" / "coverage.npz")
+    assert heat["visits"].shape == (2, *heat["walls"].shape) and heat["visits"].sum() > 0
+    assert not np.any(heat["visits"][:, heat["walls"]])  # nobody walks through walls
     r0, r1 = rows(full)
     assert r0["policy"] == "random" and r1["policy"] == "cascade"
     assert r1["transitions"] == 320 and r1["popdiv_per_explorer"][0] == 0.0

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import io
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from openended import driver
+from openended import driver, runs
 from openended.atomic import atomic_write_bytes
 from openended.rl.mlp import MLP
 from openended.worldmodels.cascade import (
@@ -69,6 +70,8 @@ class Domain:
     num_actions: int
     position: Callable[[Any], jax.Array]
     """The agent's cell ``int32[2]`` in an env state, for state coverage."""
+    walls: Callable[[Any], jax.Array]
+    """A level's wall map ``bool[H, W]`` (cells indexed like :attr:`position`), for pictures."""
     free_cells: Callable[[Any], jax.Array]
     """Number of cells an agent could occupy in a level (coverage's denominator)."""
     max_steps: int
@@ -96,6 +99,7 @@ def _maze(max_steps: int) -> Domain:
         obs_dim=v * v * 3 + 4,
         num_actions=env.num_actions,
         position=lambda s: s.agent_pos,
+        walls=lambda lv: lv.wall_map,
         free_cells=lambda lv: jnp.sum(~lv.wall_map),
         max_steps=max_steps,
         lam=0.1,  # FourRooms' value; the maze is the stand-in for it
@@ -319,11 +323,15 @@ class CascadeProgram:
             return jax.vmap(one_env)(my_actor, levels, keys)
         return jax.vmap(lambda a, k: one_env(a, None, k))(my_actor, keys)
 
-    def coverage(self, model, actors, key, random: bool) -> dict[str, Any]:
-        """State coverage of the deployment's policies: one episode per held-out level."""
+    def coverage(
+        self, model, actors, key, random: bool
+    ) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
+        """State coverage of the deployment's policies: one episode per held-out level. Also
+        the visit counts ``[B, H, W]`` of each explorer on held-out level 0 (figure 6.2 right)
+        and its wall map."""
         cfg = self.cfg
         if cfg.eval_levels == 0:
-            return {}
+            return {}, None
         recs = jax.device_get(
             self.collect(model, actors, key, jnp.bool_(random), steps=self.domain.max_steps + 1,
                           fixed=True)
@@ -340,10 +348,16 @@ class CascadeProgram:
                 per[i] += len(mine) / free[lv]
                 cells |= mine
             union += len(cells) / free[lv]
-        return {
+        walls = np.asarray(self.domain.walls(jax.tree.map(lambda x: x[0], self.eval_levels)))
+        visits = np.zeros((pop, *walls.shape), np.int32)
+        for i in range(pop):
+            pos = recs["pos"][i][first_ep[i]]
+            np.add.at(visits[i], (pos[:, 0], pos[:, 1]), 1)
+        metrics = {
             "coverage": float(union / cfg.eval_levels),
             "coverage_per_explorer": float(per.mean() / cfg.eval_levels),
         }
+        return metrics, {"walls": walls, "visits": visits}
 
     # -- training -------------------------------------------------------------------------
 
@@ -529,6 +543,7 @@ class CascadeJob(driver.Job):
         lo, hi = d * cfg.num_envs, (d + 1) * cfg.num_envs
         for k in DATA_KEYS:
             state.data[k][lo:hi] = new[k]
+        cov, heat = self.prog.coverage(model, actors, k_cov, random)
         rewarding = int(np.sum(new["reward"] > 0))
         episodes = int(np.sum(new["is_first"]))
         row: dict[str, Any] = {
@@ -538,7 +553,7 @@ class CascadeJob(driver.Job):
             "episodes": episodes,
             "rewarding_episodes": rewarding,
             "rewarding_total": state.found + rewarding,
-            **self.prog.coverage(model, actors, k_cov, random),
+            **cov,
         }
 
         data = {k: jnp.asarray(v) for k, v in state.data.items()}
@@ -574,6 +589,8 @@ class CascadeJob(driver.Job):
         row["phase_seconds"] = seconds
         train = {"wm": wm, "explorers": explorers}
         self._save_world_model(d, wm)
+        if heat is not None:
+            _save_heatmaps(Path(self.run_dir) / "deployments" / f"{d}", heat, row["policy"])
         state = CascadeState(train, state.data, d + 1, state.found + rewarding)
         return state, row
 
@@ -586,7 +603,7 @@ class CascadeJob(driver.Job):
     # -- the end --------------------------------------------------------------------------
 
     def finish(self, run_dir: Path, state: CascadeState) -> dict[str, Any]:
-        rows = [r for r in _read_metrics(run_dir) if "deployment" in r]
+        rows = [r for r in runs.MetricsLog(run_dir).read() if "deployment" in r]
         curve = {
             k: [r.get(k) for r in rows]
             for k in (
@@ -620,13 +637,27 @@ class CascadeJob(driver.Job):
         return f"{cov_s}rewarding episodes {result.get('rewarding_total')}"
 
 
-def _read_metrics(run_dir: Path) -> list[dict[str, Any]]:
-    import json
+def _save_heatmaps(folder: Path, heat: dict[str, np.ndarray], policy: str) -> None:
+    """``coverage.npz`` (visit counts per explorer on held-out level 0, walls) and
+    ``coverage.png``, one panel per explorer (figure 6.2 right)."""
+    from openended.evaluate.plots import new_figure, save_figure
 
-    path = Path(run_dir) / "metrics.jsonl"
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    folder.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    np.savez(buf, **heat)
+    atomic_write_bytes(folder / "coverage.npz", buf.getvalue())
+    visits, walls = heat["visits"], heat["walls"]
+    n = len(visits)
+    fig = new_figure(1.6 * n + 0.6, 2.0)
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    for i, ax in enumerate(axes):
+        img = np.ma.masked_where(walls, np.log1p(visits[i]))
+        ax.imshow(np.where(walls, 1.0, np.nan), cmap="Greys", vmin=0, vmax=1)
+        ax.imshow(img, cmap="viridis")
+        ax.set_title(f"{policy} {i + 1}", fontsize=7)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    save_figure(fig, folder / "coverage.png")
 
 
 def cascade_main(argv: list[str]) -> int:
