@@ -651,7 +651,7 @@ def _save_heatmaps(folder: Path, heat: dict[str, np.ndarray], policy: str) -> No
     fig = new_figure(1.6 * n + 0.6, 2.0)
     axes = fig.subplots(1, n, squeeze=False)[0]
     for i, ax in enumerate(axes):
-        img = np.ma.masked_where(walls, np.log1p(visits[i]))
+        img = np.ma.masked_where(walls | (visits[i] == 0), np.log1p(visits[i]))  # white: unvisited
         ax.imshow(np.where(walls, 1.0, np.nan), cmap="Greys", vmin=0, vmax=1)
         ax.imshow(img, cmap="viridis")
         ax.set_title(f"{policy} {i + 1}", fontsize=7)
