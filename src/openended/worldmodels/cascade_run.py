@@ -130,7 +130,7 @@ class CascadeConfig:
 
     method: Literal["cascade", "p2e", "pp2e", "random"] = "cascade"
     env: str = "maze"
-    """A key of :data:`DOMAINS`."""
+    """The domain, a key of cascade_run.DOMAINS: maze (MiniGrid FourRooms / MultiRoom to come)."""
     deployments: int = 5
     """The budget: reward-free deployments, the first one random."""
     deployment_size: int = 200_000
@@ -140,11 +140,15 @@ class CascadeConfig:
     lam: float | None = None
     """CASCADE weight lambda of PopDiv; default table D.3's value for the domain."""
     model_steps: int = 20_000
+    """World-model (RSSM + ensemble) updates after each deployment (table D.3: 20k)."""
     explorer_steps: int = 10_000
+    """Updates of all explorers in imagination after each deployment (table D.3: 10k)."""
     num_envs: int = 10
     """Parallel environment copies per deployment (a multiple of the population)."""
     batch_size: int = 16
+    """Sequences per batch (DreamerV2: 16)."""
     seq_len: int = 50
+    """Steps per sequence (DreamerV2: 50)."""
     max_steps: int | None = None
     """Episode length; default the domain's own (the maze: 250)."""
     eval_levels: int = 8
