@@ -312,7 +312,31 @@ def test_cascade_config_errors():
         CascadeConfig(deployment_size=100, num_envs=10).resolved()
     with pytest.raises(ValueError, match=r"--lam 1.5"):
         CascadeConfig(lam=1.5).resolved()
-    with pytest.raises(ValueError, match="--env 'atari' unknown; allowed: maze"):
+    with pytest.raises(ValueError, match="'atari' unknown; allowed: maze, fourrooms, multiroom"):
         CascadeConfig(env="atari", lam=0.1).resolved()
     cfg = CascadeConfig(method="p2e").resolved()
     assert cfg.population == 1 and cfg.lam == 0.1
+
+
+@pytest.mark.parametrize("name", ["fourrooms", "multiroom"])
+def test_minigrid_domains_give_binary_views_and_reachable_cells(name):
+    from openended.envs import minigrid as mg
+    from openended.worldmodels.cascade_run import make_domain
+
+    dom = make_domain(name)
+    level = dom.sample_level(jax.random.PRNGKey(3))
+    obs, st = dom.env.reset_to_level(jax.random.PRNGKey(0), level, dom.params)
+    v = np.asarray(dom.obs_vec(obs))
+    assert v.shape == (dom.obs_dim,) and v.dtype == np.uint8 and set(np.unique(v)) <= {0, 1}
+    # One object and one state per view cell, and the direction: 2 x 49 + 1 ones.
+    assert v.sum() == 2 * dom.params.view_size**2 + 1
+    n_obj = 11
+    obj = v[: 49 * n_obj].reshape(7, 7, n_obj).argmax(-1)
+    np.testing.assert_array_equal(obj, np.asarray(obs.image[..., 0]))
+    # Coverage's denominator: the cells reachable from the start, fewer than the free cells
+    # (FourRooms' and MultiRoom's grids have free cells outside the rooms only in MultiRoom).
+    reach = int(dom.free_cells(level))
+    assert 0 < reach <= int(np.sum(~np.asarray(level.wall_map)))
+    assert reach == int(np.asarray(mg.distance_map(level) >= 0).sum())
+    assert dom.max_steps == {"fourrooms": 100, "multiroom": 80}[name]
+    assert dom.lam == {"fourrooms": 0.1, "multiroom": 0.3}[name]

@@ -16,7 +16,8 @@ updated while they collect. The checkpoint after each deployment holds the model
 explorers and the data, so ``--resume`` continues at the next deployment; a copy of the world
 model goes to ``deployments/<d>/world_model.msgpack``.
 
-Domains are one small table (:data:`DOMAINS`): the UED maze until the MiniGrid domains land.
+Domains are one small table (:data:`DOMAINS`): MiniGrid FourRooms and MultiRoom-N4-S5 (the
+thesis' "Exploring Worlds", ``envs/minigrid.py``) and the UED maze.
 Data layout: streams ``[num_envs * deployments, T]`` (T = deployment_size / num_envs) in
 DreamerV2's step convention (see :mod:`openended.worldmodels.rssm`); observations are stored
 as uint8 (each domain's observation vector is binary).
@@ -106,10 +107,46 @@ def _maze(max_steps: int) -> Domain:
     )
 
 
-# name -> builder(max_steps or None for the domain's default). MiniGrid FourRooms and
-# MultiRoom-N4-S5 join here (table D.3: lam 0.1 and 0.3).
+def _minigrid(name: str, max_steps: int | None, lam: float) -> Domain:
+    from openended.envs import minigrid as mg
+
+    env, params, sample = mg.make_minigrid(name)
+    if max_steps is not None:
+        params = mg.check_params(max_steps, params.view_size)
+    v = params.view_size
+    n_obj, n_state = 11, 3  # MiniGrid's OBJECT_TO_IDX (unseen .. agent) and STATE_TO_IDX
+
+    def obs_vec(obs):
+        # MiniGrid's (object, colour, state) view as one-hots of object and state. Colour is
+        # dropped: in these two domains it only tells doors apart, and never changes what an
+        # action does.
+        obj = jax.nn.one_hot(obs.image[..., 0], n_obj)
+        state = jax.nn.one_hot(obs.image[..., 2], n_state)
+        d = jax.nn.one_hot(obs.agent_dir, 4)
+        return jnp.concatenate([obj.reshape(-1), state.reshape(-1), d]).astype(jnp.uint8)
+
+    return Domain(
+        env=env,
+        params=params,
+        sample_level=sample,
+        obs_vec=obs_vec,
+        obs_dim=v * v * (n_obj + n_state) + 4,
+        num_actions=env.num_actions,
+        position=lambda s: s.agent_pos,
+        walls=lambda lv: lv.wall_map,
+        # The cells reachable from the start through doors: a cell behind a wall is no state.
+        free_cells=lambda lv: jnp.sum(mg.reachable_cells(lv)),
+        max_steps=params.max_steps,
+        lam=lam,
+    )
+
+
+# name -> builder(max_steps or None for the domain's default). Table D.3's lam: FourRooms 0.1,
+# MultiRoom-N4-S5 0.3.
 DOMAINS: dict[str, Callable[[int | None], Domain]] = {
     "maze": lambda max_steps: _maze(max_steps or 250),
+    "fourrooms": lambda max_steps: _minigrid("fourrooms", max_steps, 0.1),
+    "multiroom": lambda max_steps: _minigrid("multiroom", max_steps, 0.3),
 }
 
 
@@ -129,8 +166,8 @@ class CascadeConfig:
     10k explorer updates) and DreamerV2's batch of 16 sequences of 50 steps."""
 
     method: Literal["cascade", "p2e", "pp2e", "random"] = "cascade"
-    env: str = "maze"
-    """The domain, a key of cascade_run.DOMAINS: maze (MiniGrid FourRooms / MultiRoom to come)."""
+    env: str = "fourrooms"
+    """The domain, a key of cascade_run.DOMAINS: fourrooms, multiroom (MiniGrid) or maze."""
     deployments: int = 5
     """The budget: reward-free deployments, the first one random."""
     deployment_size: int = 200_000
