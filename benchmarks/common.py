@@ -216,16 +216,18 @@ def run_grid(
     seeds: list[int],
     budget: int,
     train: Any,
+    prefix: str = "",
 ) -> dict[str, list[Path]] | None:
-    """Train every (algorithm, seed) as ``ROOT/ALGO-sSEED-BUDGET``, skipping complete runs (an
-    ``eval.json``) and resuming interrupted ones (a ``config.json``); ``train(algo, seed, run,
-    resume)`` runs one through the driver. A folder without a config (a run stopped before the
-    driver wrote one) is moved aside, never reused. Returns the run folders per algorithm, or
-    None when a run stopped before finishing (Ctrl-C): nothing is summarised from a part."""
+    """Train every (algorithm, seed) as ``ROOT/ALGO-sSEED-<prefix>BUDGET``, skipping complete
+    runs (an ``eval.json``) and resuming interrupted ones (a ``config.json``);
+    ``train(algo, seed, run, resume)`` runs one through the driver. A folder without a config
+    (a run stopped before the driver wrote one) is moved aside, never reused. Returns the run
+    folders per algorithm, or None when a run stopped before finishing (Ctrl-C): nothing is
+    summarised from a part."""
     runs: dict[str, list[Path]] = {a: [] for a in algos}
     for seed in seeds:
         for algo in algos:
-            run = root / f"{algo}-s{seed}-{budget}"
+            run = root / f"{algo}-s{seed}-{prefix}{budget}"
             runs[algo].append(run)
             if (run / "eval.json").exists():
                 print(f"[skip] {run} is complete", flush=True)

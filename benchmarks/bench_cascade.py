@@ -1,0 +1,135 @@
+"""CASCADE vs P2E vs PP2E vs Random on MiniGrid FourRooms or MultiRoom-N4-S5 (thesis fig. 6.2),
+reward-free, at a scaled-down table D.3 protocol, with bootstrap CIs across seeds.
+
+    PYTHONPATH=src nice -n 5 .venv/bin/python benchmarks/bench_cascade.py --env fourrooms \\
+        --seeds 0 1 2
+
+Each (method, seed) is a run directory ``ROOT/ENV/METHOD-sSEED-D<deployments>``; one with
+``eval.json`` is complete and skipped, an interrupted one resumes at its next deployment (the
+driver checkpoints after each), so the comparison is built over sittings (rerun the same
+command). Checkpoints are not kept in git; ``config.json``, ``metrics.jsonl``, ``eval.json`` and
+the per-deployment coverage heatmaps are.
+
+The scale (defaults below) against table D.3's 5 x 200k transitions, 20k model updates and 10k
+explorer updates per deployment, 10 seeds: the same 5 deployments, ``--deployment-size`` 20k
+(10%), ``--model-steps`` 1k (5%), ``--explorer-steps`` 100 (1%) from 256 imagination starts,
+population 4 (the published configs' 10 costs 12x the explorer time here, see
+docs/benchmarks.md). The thesis' claim under test: CASCADE covers more states and finds more
+rewarding episodes than the baselines, and its zero-shot success is the highest.
+
+Writes ``ROOT/ENV/comparison.json`` and ``comparison.md``: per method and deployment, state
+coverage on the held-out levels, rewarding episodes found and zero-shot success (mean and 95%
+bootstrap CI over seeds), and rliable's IQM / probability of improvement on the final coverage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from common import aggregate_markdown, run_grid
+from openended import driver
+from openended.atomic import atomic_write_text
+from openended.evaluate.stats import per_task_ci
+from openended.worldmodels.cascade import ExplorerConfig
+from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
+
+METHODS = ("cascade", "pp2e", "p2e", "random")
+THESIS = {"deployment_size": 200_000, "model_steps": 20_000, "explorer_steps": 10_000}
+CURVES = ("coverage", "rewarding_episodes", "zero_shot_success")
+
+
+def config(method: str, seed: int, args: argparse.Namespace) -> CascadeConfig:
+    return CascadeConfig(
+        method=method,
+        env=args.env,
+        seed=seed,
+        deployments=args.deployments,
+        deployment_size=args.deployment_size,
+        population=1 if method == "p2e" else args.population,
+        model_steps=args.model_steps,
+        explorer_steps=args.explorer_steps,
+        num_envs=args.num_envs,
+        zero_shot_reward_steps=args.zero_shot_reward_steps,
+        zero_shot_task_steps=args.zero_shot_task_steps,
+        explorer=ExplorerConfig(starts=args.starts),
+    )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--root", type=Path, default=Path("benchmarks/results/cascade_minigrid"))
+    ap.add_argument("--env", choices=("fourrooms", "multiroom"), default="fourrooms")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    ap.add_argument("--deployments", type=int, default=5)
+    ap.add_argument("--deployment-size", type=int, default=20_000)
+    ap.add_argument("--model-steps", type=int, default=1_000)
+    ap.add_argument("--explorer-steps", type=int, default=100)
+    ap.add_argument("--population", type=int, default=4)
+    ap.add_argument("--num-envs", type=int, default=8)
+    ap.add_argument("--starts", type=int, default=256)
+    ap.add_argument("--zero-shot-reward-steps", type=int, default=500)
+    ap.add_argument("--zero-shot-task-steps", type=int, default=1_000)
+    args = ap.parse_args()
+    root = args.root / args.env
+
+    def train(method: str, seed: int, run: Path, resume: bool) -> None:
+        driver.run(CascadeJob(config(method, seed, args)), run, resume, progress=True)
+
+    runs = run_grid(root, args.methods, args.seeds, args.deployments, train, prefix="D")
+    if runs is None:
+        return 130
+
+    evals = {m: [json.loads((d / "eval.json").read_text()) for d in ds] for m, ds in runs.items()}
+    curves: dict[str, dict[str, list[dict[str, float]]]] = {m: {} for m in evals}
+    for name in CURVES:
+        # Deployments as the "tasks": a mean and a bootstrap CI across seeds for each.
+        per = {m: [e["per_deployment"][name] for e in evs] for m, evs in evals.items()}
+        for m, est in per_task_ci(per).items():
+            curves[m][name] = [{"mean": e["point"], "ci": list(e["ci"])} for e in est.values()]
+    final = {m: np.asarray([[e["coverage"]] for e in evs]) for m, evs in evals.items()}
+    agg, poi_rows, table = aggregate_markdown(final, "final coverage")
+    fractions = {k: getattr(args, k) / v for k, v in THESIS.items()}
+    out = {
+        "env": args.env,
+        "seeds": args.seeds,
+        "deployments": args.deployments,
+        "fraction_of_thesis": {**fractions, "seeds": len(args.seeds) / 10},
+        "settings": {k: v for k, v in vars(args).items() if k not in ("root", "seeds", "methods")},
+        "per_deployment": curves,
+        "final_coverage": {m: v[:, 0].tolist() for m, v in final.items()},
+        "aggregate": agg,
+        "probability_of_improvement": poi_rows,
+    }
+    atomic_write_text(root / "comparison.json", json.dumps(out, indent=1))
+    lines = [
+        f"# CASCADE on {args.env}: {', '.join(runs)}, seeds {args.seeds}",
+        "",
+        "Fraction of table D.3's protocol: "
+        + ", ".join(f"{k} {v:.0%}" for k, v in fractions.items())
+        + f", {len(args.seeds)} of 10 seeds.",
+        "",
+    ]
+    for name in CURVES:
+        lines += [f"{name} per deployment (mean [95% CI] over seeds):", ""]
+        lines += ["| method | " + " | ".join(f"d{d}" for d in range(args.deployments)) + " |"]
+        lines += ["|---|" + "---|" * args.deployments]
+        for m in runs:
+            cells = [
+                f"{c['mean']:.3f} [{c['ci'][0]:.3f}, {c['ci'][1]:.3f}]" for c in curves[m][name]
+            ]
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += table
+    atomic_write_text(root / "comparison.md", "\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
