@@ -15,14 +15,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/openended demo
 
-# Four pytest processes, one after the other: XLA's CPU runtime has crashed (a segfault in
+# Three pytest processes, one after the other: XLA's CPU runtime has crashed (a segfault in
 # libgcc_s while unwinding) late in single-process runs that had compiled several hundred
-# programs; a fresh process per quarter of the suite stays far below that. (Two pytest-xdist
-# workers per process were tried on 2026-12-17: 25 min with a cold cache, slower than this.)
-TEST_GROUPS := 'tests/test_[a-c]*.py' 'tests/test_[d-l]*.py' 'tests/test_[m-r]*.py' 'tests/test_[s-z]*.py'
+# programs; a fresh process per third of the suite stays far below that. Each third runs on two
+# pytest-xdist workers, a file at a time (compiles are single-threaded: two workers use both
+# cores); tests/conftest.py gives each worker its own JAX cache folder.
+TEST_GROUPS := 'tests/test_[a-c]*.py' 'tests/test_[d-p]*.py' 'tests/test_[q-z]*.py'
 
 test: $(STAMP)
-	@rc=0; for g in $(TEST_GROUPS); do $(PY) -m pytest -q $$g || rc=1; done; exit $$rc
+	@rc=0; for g in $(TEST_GROUPS); do $(PY) -m pytest -q -n 2 --dist loadfile $$g || rc=1; done; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

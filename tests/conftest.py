@@ -2,8 +2,9 @@
 
 JAX writes a cache entry in place, so a run killed while writing one, or two suites run at once,
 can leave a truncated entry that a later run crashes on. Run one suite at a time; if a run dies
-inside ``jax/_src/compilation_cache.py``, delete the cache folder below. Under pytest-xdist
-(not a dependency) each worker gets its own folder, so two workers never write one entry at once.
+inside ``jax/_src/compilation_cache.py``, delete the cache folder below. ``make test`` runs each
+third of the suite on two pytest-xdist workers; each worker gets its own folder, so the two never
+write one entry at once.
 """
 
 import os
