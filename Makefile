@@ -20,6 +20,8 @@ demo: $(STAMP)
 # programs; a fresh process per third of the suite stays far below that. Each third runs on two
 # pytest-xdist workers, a file at a time (compiles are single-threaded: two workers use both
 # cores); tests/conftest.py gives each worker its own JAX cache folder.
+# Fresh clone, cold JAX cache, quiet 2-core AMD EPYC (2026-12-17): 492 + 439 + 575 s; the first
+# third in one process without workers took 629 s.
 TEST_GROUPS := 'tests/test_[a-c]*.py' 'tests/test_[d-p]*.py' 'tests/test_[q-z]*.py'
 
 test: $(STAMP)
