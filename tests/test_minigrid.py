@@ -53,11 +53,12 @@ def _door_map(level) -> np.ndarray:
     return doors
 
 
-def _bfs(level) -> np.ndarray:
-    """Plain Python BFS from the agent through non-wall cells (doors open with one toggle)."""
+def _bfs(level, start=None) -> np.ndarray:
+    """Plain Python BFS from ``start`` (default the agent) through non-wall cells (doors open
+    with one toggle)."""
     h, w = level.wall_map.shape
     dist = np.full((h, w), -1)
-    start = tuple(int(v) for v in level.agent_pos)
+    start = tuple(int(v) for v in (level.agent_pos if start is None else start))
     dist[start] = 0
     queue = collections.deque([start])
     while queue:
@@ -77,18 +78,7 @@ def _bfs(level) -> np.ndarray:
 
 def _guided_action(level, pos, direction, door_open, rng) -> int:
     """Walk the shortest path to the goal, opening closed doors on the way (for goal episodes)."""
-    goal = tuple(int(v) for v in level.goal_pos)
-    h, w = level.wall_map.shape
-    dist = np.full((h, w), -1)
-    dist[goal] = 0
-    queue = collections.deque([goal])
-    while queue:
-        r, c = queue.popleft()
-        for dr, dc in mg.DIR_TO_VEC:
-            nr, nc = r + dr, c + dc
-            if 0 <= nr < h and 0 <= nc < w and not level.wall_map[nr, nc] and dist[nr, nc] < 0:
-                dist[nr, nc] = dist[r, c] + 1
-                queue.append((nr, nc))
+    dist = _bfs(level, start=level.goal_pos)
     r, c = pos
     best = min(
         range(4),
