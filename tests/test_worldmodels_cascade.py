@@ -252,6 +252,11 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     )
     res = driver.run(CascadeJob(cmd.config), part, progress=False, on_chunk=lambda c, r: True)
     assert res.status == "interrupted" and not (part / "eval.json").exists()
+    # a run under way can be reported on: one of two deployments, its row in the table
+    assert cli.main(["report", str(part)]) == 0
+    text = (part / "report.md").read_text()
+    assert "1 of 2 deployments" in text and "(under way)" in text
+    assert "| 0 | random |" in text and "| 1 |" not in text
     assert cli.main(["cascade", "--out", str(part), "--resume", "--no-progress"]) == 0
 
     def rows(d):
@@ -261,6 +266,11 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     assert rows(part) == rows(full)
     res = json.loads((part / "eval.json").read_text())
     assert res["deployments"] == 2 and res["method"] == "cascade" and 0 < res["coverage"] <= 1
+    text = (part / "report.md").read_text()  # rewritten at the end, from metrics.jsonl
+    assert "2 of 2 deployments" in text and "(finished)" in text
+    assert f"| 1 | cascade | 320 | {rows(part)[1]['coverage']:.3f} |" in text
+    assert (part / "plots" / "deployments.png").stat().st_size > 0
+    assert "deployments/1/coverage.png" in text
     for name in ("world_model.msgpack", "coverage.npz", "coverage.png"):
         assert (part / "deployments" / "1" / name).exists(), name
     heat = np.load(part / "deployments" / "1" / "coverage.npz")

@@ -75,9 +75,11 @@ class ReportCommand:
 
 def _report(args: list[str]) -> int:
     from openended.ued.report import write_report
+    from openended.worldmodels.cascade_report import is_cascade_run, write_cascade_report
 
     cmd = tyro.cli(ReportCommand, args=args, prog="openended report")
-    print(f"report: {write_report(cmd.run_dir)}")
+    write = write_cascade_report if is_cascade_run(cmd.run_dir) else write_report
+    print(f"report: {write(cmd.run_dir)}")
     return 0
 
 
@@ -199,7 +201,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "UED on mazes or lava grids: dr | plr | robust-plr | accel | paired | minimax",
     ),
     "eval": ("openended.cli", "_eval", "zero-shot evaluation of a train run on the held-out suite"),
-    "report": ("openended.cli", "_report", "(re)write a train run's report.md and plots"),
+    "report": ("openended.cli", "_report", "(re)write a train or cascade run's report and plots"),
     "compare": (
         "openended.cli",
         "_compare",

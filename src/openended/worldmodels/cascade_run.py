@@ -664,6 +664,11 @@ class CascadeJob(driver.Job):
             "per_deployment": curve,
         }
 
+    def after_eval(self, run_dir: Path, state: CascadeState, result: dict[str, Any]) -> None:
+        from openended.worldmodels.cascade_report import write_cascade_report
+
+        write_cascade_report(run_dir)
+
     def postfix(self, row):
         out = {}
         if "coverage" in row:
