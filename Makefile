@@ -19,13 +19,14 @@ demo: $(STAMP)
 # libgcc_s while unwinding) late in single-process runs that had compiled several hundred
 # programs; a fresh process per third of the suite stays far below that. Each third runs on two
 # pytest-xdist workers, a file at a time (compiles are single-threaded: two workers use both
-# cores); tests/conftest.py gives each worker its own JAX cache folder.
+# cores); tests/conftest.py gives each worker its own JAX cache folder. --durations lists each
+# third's slowest tests, so a CI log shows where the time goes.
 # Fresh clone, cold JAX cache, quiet 2-core AMD EPYC (2026-12-17): 492 + 439 + 575 s; the first
 # third in one process without workers took 629 s.
 TEST_GROUPS := 'tests/test_[a-c]*.py' 'tests/test_[d-p]*.py' 'tests/test_[q-z]*.py'
 
 test: $(STAMP)
-	@rc=0; for g in $(TEST_GROUPS); do $(PY) -m pytest -q -n 2 --dist loadfile $$g || rc=1; done; exit $$rc
+	@rc=0; for g in $(TEST_GROUPS); do $(PY) -m pytest -q -n 2 --dist loadfile --durations=10 $$g || rc=1; done; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
