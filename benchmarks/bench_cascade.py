@@ -17,9 +17,10 @@ population 4 (the published configs' 10 costs 12x the explorer time here, see
 docs/benchmarks.md). The thesis' claim under test: CASCADE covers more states and finds more
 rewarding episodes than the baselines, and its zero-shot success is the highest.
 
-Writes ``ROOT/ENV/comparison.json`` and ``comparison.md``: per method and deployment, state
-coverage on the held-out levels, rewarding episodes found and zero-shot success (mean and 95%
-bootstrap CI over seeds), and rliable's IQM / probability of improvement on the final coverage.
+Writes ``ROOT/ENV/comparison.json``, ``comparison.md`` and ``comparison.png``: per method and
+deployment, state coverage on the held-out levels, rewarding episodes found and zero-shot
+success (mean and 95% bootstrap CI over seeds), and rliable's IQM / probability of improvement
+on the final coverage.
 """
 
 from __future__ import annotations
@@ -58,6 +59,26 @@ def config(method: str, seed: int, args: argparse.Namespace) -> CascadeConfig:
         zero_shot_task_steps=args.zero_shot_task_steps,
         explorer=ExplorerConfig(starts=args.starts),
     )
+
+
+def plot_curves(curves: dict, env: str, out_png: Path) -> Path:
+    """Fig. 6.2's layout: per deployment, each method's mean over seeds with its 95% band."""
+    from openended.evaluate.plots import new_figure, save_figure
+
+    fig = new_figure(4.0 * len(CURVES), 3.0)
+    axes = fig.subplots(1, len(CURVES), squeeze=False)[0]
+    for ax, name in zip(axes, CURVES):
+        for m, per in curves.items():
+            pts = per[name]
+            x = np.arange(len(pts))
+            mean = np.asarray([p["mean"] for p in pts])
+            lo, hi = (np.asarray([p["ci"][i] for p in pts]) for i in (0, 1))
+            (line,) = ax.plot(x, mean, marker="o", lw=1.5, label=m)
+            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set(title=f"{name} ({env})", xlabel="deployment")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    return save_figure(fig, out_png)
 
 
 def main() -> int:
@@ -107,6 +128,7 @@ def main() -> int:
         "probability_of_improvement": poi_rows,
     }
     atomic_write_text(root / "comparison.json", json.dumps(out, indent=1))
+    plot_curves(curves, args.env, root / "comparison.png")
     lines = [
         f"# CASCADE on {args.env}: {', '.join(runs)}, seeds {args.seeds}",
         "",
