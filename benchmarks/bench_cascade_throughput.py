@@ -3,7 +3,8 @@
 Times the three jitted parts of a deployment (:class:`CascadeProgram`) at a config's sizes,
 after one warm-up call each (compilation excluded), and extrapolates the thesis protocol
 (table D.3: 5 deployments of 200k transitions, 20k model and 10k explorer updates per
-deployment; the first deployment random, so 4 of explorer training):
+deployment; the first deployment random, so 4 of explorer training), with and without the
+zero-shot test after each deployment (5k reward-head and 10k task-policy updates):
 
     nice -n 10 env PYTHONPATH=src python benchmarks/bench_cascade_throughput.py \
         --population 10 --model-steps 20 --explorer-steps 5 --out benchmarks/results/cascade
@@ -15,6 +16,7 @@ depend on how much data there is: batches are 16 x 50 windows).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -34,6 +36,8 @@ def main() -> None:
     ap.add_argument("--model-steps", type=int, default=20)
     ap.add_argument("--explorer-steps", type=int, default=5)
     ap.add_argument("--starts", type=int, default=0, help="imagination starts (0: all 800)")
+    ap.add_argument("--zero-shot-reward-steps", type=int, default=50)
+    ap.add_argument("--zero-shot-task-steps", type=int, default=4)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
 
@@ -70,6 +74,15 @@ def main() -> None:
         n=args.explorer_steps,
     )  # fmt: skip
 
+    # zero-shot test (reward head, task policy in imagination, held-out episodes): two task
+    # lengths, so the task policy's update rate separates from the fixed part
+    zs = functools.partial(prog.zero_shot, train["wm"], data, filled, key)
+    r, t = args.zero_shot_reward_steps, args.zero_shot_task_steps
+    _, t_zs1 = timed(zs, n_reward=r, n_task=t)
+    _, t_zs2 = timed(zs, n_reward=r, n_task=2 * t)
+    task_ups = t / max(t_zs2 - t_zs1, 1e-9)
+    zs_fixed = max(t_zs1 - t / task_ups, 0.0)  # reward head + held-out episodes
+
     model_ups = args.model_steps / t_model
     expl_ups = args.explorer_steps / t_expl
     collect_sps = cfg.deployment_size / t_collect
@@ -79,8 +92,10 @@ def main() -> None:
         + 4 * d.explorer_steps / expl_ups
         + 5 * d.deployment_size / collect_sps
     )
+    zero_shot_s = d.zero_shot_task_steps / task_ups + zs_fixed * d.zero_shot_reward_steps / r
     res = {
         "device": jax.devices()[0].device_kind,
+        "env": d.env,
         "population": d.population,
         "rssm": vars(d.rssm) | {"mlp": list(d.rssm.mlp)},
         "batch": [d.batch_size, d.seq_len],
@@ -89,7 +104,10 @@ def main() -> None:
         "model_updates_per_s": model_ups,
         "explorer_updates_per_s": expl_ups,
         "collect_steps_per_s": collect_sps,
+        "task_policy_updates_per_s": task_ups,
+        "zero_shot_fixed_s": {"seconds": zs_fixed, "reward_steps": r},
         "thesis_protocol_hours": protocol_s / 3600,
+        "thesis_protocol_with_zero_shot_hours": (protocol_s + 5 * zero_shot_s) / 3600,
         "load_average": os.getloadavg(),
     }
     print(json.dumps(res, indent=1))
