@@ -12,10 +12,14 @@ the per-deployment coverage heatmaps are.
 
 The scale (defaults below) against table D.3's 5 x 200k transitions, 20k model updates and 10k
 explorer updates per deployment, 10 seeds: the same 5 deployments, ``--deployment-size`` 20k
-(10%), ``--model-steps`` 1k (5%), ``--explorer-steps`` 100 (1%) from 256 imagination starts,
-population 4 (the published configs' 10 costs 12x the explorer time here, see
-docs/benchmarks.md). The thesis' claim under test: CASCADE covers more states and finds more
-rewarding episodes than the baselines, and its zero-shot success is the highest.
+(10%), ``--model-steps`` 400 and ``--explorer-steps`` 200 (2% each, so the thesis' 2:1 ratio
+of model to explorer training is kept) from 256 imagination starts, population 4 (the published
+configs' 10 costs 9x the explorer time here, see docs/benchmarks.md), zero-shot test with 500
+reward-head and 1000 task-policy updates. Measured on a quiet 2-core CPU (10 model and 1.6
+explorer updates/s) that is about 16 minutes a CASCADE or PP2E run and less for P2E and
+Random: 4 methods x 3 seeds x 2 domains in about 6 hours, the issue's budget. The thesis'
+claim under test: CASCADE covers more states and finds more rewarding episodes than the
+baselines, and its zero-shot success is the highest.
 
 Writes ``ROOT/ENV/comparison.json``, ``comparison.md`` and ``comparison.png``: per method and
 deployment, state coverage on the held-out levels, rewarding episodes found and zero-shot
@@ -89,8 +93,8 @@ def main() -> int:
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--deployments", type=int, default=5)
     ap.add_argument("--deployment-size", type=int, default=20_000)
-    ap.add_argument("--model-steps", type=int, default=1_000)
-    ap.add_argument("--explorer-steps", type=int, default=100)
+    ap.add_argument("--model-steps", type=int, default=400)
+    ap.add_argument("--explorer-steps", type=int, default=200)
     ap.add_argument("--population", type=int, default=4)
     ap.add_argument("--num-envs", type=int, default=8)
     ap.add_argument("--starts", type=int, default=256)
