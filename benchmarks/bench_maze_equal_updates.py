@@ -15,6 +15,9 @@ improvement, bootstrap CIs, learning curves with bands) from the runs complete s
 prints the aggregate.
 
     .venv/bin/python benchmarks/bench_maze_equal_updates.py --total-updates 500 --seeds 0 1 2
+
+``--algos accel-dr`` runs a one-change variant (ACCEL editing DR levels, not empty rooms) into
+the same comparison, to test whether ACCEL's place at this budget comes from its levels.
 """
 
 from __future__ import annotations
@@ -31,6 +34,10 @@ from openended.ued.config import TrainConfig
 from openended.ued.experiment import train
 
 ALGOS = ("dr", "plr", "robust-plr", "accel")
+# One-change variants, to test a reading of the comparison: name -> (algo, config fields).
+# accel-dr: ACCEL at the thesis preset but editing DR levels instead of empty rooms (is its
+# place down to its levels' complexity at this budget?).
+VARIANTS = {"accel-dr": ("accel", {"ued__generator": "dr"})}
 
 
 def run_dir(root: Path, algo: str, seed: int, updates: int) -> Path:
@@ -43,7 +50,7 @@ def main() -> int:
     ap.add_argument("--work", type=Path, default=Path("runs/maze_equal_updates"))
     ap.add_argument("--total-updates", type=int, default=500)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
+    ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=[*ALGOS, *VARIANTS])
     ap.add_argument("--preset", default="thesis", choices=["thesis", "jaxued", "minimax"])
     ap.add_argument("--curve-every", type=int, default=25)
     ap.add_argument("--curve-episodes", type=int, default=4)
@@ -66,9 +73,11 @@ def main() -> int:
             resume = runs.latest_checkpoint(run) is not None
             if run.exists() and not resume:  # its checkpoint went with an old work tree
                 shutil.rmtree(run)
+            base, change = VARIANTS.get(algo, (algo, {}))
             cfg = TrainConfig.from_preset(
                 args.preset,
-                algo=algo,
+                algo=base,
+                **change,
                 seed=seed,
                 total_updates=args.total_updates,
                 curve_every=args.curve_every,
