@@ -77,6 +77,12 @@ def read_metrics(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
         if not isinstance(row, dict):
             raise ValueError(f"{path}:{i + 1}: expected a JSON object, got {row!r}")
         rows.append(row)
+    return metric_columns(rows)
+
+
+def metric_columns(rows: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray]:
+    """Metrics lines as column arrays: a float array per key seen on any line, NaN where a
+    line lacks the key or holds a non-numeric value; all-NaN columns are dropped."""
     keys: list[str] = []
     for row in rows:
         keys.extend(k for k in row if k not in keys)

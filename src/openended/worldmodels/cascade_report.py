@@ -13,8 +13,6 @@ import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from openended.atomic import atomic_write_text
 from openended.runs import MetricsLog, read_json
 
@@ -52,15 +50,6 @@ def is_cascade_run(run_dir: str | os.PathLike[str]) -> bool:
     return "deployments" in cfg and "explorer_steps" in cfg
 
 
-def _series(rows: list[dict[str, Any]], key: str) -> np.ndarray:
-    out = []
-    for r in rows:
-        v = r.get(key)
-        number = isinstance(v, (int, float)) and not isinstance(v, bool)
-        out.append(float(v) if number else math.nan)
-    return np.asarray(out, np.float64)
-
-
 def _cell(v: Any) -> str:
     if v is None:
         return "-"
@@ -75,19 +64,19 @@ def _cell(v: Any) -> str:
 
 def plot_deployments(rows: list[dict[str, Any]], out_png: Path) -> Path:
     """One panel per signal, the deployment on the x axis (0 is the random deployment)."""
-    from openended.evaluate.plots import new_figure, save_figure
+    from openended.evaluate.plots import metric_columns, new_figure, save_figure
 
-    panels = [(keys, title) for keys, title in PANELS if any(k in r for r in rows for k in keys)]
+    cols_of = metric_columns(rows)
+    panels = [(keys, title) for keys, title in PANELS if any(k in cols_of for k in keys)]
     cols = 3
     nrows = max(1, math.ceil(len(panels) / cols))
     fig = new_figure(4.0 * cols, 2.8 * nrows)
     axes = fig.subplots(nrows, cols, squeeze=False).ravel()
-    x = np.asarray([r["deployment"] for r in rows])
+    x = cols_of["deployment"]
     for ax, (keys, title) in zip(axes, panels):
         for key in keys:
-            y = _series(rows, key)
-            if np.isfinite(y).any():
-                ax.plot(x, y, marker="o", lw=1.4, label=key)
+            if key in cols_of:
+                ax.plot(x, cols_of[key], marker="o", lw=1.4, label=key)
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("deployment")
         ax.set_xticks(x)
