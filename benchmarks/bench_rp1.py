@@ -24,6 +24,16 @@ thesis 1024 1024) and the policy batch (``--model-envs`` 64 x 100 steps; the the
 with at most ``--max-policy-updates`` 20 updates per round. Results of this objective go to
 ``results/rp1_<task>_thesis/``; the previous objective's stay where they were.
 
+One-change variants, to find what RP1's win comes from (issue 14), go to ``<dir>_<tag>/`` and
+are reported against the untagged runs on the same seeds (Welch's t-test of each variant method
+against each base method):
+
+    # (a) the baselines with about RP1's number of policy updates (~900 over their 3 rounds)
+    ... --methods greedy vr --min-policy-updates 300 --max-policy-updates 300 --tag upd300
+    # (b) RP1's short rounds (early stopping) without the bandit: one fixed lambda
+    ... --methods rp1 --lambdas 0 --tag fixlam0
+    ... --methods rp1 --lambdas 0.5 --tag fixlam05
+
 MuJoCo tasks (gymnasium, ``openended[mujoco]``) run real episodes of ``--episode-steps`` steps
 (100 for HalfCheetah as in the thesis' RP1 setup, which also trains the policy on 100-step
 imagined episodes), so returns are on the thesis' table 6.1 scale.
@@ -62,7 +72,14 @@ def out_dir(args) -> Path:
     name = "rp1_thesis" if args.task == "pendulum" else f"rp1_{args.task}_thesis"
     if args.max_grad_steps is not None:
         name += f"_steps{args.max_grad_steps}"
+    if args.tag:
+        name += f"_{args.tag}"
     return RESULTS / name
+
+
+def base_dir(args) -> Path:
+    """The untagged directory a ``--tag`` variant is compared against."""
+    return out_dir(argparse.Namespace(**{**vars(args), "tag": ""}))
 
 
 def config(args, method: str, seed: int) -> RP1Config:
@@ -81,6 +98,7 @@ def config(args, method: str, seed: int) -> RP1Config:
         max_samples=args.max_samples,
         alpha=args.alpha,
         delta=args.delta,
+        lambdas=tuple(args.lambdas),
         min_policy_updates=args.min_policy_updates,
         max_policy_updates=args.max_policy_updates,
         model_envs=args.model_envs,
@@ -141,22 +159,73 @@ def _interval(x: list[float]) -> tuple[float, float, float]:
     return m, m - half, m + half
 
 
-def report(args) -> None:
-    from scipy import stats
-
-    out = out_dir(args)
-    table, rows = {}, []
-    finished: dict[str, dict[int, list]] = {m: {} for m in METHODS}  # method -> seed -> rounds
+def read_runs(out: Path) -> dict[str, dict[int, list]]:
+    """method -> seed -> rounds, for the methods with at least one run in ``out``; a run still
+    under way counts for the budgets its rounds have reached."""
+    finished: dict[str, dict[int, list]] = {m: {} for m in METHODS}
     for method in METHODS:
         for p in out.glob(f"{method}_s*/result.json"):
             res = read_json(p)
             finished[method][res["config"]["seed"]] = res["rounds"]
-        # a run still under way counts for the budgets its rounds have reached
         for p in out.glob(f"{method}_s*/metrics.jsonl"):
             seed = read_json(p.parent / "config.json")["config"]["seed"]
             if seed not in finished[method]:
                 lines = p.read_text().splitlines()
                 finished[method][seed] = [json.loads(x) for x in lines if x.strip()]
+    return {m: r for m, r in finished.items() if r}
+
+
+def variant_report(args) -> None:
+    """A ``--tag`` variant (one change to some methods) against the untagged runs, on the seeds
+    both have taken to each budget: medians, and Welch's t-test of every variant method against
+    every base method."""
+    from scipy import stats
+
+    out, base = out_dir(args), read_runs(base_dir(args))
+    var = read_runs(out)
+    table, rows = {}, []
+    for budget in args.budgets:
+        reached = lambda runs: {s for s, r in runs.items() if r and r[-1]["real_steps"] >= budget}
+        groups = [reached(r) for r in [*base.values(), *var.values()]]
+        seeds = sorted(set.intersection(*groups)) if groups else []
+        if not seeds:
+            continue
+        vals = {f"base {m}": [best_at(base[m][s], budget) for s in seeds] for m in base}
+        vals |= {f"{args.tag} {m}": [best_at(var[m][s], budget) for s in seeds] for m in var}
+        tests = {}
+        for vm in var:
+            for bm in base:
+                a, b = vals[f"{args.tag} {vm}"], vals[f"base {bm}"]
+                r = stats.ttest_ind(a, b, equal_var=False) if len(seeds) >= 2 else None
+                tests[f"{args.tag} {vm} vs base {bm}"] = (
+                    (float(r.statistic), float(r.pvalue)) if r else (float("nan"),) * 2
+                )
+        table[budget] = {
+            "seeds": seeds,
+            "best_return": vals,
+            "median": {k: float(np.median(v)) for k, v in vals.items()},
+            "welch_t_p": tests,
+        }
+        for name, v in vals.items():
+            rows.append([budget, len(seeds), name, f"{np.median(v):.1f}", f"{np.mean(v):.1f}"])
+        for name, (t, pv) in tests.items():
+            print(f"{budget}: {name}: t {t:.2f}, p {pv:.3f}")
+    print_table(["real steps", "seeds", "runs", "median best", "mean best"], rows)
+    write_json(
+        out / "summary.json",
+        {"base": str(base_dir(args).relative_to(REPO)), "table": table, "args": vars(args)},
+    )
+
+
+def report(args) -> None:
+    from scipy import stats
+
+    if args.tag:
+        variant_report(args)
+        return
+    out = out_dir(args)
+    table, rows = {}, []
+    finished = {m: {} for m in METHODS} | read_runs(out)
     for budget in args.budgets:
         # Only seeds that every method has taken to this budget, so that the columns hold the
         # same seeds when the table is made while runs are still going.
@@ -303,8 +372,27 @@ def main() -> None:
         choices=METHODS,
         help="which methods to train, in this order per seed (the report shows all)",
     )
+    ap.add_argument(
+        "--lambdas",
+        type=float,
+        nargs="+",
+        default=list(d.lambdas),
+        help="RP1's arms; one value is a fixed lambda with early stopping (needs --tag)",
+    )
+    ap.add_argument(
+        "--tag",
+        default="",
+        help="a one-change variant: results go to <dir>_<tag>/ and the report compares them "
+        "with the untagged runs on the same seeds",
+    )
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args()
+    changed = tuple(args.lambdas) != d.lambdas or args.min_policy_updates != d.min_policy_updates
+    if changed and not args.tag:
+        ap.error(
+            f"--lambdas {args.lambdas} / --min-policy-updates {args.min_policy_updates} differ "
+            "from the thesis defaults; give --tag NAME so they do not mix with the default runs"
+        )
     if not args.report_only:
         train_all(args)
     report(args)
