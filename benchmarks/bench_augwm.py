@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 
-from common import REPO, machine_info, print_table  # noqa: E402
+from common import REPO, machine_info, print_table, t_interval  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "openended-jax"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -152,16 +152,6 @@ def train_all(args) -> None:
                 ablate(aug_dir, run_config(args, kind, seed, "das", mopo_dir))
 
 
-def _interval(x: np.ndarray) -> tuple[float, float, float]:
-    from scipy import stats
-
-    m = float(np.mean(x))
-    if len(x) < 2:
-        return m, float("nan"), float("nan")
-    half = float(stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x)))
-    return m, m - half, m + half
-
-
 def report(args) -> dict:
     from scipy import stats
 
@@ -194,7 +184,7 @@ def report(args) -> dict:
             else float("nan")
         )
         table[kind] = {
-            k: {"runs": v, "mean_ci": _interval(np.asarray(v))} for k, v in res.items() if v
+            k: {"runs": v, "mean_ci": t_interval(np.asarray(v))} for k, v in res.items() if v
         }
         table[kind]["welch_p_augwm_vs_mopo"] = p
         fmt = lambda k: (

@@ -51,7 +51,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import jax  # noqa: E402
 
-from common import REPO, machine_info, print_table  # noqa: E402
+from common import REPO, machine_info, print_table, t_interval  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "openended-jax"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -147,18 +147,6 @@ def train_all(args) -> None:
             write_json(d / "result.json", res)
 
 
-def _interval(x: list[float]) -> tuple[float, float, float]:
-    """Mean with a 95% t-interval over seeds."""
-    from scipy import stats
-
-    x = np.asarray(x, float)
-    m = float(np.mean(x))
-    if len(x) < 2:
-        return m, float("nan"), float("nan")
-    half = float(stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x)))
-    return m, m - half, m + half
-
-
 def read_runs(out: Path) -> dict[str, dict[int, list]]:
     """method -> seed -> rounds, for the methods with at least one run in ``out``; a run still
     under way counts for the budgets its rounds have reached."""
@@ -252,7 +240,7 @@ def report(args) -> None:
             "seeds": seeds,
             "best_return": vals,
             "median": {m: float(np.median(v)) for m, v in vals.items()},
-            "mean_ci95": {m: _interval(v) for m, v in vals.items()},
+            "mean_ci95": {m: t_interval(v) for m, v in vals.items()},
             "t_rp1_vs_greedy": t1[0],
             "p_rp1_vs_greedy": t1[1],
             "t_rp1_vs_vr": t2[0],

@@ -274,3 +274,16 @@ def aggregate_markdown(
         e = poi[(x, y)]
         lines.append(f"| {x} | {y} | {e['point']:.3f} | [{e['ci'][0]:.3f}, {e['ci'][1]:.3f}] |")
     return agg, [{"x": x, "y": y, **poi[(x, y)]} for x, y in pairs], lines
+
+
+def t_interval(x) -> tuple[float, float, float]:
+    """Mean with a 95% Student-t interval over seeds (NaN bounds for fewer than 2)."""
+    import numpy as np
+    from scipy import stats
+
+    x = np.asarray(x, float)
+    m = float(np.mean(x))
+    if len(x) < 2:
+        return m, float("nan"), float("nan")
+    half = float(stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x)))
+    return m, m - half, m + half
