@@ -64,6 +64,7 @@ from openended.runs import read_json, write_json  # noqa: E402
 from openended.worldmodels.rp1 import METHODS, RP1Config, best_at, run_rp1  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results"
+THESIS_HORIZON = {"halfcheetah": 100, "hopper": 200}  # appendix D.1
 
 
 def out_dir(args) -> Path:
@@ -102,7 +103,7 @@ def config(args, method: str, seed: int) -> RP1Config:
         min_policy_updates=args.min_policy_updates,
         max_policy_updates=args.max_policy_updates,
         model_envs=args.model_envs,
-        model_horizon=args.model_horizon,
+        model_horizon=args.model_horizon or horizon(args),
         velocity_state=not args.no_velocity_state,
     )
 
@@ -114,7 +115,14 @@ def make_env(args, seed: int):
     from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
 
     env = MujocoDynamicsEnv(args.task, seed=seed, velocity_state=not args.no_velocity_state)
-    return env, None, termination_fn(args.task), args.episode_steps
+    return env, None, termination_fn(args.task), horizon(args)
+
+
+def horizon(args) -> int:
+    """The real episode length: the flag, else appendix D.1's value for the task (200 for
+    Hopper, 100 for HalfCheetah and, by analogy, Walker2d); the imagined episodes are as long
+    unless ``--model-horizon`` says otherwise."""
+    return args.episode_steps or THESIS_HORIZON.get(args.task, 100)
 
 
 def train_all(args) -> None:
@@ -328,7 +336,9 @@ def main() -> None:
         "--max-policy-updates", type=int, default=20, help="thesis default: none (ours: 100)"
     )
     ap.add_argument("--task", default="pendulum", choices=["pendulum", *MUJOCO_TASKS])
-    ap.add_argument("--episode-steps", type=int, default=100, help="real episode length (MuJoCo)")
+    ap.add_argument(
+        "--episode-steps", type=int, default=None, help="real episode length (MuJoCo; D.1's)"
+    )
     ap.add_argument("--init-samples", type=int, default=1000)
     ap.add_argument("--max-samples", type=int, default=d.max_samples)
     ap.add_argument(
@@ -345,7 +355,12 @@ def main() -> None:
         help="ensemble member layers (thesis table D.2: 1024 1024)",
     )
     ap.add_argument("--no-velocity-state", action="store_true")
-    ap.add_argument("--model-horizon", type=int, default=100)
+    ap.add_argument(
+        "--model-horizon",
+        type=int,
+        default=None,
+        help="imagined episode length (default: --episode-steps)",
+    )
     ap.add_argument(
         "--max-grad-steps",
         type=int,

@@ -156,3 +156,27 @@ def test_velocity_state_lets_the_reward_be_read_off_the_state():
         assert r == pytest.approx(obs[-1] - 0.1 * np.sum(a**2), abs=1e-5)
     # the root's instantaneous velocity (obs[8]) is not that quantity, so it adds information
     assert abs(obs[8] - obs[-1]) > 1e-4
+
+
+def test_hopper_runs_without_termination_as_rp1_appendix_d1_says():
+    from openended.envs.mujoco import termination_fn
+
+    rng = np.random.default_rng(0)
+    env = MujocoDynamicsEnv("hopper", seed=0, velocity_state=True)
+    assert (env.obs_dim, env.act_dim) == (12, 3) and termination_fn("hopper") is None
+    env.reset()
+    heights, ended = [], False
+    for _ in range(300):
+        obs, _, term, _ = env.step(rng.uniform(-1, 1, 3))
+        heights.append(obs[0])
+        ended |= term
+    # random torques topple it (gymnasium's healthy height is > 0.7), and the episode goes on
+    assert min(heights) < 0.7 and not ended
+    strict = MujocoDynamicsEnv("hopper", seed=0, terminate_when_unhealthy=True)
+    strict.reset()
+    for t in range(300):
+        obs, _, term, _ = strict.step(rng.uniform(-1, 1, 3))
+        if term:
+            break
+    assert term and t < 299
+    assert obs[0] <= 0.7 or abs(obs[1]) >= 0.2 or np.abs(obs[1:]).max() >= 100

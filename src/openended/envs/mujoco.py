@@ -1,4 +1,4 @@
-"""Gymnasium MuJoCo tasks (HalfCheetah, Walker2d) with changeable mass and damping.
+"""Gymnasium MuJoCo tasks (HalfCheetah, Walker2d, Hopper) with changeable mass and damping.
 
 Needs the optional extra ``openended[mujoco]`` (gymnasium's MuJoCo envs run from the ``mujoco``
 wheel; nothing to download). The thesis' dynamics shift multiplies every body's mass and every
@@ -13,6 +13,10 @@ dt) as a last observation entry: Ready Policy One's augmented state (thesis appe
 after the rllab tasks ME-TRPO used), from which the reward can be read off the state. At reset,
 before any step, it is the root's instantaneous x velocity. :func:`walker2d_termination` is the
 model-side termination of Walker2d-v5 (healthy height and angle), for imagined rollouts.
+
+Hopper is built as Ready Policy One's appendix D.1 runs it: "We remove early stopping from
+Hopper since we found it was necessary for convergence", so a fallen hopper's episode goes on
+to its step limit (``terminate_when_unhealthy=False``; pass ``True`` for gymnasium's rule).
 """
 
 from __future__ import annotations
@@ -23,7 +27,9 @@ from typing import Any
 
 import numpy as np
 
-TASKS = {"halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5"}
+TASKS = {"halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5", "hopper": "Hopper-v5"}
+# gymnasium.make keyword defaults per task (overridden by the caller's): see the module docstring
+TASK_DEFAULTS: dict[str, dict[str, Any]] = {"hopper": {"terminate_when_unhealthy": False}}
 
 
 def _require_gymnasium_mujoco():
@@ -51,6 +57,7 @@ class MujocoDynamicsEnv:
             raise ValueError(f"task {task!r} is unknown; allowed: {', '.join(TASKS)}")
         gym = _require_gymnasium_mujoco()
         self.task = task
+        make_kwargs = {**TASK_DEFAULTS.get(task, {}), **make_kwargs}
         self.env = gym.make(TASKS[task], **make_kwargs)
         self.model = self.env.unwrapped.model
         self.original_mass = self.model.body_mass.copy()
@@ -133,7 +140,8 @@ def walker2d_termination(obs, action, next_obs):
 
 
 def termination_fn(task: str) -> Callable | None:
-    """The model-side termination for ``task`` (None: the task never terminates)."""
+    """The model-side termination for ``task`` as :class:`MujocoDynamicsEnv` builds it by default
+    (None: its episodes never terminate, only truncate)."""
     if task not in TASKS:
         raise ValueError(f"task {task!r} is unknown; allowed: {', '.join(TASKS)}")
-    return {"halfcheetah": None, "walker2d": walker2d_termination}[task]
+    return {"halfcheetah": None, "walker2d": walker2d_termination, "hopper": None}[task]

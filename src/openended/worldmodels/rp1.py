@@ -152,7 +152,8 @@ class RP1Config:
     greedy_noise: float = 0.2
     vr_lambda: float = 0.5
     model_horizon: int = 100
-    """Imagined episode length (thesis: 100 for HalfCheetah and Ant, 200 for Swimmer, Hopper)."""
+    """Imagined episode length (thesis: 100 for HalfCheetah and Ant, 200 for Swimmer, Hopper;
+    set it and ``episode_steps`` to 200 for Hopper)."""
     model_envs: int = 500
     """Imagined episodes per PPO batch: 500 x 100 steps = the thesis' 50,000-sample batch."""
     min_policy_updates: int = 10
@@ -194,8 +195,9 @@ class RP1Config:
         )
     )
     eval_episodes: int = 5
-    task: Literal["pendulum", "halfcheetah", "walker2d"] = "pendulum"
-    """pendulum: our JAX env; halfcheetah / walker2d: gymnasium MuJoCo (openended[mujoco])."""
+    task: Literal["pendulum", "halfcheetah", "walker2d", "hopper"] = "pendulum"
+    """pendulum: our JAX env; halfcheetah / walker2d / hopper: gymnasium MuJoCo
+    (openended[mujoco]; Hopper without termination, as appendix D.1 runs it)."""
     episode_steps: int = 100
     """Real episode length on MuJoCo tasks (the thesis: 100 for HalfCheetah); the pendulum's
     episodes last its own max_steps."""
