@@ -350,3 +350,99 @@ def test_minigrid_domains_give_binary_views_and_reachable_cells(name):
     assert reach == int(np.asarray(mg.distance_map(level) >= 0).sum())
     assert dom.max_steps == {"fourrooms": 100, "multiroom": 80}[name]
     assert dom.lam == {"fourrooms": 0.1, "multiroom": 0.3}[name]
+
+
+# -- continuous actions (the walker's): tanh-Gaussian explorers that backpropagate through the
+# imagined dynamics ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def continuous_world():
+    world = WorldModel.create(TINY, DisagreementConfig(hidden=(16,)), 5, 2, continuous=True)
+    wm = jax.jit(world.init)(jax.random.key(0))
+    t, b = 8, 3
+    k1, k2 = jax.random.split(jax.random.key(1))
+    data = {
+        "obs": jax.random.normal(k1, (t, b, 5)),
+        "prev_action": jax.random.uniform(k2, (t, b, 2), minval=-1, maxval=1),
+        "reward": jnp.zeros((t, b)),
+        "terminal": jnp.zeros((t, b), bool),
+        "is_first": jnp.zeros((t, b), bool).at[0].set(True),
+    }
+    post, _ = jax.jit(world.rssm.observe)(
+        wm["model"], data["obs"], data["prev_action"], data["is_first"], jax.random.key(2)
+    )
+    start = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), post)
+    return world, wm, data, start
+
+
+def test_continuous_actions_reach_the_model_as_vectors(continuous_world):
+    world, wm, data, start = continuous_world
+    rssm = world.rssm
+    loss, (_, m) = jax.jit(rssm.loss)(wm["model"], data, jax.random.key(3))
+    assert np.isfinite(float(loss))
+    # the first step's previous action is zeroed: changing it changes nothing
+    other = {**data, "prev_action": data["prev_action"].at[0].set(0.9)}
+    a = rssm.observe(
+        wm["model"], data["obs"], data["prev_action"], data["is_first"], jax.random.key(4)
+    )
+    b = rssm.observe(
+        wm["model"], other["obs"], other["prev_action"], other["is_first"], jax.random.key(4)
+    )
+    np.testing.assert_array_equal(np.asarray(a[0].deter), np.asarray(b[0].deter))
+    # a later action does change the next recurrent state
+    later = {**data, "prev_action": data["prev_action"].at[3].set(0.9)}
+    c = rssm.observe(
+        wm["model"], later["obs"], later["prev_action"], later["is_first"], jax.random.key(4)
+    )
+    assert float(jnp.abs(c[0].deter[3] - a[0].deter[3]).max()) > 0
+    # the ensemble reads (feat, action vector); equal members disagree by exactly 0
+    ens = jax.tree.map(lambda p: jnp.broadcast_to(p[:1], p.shape), wm["ensemble"])
+    f = feat(start)
+    act = jnp.zeros((f.shape[0], 2))
+    assert float(jnp.abs(world.disagreement.intrinsic(ens, f, act)).max()) < 1e-10
+
+
+def test_continuous_explorers_climb_a_reward_by_backprop_through_imagination(continuous_world):
+    world, wm, _, start = continuous_world
+    cfg = ExplorerConfig(horizon=4, hidden=(16,), actor_lr=3e-2, critic_lr=3e-2, slow_every=1)
+    ex = Explorers(cfg, world, 2)
+    pop = ex.init(jax.random.key(5))
+
+    # the task: push the first action dimension to +1 (paid per imagined step)
+    def reward_fn(states, actions):
+        return actions[..., 0], {}
+
+    step = jax.jit(lambda p, k: ex.train_step(wm, p, start, k, reward_fn))
+
+    def mean_action(p):
+        _, actions = ex.imagine(wm, p, start, jax.random.key(9))
+        assert float(jnp.abs(actions).max()) <= 1.0  # tanh-squashed
+        return np.asarray(actions[..., 0].mean((1, 2)))
+
+    before = mean_action(pop)
+    for i in range(60):
+        pop, metrics = step(pop, jax.random.key(100 + i))
+    after = mean_action(pop)
+    assert np.all(np.isfinite(np.asarray(metrics["actor_loss"])))
+    assert np.all(before < 0.5) and np.all(after > 0.9), (before, after)
+
+
+def test_continuous_cascade_gradient_of_an_explorer_ignores_later_explorers(continuous_world):
+    world, wm, _, start = continuous_world
+    ex = Explorers(ExplorerConfig(horizon=3, hidden=(16,)), world, 3)
+    pop = ex.init(jax.random.key(6))
+    objective = ex.objective(wm, cascade_mask(3), 0.5, 0.5)
+    grads = jax.jit(lambda p: ex._dynamics_grads(wm, p, start, jax.random.key(7), objective)[0])
+    g = grads(pop)
+    # move explorer 2's actor: explorers 0 and 1 do not see it (the cascade's order), so their
+    # gradients stay; explorer 2 sees explorer 0, so moving explorer 0 changes explorer 2's
+    moved2 = {**pop, "actor": jax.tree.map(lambda x: x.at[2].add(0.5), pop["actor"])}
+    moved0 = {**pop, "actor": jax.tree.map(lambda x: x.at[0].add(0.5), pop["actor"])}
+    g2, g0 = grads(moved2), grads(moved0)
+    leaves = lambda t, i: np.concatenate(  # noqa: E731
+        [np.ravel(x[i]) for x in jax.tree.leaves(t["actor"])]
+    )
+    np.testing.assert_allclose(leaves(g2, 0), leaves(g, 0), rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(leaves(g2, 1), leaves(g, 1), rtol=1e-5, atol=1e-8)
+    assert np.abs(leaves(g0, 2) - leaves(g, 2)).max() > 1e-6

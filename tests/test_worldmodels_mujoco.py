@@ -174,9 +174,9 @@ def test_hopper_runs_without_termination_as_rp1_appendix_d1_says():
     assert min(heights) < 0.7 and not ended
     strict = MujocoDynamicsEnv("hopper", seed=0, terminate_when_unhealthy=True)
     strict.reset()
-    for t in range(300):
+    steps, term = 0, False
+    while not term and steps < 300:
         obs, _, term, _ = strict.step(rng.uniform(-1, 1, 3))
-        if term:
-            break
-    assert term and t < 299
+        steps += 1
+    assert term and steps < 300
     assert obs[0] <= 0.7 or abs(obs[1]) >= 0.2 or np.abs(obs[1:]).max() >= 100

@@ -12,6 +12,7 @@ replay buffer (:mod:`openended.rl.replay`) and automatic resets.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -65,14 +66,17 @@ class SACConfig:
 
 
 class Actor(nn.Module):
+    """A tanh-Gaussian policy's (mean, log_std) before the squash."""
+
     hidden: tuple[int, ...]
     act_dim: int
     log_std_min: float = -5.0
     log_std_max: float = 2.0
+    activation: Callable[[jax.Array], jax.Array] = nn.relu
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        out = MLP(self.hidden, 2 * self.act_dim)(obs)
+        out = MLP(self.hidden, 2 * self.act_dim, activation=self.activation)(obs)
         mean, log_std = jnp.split(out, 2, axis=-1)
         # A smooth squash of log_std into its bounds keeps gradients alive at the edges.
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (
@@ -131,7 +135,9 @@ def sac_init(key: jax.Array, obs_dim: int, act_dim: int, cfg: SACConfig) -> SACS
     )
 
 
-def _sample(mean: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+def tanh_gaussian_sample(
+    mean: jax.Array, log_std: jax.Array, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """A tanh-squashed Gaussian sample and its log-density (with the change of variables)."""
     std = jnp.exp(log_std)
     eps = jax.random.normal(key, mean.shape)
@@ -150,7 +156,7 @@ def sac_act(
     mean, log_std = apply_fn(actor_params, obs)
     if deterministic:
         return jnp.tanh(mean)
-    return _sample(mean, log_std, key)[0]
+    return tanh_gaussian_sample(mean, log_std, key)[0]
 
 
 def sac_update(
@@ -163,7 +169,7 @@ def sac_update(
     alpha = jnp.exp(state.log_alpha)
 
     mean, log_std = state.actor.apply_fn(state.actor.params, batch["next_obs"])
-    next_a, next_logp = _sample(mean, log_std, k_next)
+    next_a, next_logp = tanh_gaussian_sample(mean, log_std, k_next)
     q_next = state.critic.apply_fn(state.target_critic, batch["next_obs"], next_a).min(0)
     not_done = 1.0 - batch["done"].astype(jnp.float32)
     target = batch["reward"] + cfg.gamma * not_done * (q_next - alpha * next_logp)
@@ -178,7 +184,7 @@ def sac_update(
 
     def actor_loss(params):
         mean, log_std = state.actor.apply_fn(params, batch["obs"])
-        a, logp = _sample(mean, log_std, k_pi)
+        a, logp = tanh_gaussian_sample(mean, log_std, k_pi)
         q = critic.apply_fn(critic.params, batch["obs"], a).min(0)
         return (alpha * logp - q).mean(), logp
 

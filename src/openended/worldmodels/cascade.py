@@ -16,9 +16,10 @@ Read top to bottom:
    ``lam * PopDiv + (1 - lam) * InfoGain`` (eq. 6.9): lambda-returns over the imagined horizon
    with the model's predicted discounts, a critic regressed on them against a slow target
    critic, and a REINFORCE actor with the slow critic as baseline and an entropy bonus
-   (DreamerV2's choices for discrete actions). PopDiv, a property of a whole trajectory, is
-   paid at the last imagined step; InfoGain at every step, so the sum over the trajectory is
-   eq. 6.9's InfoGain(pi).
+   (DreamerV2's choices for discrete actions); with continuous actions a tanh-Gaussian actor
+   that backpropagates the returns through the imagined dynamics (DreamerV2's choice there).
+   PopDiv, a property of a whole trajectory, is paid at the last imagined step; InfoGain at
+   every step, so the sum over the trajectory is eq. 6.9's InfoGain(pi).
 4. **Lemma 8, exactly** (:func:`tabular_information_gain`): the joint information gain of a set
    of deterministic policies over a posterior of deterministic tabular models, the entropy of
    the tuple of their final states, and the greedy cascade that maximises it one policy at a
@@ -44,8 +45,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from openended.rl.gaussian import gaussian_entropy
 from openended.rl.mlp import MLP
-from openended.worldmodels.rssm import RSSM, RSSMState, feat
+from openended.rl.sac import Actor, tanh_gaussian_sample
+from openended.worldmodels.rssm import RSSM, RSSMState, encode_action, feat
 
 Params = Any
 
@@ -76,9 +79,17 @@ class Disagreement:
     """``members`` MLPs from ``[feat_t, onehot(a_t)]`` to the flattened z_{t+1}, with distinct
     initialisations, vmapped over members (parameters stacked on a leading axis)."""
 
-    def __init__(self, cfg: DisagreementConfig, feat_size: int, target_size: int, num_actions: int):
+    def __init__(
+        self,
+        cfg: DisagreementConfig,
+        feat_size: int,
+        target_size: int,
+        num_actions: int,
+        continuous: bool = False,
+    ):
         cfg.validate()
         self.cfg, self.feat_size, self.num_actions = cfg, feat_size, num_actions
+        self.continuous = continuous
         self.net = MLP(cfg.hidden, target_size, activation=nn.elu)
         self.optimizer = optax.chain(
             optax.clip_by_global_norm(cfg.clip), optax.adam(cfg.lr, eps=cfg.eps)
@@ -91,7 +102,7 @@ class Disagreement:
 
     def predict(self, params: Params, f: jax.Array, action: jax.Array) -> jax.Array:
         """Every member's prediction, ``[members, ..., target]``."""
-        x = jnp.concatenate([f, jax.nn.one_hot(action, self.num_actions)], -1)
+        x = jnp.concatenate([f, encode_action(action, self.num_actions, self.continuous)], -1)
         return jax.vmap(lambda p: self.net.apply(p, x))(params)
 
     def intrinsic(self, params: Params, f: jax.Array, action: jax.Array) -> jax.Array:
@@ -99,7 +110,7 @@ class Disagreement:
         # A scan over members keeps one prediction in memory at a time instead of all of them
         # (members x explorers x horizon x starts x target floats is gigabytes at table D.3's
         # sizes). Differences from member 0 make it exactly 0 when the members agree.
-        x = jnp.concatenate([f, jax.nn.one_hot(action, self.num_actions)], -1)
+        x = jnp.concatenate([f, encode_action(action, self.num_actions, self.continuous)], -1)
         first = self.net.apply(jax.tree.map(lambda p: p[0], params), x)
 
         def add(acc, p):
@@ -149,10 +160,17 @@ class WorldModel:
         self.rssm, self.disagreement = rssm, disagreement
 
     @classmethod
-    def create(cls, rssm_cfg, dis_cfg: DisagreementConfig, obs_dim: int, num_actions: int):
-        rssm = RSSM(rssm_cfg, obs_dim, num_actions)
+    def create(
+        cls,
+        rssm_cfg,
+        dis_cfg: DisagreementConfig,
+        obs_dim: int,
+        num_actions: int,
+        continuous: bool = False,
+    ):
+        rssm = RSSM(rssm_cfg, obs_dim, num_actions, continuous)
         dis = Disagreement(
-            dis_cfg, rssm_cfg.feat_size, rssm_cfg.stoch * rssm_cfg.classes, num_actions
+            dis_cfg, rssm_cfg.feat_size, rssm_cfg.stoch * rssm_cfg.classes, num_actions, continuous
         )
         return cls(rssm, dis)
 
@@ -234,6 +252,9 @@ class ExplorerConfig:
     eps: float = 1e-5
     clip: float = 100.0
     entropy: float = 2e-3
+    """Entropy bonus with discrete actions (DreamerV2: 2e-3)."""
+    continuous_entropy: float = 1e-4
+    """Entropy bonus with continuous actions (DreamerV2's dmc config: 1e-4)."""
     hidden: tuple[int, ...] = (128, 128)
     """Actor and critic hidden layers (DreamerV2: 4 x 400)."""
     slow_every: int = 100
@@ -281,7 +302,11 @@ class Explorers:
             raise ValueError(f"population={population} must be at least 1")
         self.cfg, self.world, self.population = cfg, world, population
         self.num_actions = world.rssm.num_actions
-        self.actor = MLP(cfg.hidden, self.num_actions, activation=nn.elu)
+        self.continuous = world.rssm.continuous
+        if self.continuous:
+            self.actor = Actor(tuple(cfg.hidden), self.num_actions, activation=nn.elu)
+        else:
+            self.actor = MLP(cfg.hidden, self.num_actions, activation=nn.elu)
         self.critic = MLP(cfg.hidden, 1, activation=nn.elu)
         self.actor_opt = optax.chain(
             optax.clip_by_global_norm(cfg.clip), optax.adam(cfg.actor_lr, eps=cfg.eps)
@@ -308,6 +333,10 @@ class Explorers:
         return {**pop, "updates": jnp.zeros((), jnp.int32)}
 
     def act(self, actor: Params, f: jax.Array, key: jax.Array) -> jax.Array:
+        """A sampled action: an index, or a tanh-Gaussian vector in [-1, 1]."""
+        if self.continuous:
+            mean, log_std = self.actor.apply(actor, f)
+            return tanh_gaussian_sample(mean, log_std, key)[0]
         return jax.random.categorical(key, self.actor.apply(actor, f), -1)
 
     def rewards(
@@ -338,14 +367,15 @@ class Explorers:
             wm["ensemble"], states, actions, mask, w_info, w_div
         )
 
-    def _loss(self, ac, slow_critic, f, actions, reward, disc):
-        """One explorer's actor and critic losses on its imagined rollout (``f[H + 1, N]``)."""
+    def _reinforce_loss(self, ac, slow_critic, f, actions, reward, disc):
+        """One explorer's actor and critic losses on its imagined rollout (``f[H + 1, N]``),
+        discrete actions: REINFORCE against the slow critic, as DreamerV2 for discrete
+        actions."""
         c = self.cfg
         sg = jax.lax.stop_gradient
         v_slow = self.critic.apply(slow_critic, f)[..., 0]
         ret = sg(lambda_return(reward, v_slow, disc, c.lambda_))
-        # weight of step t: the probability the imagined episode is still running at t
-        weight = sg(jnp.cumprod(jnp.concatenate([jnp.ones_like(disc[:1]), disc[:-1]]), 0))
+        weight = _alive_weight(disc)
         logits = self.actor.apply(ac["actor"], f[:-1])
         logp_all = jax.nn.log_softmax(logits, -1)
         logp = jnp.take_along_axis(logp_all, actions[..., None], -1)[..., 0]
@@ -363,18 +393,79 @@ class Explorers:
 
     def imagine(self, wm: dict[str, Any], pop: dict[str, Any], start: RSSMState, key: jax.Array):
         """Every explorer's imagined rollouts from the same starts: states ``[B, H + 1, N]``,
-        actions ``[B, H, N]``, all under stop-gradient (the actor learns by REINFORCE)."""
+        actions ``[B, H, N]``. The model's parameters are held fixed; gradients reach the
+        actors only through the sampled actions (continuous actions are reparameterised)."""
         rssm = self.world.rssm
+        model = jax.lax.stop_gradient(wm["model"])
 
         def one(actor, k):
             def policy(f, kk):
                 return self.act(actor, f, kk)
 
-            return rssm.imagine(wm["model"], policy, start, k, self.cfg.horizon)
+            return rssm.imagine(model, policy, start, k, self.cfg.horizon)
 
         keys = jax.random.split(key, self.population)
-        states, actions = jax.vmap(one)(pop["actor"], keys)
-        return jax.lax.stop_gradient(states), actions
+        return jax.vmap(one)(pop["actor"], keys)
+
+    def _discount(self, wm: dict[str, Any], f: jax.Array) -> jax.Array:
+        """gamma times the predicted continuation of every imagined step after the start."""
+        _, _, disc_logit = self.world.rssm.heads(jax.lax.stop_gradient(wm["model"]), f[:, 1:])
+        return self.cfg.discount * jax.nn.sigmoid(disc_logit)
+
+    def _reinforce_grads(self, wm, pop, start, key, reward_fn):
+        states, actions = self.imagine(wm, pop, start, key)
+        states = jax.lax.stop_gradient(states)
+        reward, stats = reward_fn(states, actions)
+        f = feat(states)
+        disc = self._discount(wm, f)
+
+        def one(ac, f_i, a_i, r_i, d_i):
+            params = {"actor": ac["actor"], "critic": ac["critic"]}
+            (_, m), g = jax.value_and_grad(self._reinforce_loss, has_aux=True)(
+                params, ac["slow_critic"], f_i, a_i, r_i, d_i
+            )
+            return g, m
+
+        members = {k: v for k, v in pop.items() if k != "updates"}
+        grads, metrics = jax.vmap(one)(members, f, actions, reward, disc)
+        return grads, metrics, stats
+
+    def _dynamics_grads(self, wm, pop, start, key, reward_fn):
+        """Continuous actions: the actors maximise the lambda-returns by backpropagating
+        through the imagined dynamics (DreamerV2's ``actor_grad: dynamics``). The objective of
+        the whole population is differentiated at once; every explorer's loss depends on its
+        own actor only (PopDiv holds the other explorers' latents under stop-gradient), so the
+        gradient of the sum is each explorer's own."""
+        c = self.cfg
+        sg = jax.lax.stop_gradient
+        critic = jax.vmap(lambda p, x: self.critic.apply(p, x)[..., 0])
+
+        def loss(params):
+            states, actions = self.imagine(wm, {"actor": params["actor"]}, start, key)
+            reward, stats = reward_fn(states, actions)
+            f = feat(states)  # [B, H + 1, N, F]
+            disc = self._discount(wm, f)
+            ret = jax.vmap(lambda r, v, d: lambda_return(r, v, d, c.lambda_))(
+                reward, critic(pop["slow_critic"], f), disc
+            )
+            weight = jax.vmap(_alive_weight)(disc)
+            _, log_std = jax.vmap(self.actor.apply)(params["actor"], sg(f[:, :-1]))
+            # the pre-squash Gaussian's entropy, a bonus of weight 1e-4 (DreamerV2's dmc value)
+            entropy = gaussian_entropy(log_std)
+            actor_loss = -jnp.mean(weight * (ret + c.continuous_entropy * entropy), (1, 2))
+            v = critic(params["critic"], sg(f[:, :-1]))
+            critic_loss = jnp.mean(weight * 0.5 * (v - sg(ret)) ** 2, (1, 2))
+            metrics = {
+                "actor_loss": actor_loss,
+                "critic_loss": critic_loss,
+                "entropy": entropy.mean((1, 2)),
+                "return": ret[:, 0].mean(-1),
+            }
+            return jnp.sum(actor_loss + critic_loss), (metrics, stats)
+
+        params = {"actor": pop["actor"], "critic": pop["critic"]}
+        grads, (metrics, stats) = jax.grad(loss, has_aux=True)(params)
+        return grads, metrics, jax.tree.map(sg, stats)
 
     def train_step(
         self,
@@ -387,38 +478,34 @@ class Explorers:
         """One update of all B actor-critics from the posterior states ``start[N]`` (frozen
         model) on ``reward_fn(states [B, H + 1, N], actions [B, H, N]) -> (reward [B, H, N],
         stats)``: :meth:`objective` for exploration, a task reward head for zero-shot."""
-        c = self.cfg
-        states, actions = self.imagine(wm, pop, start, key)
-        reward, stats = reward_fn(states, actions)
-        f = feat(states)
-        _, _, disc_logit = self.world.rssm.heads(wm["model"], f[:, 1:])
-        disc = c.discount * jax.nn.sigmoid(disc_logit)
+        grad_fn = self._dynamics_grads if self.continuous else self._reinforce_grads
+        grads, metrics, stats = grad_fn(wm, pop, start, key, reward_fn)
 
-        def update(ac, f_i, a_i, r_i, d_i):
-            params = {"actor": ac["actor"], "critic": ac["critic"]}
-            (_, m), g = jax.value_and_grad(self._loss, has_aux=True)(
-                params, ac["slow_critic"], f_i, a_i, r_i, d_i
-            )
+        def apply(ac, g):
             upd, a_opt = self.actor_opt.update(g["actor"], ac["actor_opt"], ac["actor"])
-            actor = optax.apply_updates(ac["actor"], upd)
-            upd, c_opt = self.critic_opt.update(g["critic"], ac["critic_opt"], ac["critic"])
-            critic = optax.apply_updates(ac["critic"], upd)
+            upd_c, c_opt = self.critic_opt.update(g["critic"], ac["critic_opt"], ac["critic"])
             return {
                 **ac,
-                "actor": actor,
-                "critic": critic,
+                "actor": optax.apply_updates(ac["actor"], upd),
+                "critic": optax.apply_updates(ac["critic"], upd_c),
                 "actor_opt": a_opt,
                 "critic_opt": c_opt,
-            }, m
+            }
 
         members = {k: v for k, v in pop.items() if k != "updates"}
-        members, metrics = jax.vmap(update)(members, f, actions, reward, disc)
+        members = jax.vmap(apply)(members, grads)
         updates = pop["updates"] + 1
-        copy = updates % c.slow_every == 0
+        copy = updates % self.cfg.slow_every == 0
         members["slow_critic"] = jax.tree.map(
             lambda s, n: jnp.where(copy, n, s), members["slow_critic"], members["critic"]
         )
         return {**members, "updates": updates}, {**metrics, **stats}
+
+
+def _alive_weight(disc: jax.Array) -> jax.Array:
+    """Weight of imagined step t: the probability the episode is still running at t."""
+    ones = jnp.ones_like(disc[:1])
+    return jax.lax.stop_gradient(jnp.cumprod(jnp.concatenate([ones, disc[:-1]]), 0))
 
 
 def objective_weights(method: str, lam: float) -> tuple[float, float, bool]:

@@ -19,6 +19,10 @@ Sequence conventions (DreamerV2's): step t of a sequence holds the observation o
 arriving at o_t, whether o_t is terminal, and ``is_first_t``. Where ``is_first`` is set the
 recurrent state and previous action are zeroed, so one sequence may span several episodes.
 
+Actions are discrete (an index, read as a one-hot) or continuous (a vector in [-1, 1], read as
+it is): ``continuous`` says which, and ``num_actions`` is the number of actions or the vector's
+size (:func:`encode_action`).
+
 Observations are flat float vectors (a domain turns its observation into one; the maze's 5x5x3
 view plus a one-hot direction is 79 numbers), so the encoder and decoder are MLPs rather than
 DreamerV2's CNNs for 64x64 images.
@@ -105,10 +109,16 @@ def feat(state: RSSMState) -> jax.Array:
     return jnp.concatenate([state.deter, state.stoch.reshape(*state.stoch.shape[:-2], -1)], -1)
 
 
+def encode_action(action: jax.Array, num_actions: int, continuous: bool) -> jax.Array:
+    """An action as the networks read it: the one-hot of an index, or the vector itself."""
+    return action.astype(jnp.float32) if continuous else jax.nn.one_hot(action, num_actions)
+
+
 class _Net(nn.Module):
     cfg: RSSMConfig
     obs_dim: int
     num_actions: int
+    continuous: bool = False
 
     def setup(self) -> None:
         c = self.cfg
@@ -130,7 +140,7 @@ class _Net(nn.Module):
         """One step of the recurrent model and the prior: (h_t, prior logits)."""
         c = self.cfg
         z = state.stoch.reshape(*state.stoch.shape[:-2], -1)
-        a = jax.nn.one_hot(action, self.num_actions)
+        a = encode_action(action, self.num_actions, self.continuous)
         x = nn.elu(self.img_in(jnp.concatenate([z, a], -1)))
         deter, _ = self.gru(state.deter, x)
         logits = self.prior_head(nn.elu(self.img_out(deter)))
@@ -171,16 +181,23 @@ class RSSM:
     """The RSSM's functions for one config, observation size and action count. Every method
     is pure (params in, arrays out), jittable and vmappable."""
 
-    def __init__(self, cfg: RSSMConfig, obs_dim: int, num_actions: int):
+    def __init__(self, cfg: RSSMConfig, obs_dim: int, num_actions: int, continuous: bool = False):
         cfg.validate()
         self.cfg, self.obs_dim, self.num_actions = cfg, obs_dim, num_actions
-        self.net = _Net(cfg, obs_dim, num_actions)
+        self.continuous = continuous
+        self.net = _Net(cfg, obs_dim, num_actions, continuous)
         self.optimizer = optax.chain(
             optax.clip_by_global_norm(cfg.clip), optax.adam(cfg.lr, eps=cfg.eps)
         )
 
     def init(self, key: jax.Array) -> Params:
-        return self.net.init(key, jnp.zeros((1, self.obs_dim)), jnp.zeros((1,), jnp.int32))
+        return self.net.init(key, jnp.zeros((1, self.obs_dim)), self.zero_action((1,)))
+
+    def zero_action(self, batch: tuple[int, ...]) -> jax.Array:
+        """The "no previous action" of an episode's first step."""
+        if self.continuous:
+            return jnp.zeros((*batch, self.num_actions), jnp.float32)
+        return jnp.zeros(batch, jnp.int32)
 
     def encode(self, params: Params, obs: jax.Array) -> jax.Array:
         return self.net.apply(params, obs, method=_Net.encode)
@@ -204,7 +221,8 @@ class RSSM:
         """The filtering step: (posterior, prior) at t given the state at t-1 and o_t's embed."""
         keep = (~is_first)[..., None].astype(jnp.float32)
         state = RSSMState(state.deter * keep, state.stoch * keep[..., None], state.logits)
-        prev_action = jnp.where(is_first, 0, prev_action)
+        first = is_first[..., None] if self.continuous else is_first
+        prev_action = jnp.where(first, 0, prev_action)
         k_prior, k_post = jax.random.split(key)
         prior = self.img_step(params, state, prev_action, k_prior)
         logits = self.net.apply(params, prior.deter, embed, method=_Net.post_logits)
