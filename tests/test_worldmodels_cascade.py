@@ -322,10 +322,17 @@ def test_cascade_config_errors():
         CascadeConfig(deployment_size=100, num_envs=10).resolved()
     with pytest.raises(ValueError, match=r"--lam 1.5"):
         CascadeConfig(lam=1.5).resolved()
-    with pytest.raises(ValueError, match="'atari' unknown; allowed: maze, fourrooms, multiroom"):
+    with pytest.raises(
+        ValueError, match="'atari' unknown; allowed: maze, fourrooms, multiroom, walker"
+    ):
         CascadeConfig(env="atari", lam=0.1).resolved()
     cfg = CascadeConfig(method="p2e").resolved()
     assert cfg.population == 1 and cfg.lam == 0.1
+    assert (cfg.model_steps, cfg.explorer_steps) == (20_000, 10_000)  # table D.3, MiniGrid
+    cfg = CascadeConfig(env="multiroom").resolved()
+    assert (cfg.lam, cfg.model_steps, cfg.explorer_steps) == (0.3, 20_000, 10_000)
+    cfg = CascadeConfig(env="walker", num_envs=10, explorer_steps=7).resolved()
+    assert (cfg.lam, cfg.model_steps, cfg.explorer_steps) == (0.1, 5_000, 7)  # flags win
 
 
 @pytest.mark.parametrize("name", ["fourrooms", "multiroom"])
@@ -349,7 +356,6 @@ def test_minigrid_domains_give_binary_views_and_reachable_cells(name):
     assert 0 < reach <= int(np.sum(~np.asarray(level.wall_map)))
     assert reach == int(np.asarray(mg.distance_map(level) >= 0).sum())
     assert dom.max_steps == {"fourrooms": 100, "multiroom": 80}[name]
-    assert dom.lam == {"fourrooms": 0.1, "multiroom": 0.3}[name]
 
 
 # -- continuous actions (the walker's): tanh-Gaussian explorers that backpropagate through the

@@ -71,9 +71,13 @@ def normalised_score(episode_return: np.ndarray) -> np.ndarray:
     return np.asarray(episode_return) / MAX_RETURN
 
 
+def _stream_seed(seed: int, i: int) -> int:
+    return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+
+
 class WalkerBatch:
-    """``n`` walkers stepped together on the host. Copy ``i`` draws its start states from
-    ``seed * 10_000 + i``, so a batch is reproducible from its seed."""
+    """``n`` walkers stepped together on the host. Copy ``i`` draws its start states from the
+    seed sequence ``(seed, i)``, so a batch is reproducible from its seed."""
 
     def __init__(self, n: int, seed: int, action_repeat: int = ACTION_REPEAT):
         if n < 1:
@@ -86,7 +90,7 @@ class WalkerBatch:
         self._mj = mujoco
         self.n, self.action_repeat = n, action_repeat
         self.envs = [
-            suite.load("walker", "walk", task_kwargs={"random": seed * 10_000 + i})
+            suite.load("walker", "walk", task_kwargs={"random": _stream_seed(seed, i)})
             for i in range(n)
         ]
         self.agent_steps = TIME_LIMIT // action_repeat
@@ -114,24 +118,26 @@ class WalkerBatch:
         self.t[:] = 0
         return np.stack([self._obs(e.reset()) for e in self.envs])
 
+    def step_one(self, i: int, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Step copy ``i``: its observation ``[24]``, task rewards ``[4]`` (summed over the
+        action repeat) and whether its episode has timed out. A timed-out copy must be
+        :meth:`reset` before it steps again."""
+        if self.t[i] >= self.agent_steps:
+            raise RuntimeError(f"walker {i} stepped after its episode ended; reset it first")
+        env = self.envs[i]
+        a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        rew = np.zeros(len(TASKS), np.float32)
+        for _ in range(self.action_repeat):
+            ts = env.step(a)
+            rew += task_rewards(*self._quantities(env))
+        self.t[i] += 1
+        return self._obs(ts), rew, bool(self.t[i] >= self.agent_steps)
+
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``actions [n, 6]`` -> observations ``[n, 24]``, task rewards ``[n, 4]`` (summed over
-        the action repeat) and whether each episode has timed out ``[n]``. A timed-out copy
-        must be :meth:`reset` before it steps again."""
-        actions = np.clip(np.asarray(actions, np.float64), -1.0, 1.0)
-        obs = np.zeros((self.n, OBS_DIM), np.float32)
-        rew = np.zeros((self.n, len(TASKS)), np.float32)
-        done = np.zeros(self.n, bool)
-        for i, env in enumerate(self.envs):
-            if self.t[i] >= self.agent_steps:
-                raise RuntimeError(f"walker {i} stepped after its episode ended; reset it first")
-            for _ in range(self.action_repeat):
-                ts = env.step(actions[i])
-                rew[i] += task_rewards(*self._quantities(env))
-            obs[i] = self._obs(ts)
-            self.t[i] += 1
-            done[i] = self.t[i] >= self.agent_steps
-        return obs, rew, done
+        """Step every copy with ``actions [n, 6]``: :meth:`step_one`'s results stacked."""
+        outs = [self.step_one(i, actions[i]) for i in range(self.n)]
+        obs, rew, done = zip(*outs, strict=True)
+        return np.stack(obs), np.stack(rew), np.asarray(done)
 
     def close(self) -> None:
         for e in self.envs:

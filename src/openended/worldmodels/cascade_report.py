@@ -26,6 +26,12 @@ PANELS: tuple[tuple[tuple[str, ...], str], ...] = (
     (("model_loss", "recon", "kl", "ensemble_loss"), "world-model losses"),
     (("infogain", "popdiv"), "explorer objective terms"),
     (("zero_shot_return", "task_return_imagined"), "task return (real / imagined)"),
+    # the walker: four tasks from one data set
+    (
+        ("zero_shot_stand", "zero_shot_walk", "zero_shot_run", "zero_shot_flip", "zero_shot_score"),
+        "zero-shot score (return / 1000)",
+    ),
+    (("data_stand", "data_walk", "data_run", "data_flip"), "task return in the data (/ 1000)"),
 )
 TABLE = (
     ("policy", "policy"),
@@ -38,6 +44,8 @@ TABLE = (
     ("model_loss", "model loss"),
     ("infogain", "InfoGain"),
     ("popdiv", "PopDiv"),
+    ("zero_shot_score", "zero-shot score"),
+    ("data_walk", "walk in data"),
 )
 
 
@@ -95,6 +103,7 @@ def write_cascade_report(run_dir: str | os.PathLike[str]) -> Path:
     if not rows:
         raise ValueError(f"{run}/metrics.jsonl has no finished deployment to report")
     plot = plot_deployments(rows, run / "plots" / "deployments.png")
+    table = [(k, name) for k, name in TABLE if any(k in r for r in rows)]
     done = (run / "eval.json").exists()
     title = f"# {cfg['method']} on {cfg['env']}, seed {saved.get('seed', cfg.get('seed'))}"
     lines = [
@@ -104,17 +113,18 @@ def write_cascade_report(run_dir: str | os.PathLike[str]) -> Path:
         f"transitions {'(finished)' if done else '(under way)'}; population "
         f"{cfg.get('population')}, lam {cfg.get('lam')}, {cfg['model_steps']:,} model and "
         f"{cfg['explorer_steps']:,} explorer updates per deployment. Deployment 0 is random. "
-        "Coverage and rewarding episodes are those of the policies that collected the "
-        "deployment; the losses and objective terms are of the training that followed it.",
+        "Coverage, rewarding episodes and the data's task returns are those of the policies "
+        "that collected the deployment; the losses and objective terms are of the training "
+        "that followed it.",
         "",
         f"![per-deployment curves]({plot.relative_to(run).as_posix()})",
         "",
-        "| deployment | " + " | ".join(name for _, name in TABLE) + " |",
-        "|---|" + "---|" * len(TABLE),
+        "| deployment | " + " | ".join(name for _, name in table) + " |",
+        "|---|" + "---|" * len(table),
     ]
     for r in rows:
         lines.append(
-            f"| {r['deployment']} | " + " | ".join(_cell(r.get(k)) for k, _ in TABLE) + " |"
+            f"| {r['deployment']} | " + " | ".join(_cell(r.get(k)) for k, _ in table) + " |"
         )
     seconds = [r.get("phase_seconds", {}) for r in rows]
     phases = sorted({k for s in seconds for k in s})

@@ -76,8 +76,6 @@ class Domain:
     free_cells: Callable[[Any], jax.Array]
     """Number of cells an agent could occupy in a level (coverage's denominator)."""
     max_steps: int
-    lam: float
-    """Table D.3's CASCADE weight for this domain."""
 
 
 def _maze(max_steps: int) -> Domain:
@@ -103,11 +101,10 @@ def _maze(max_steps: int) -> Domain:
         walls=lambda lv: lv.wall_map,
         free_cells=lambda lv: jnp.sum(~lv.wall_map),
         max_steps=max_steps,
-        lam=0.1,  # FourRooms' value; the maze is the stand-in for it
     )
 
 
-def _minigrid(name: str, max_steps: int | None, lam: float) -> Domain:
+def _minigrid(name: str, max_steps: int | None) -> Domain:
     from openended.envs import minigrid as mg
 
     env, params, sample = mg.make_minigrid(name)
@@ -137,22 +134,32 @@ def _minigrid(name: str, max_steps: int | None, lam: float) -> Domain:
         # The cells reachable from the start through doors: a cell behind a wall is no state.
         free_cells=lambda lv: jnp.sum(mg.reachable_cells(lv)),
         max_steps=params.max_steps,
-        lam=lam,
     )
 
 
-# name -> builder(max_steps or None for the domain's default). Table D.3's lam: FourRooms 0.1,
-# MultiRoom-N4-S5 0.3.
+# name -> builder(max_steps or None for the domain's default): the JAX grid domains. The walker
+# (DeepMind Control, a host environment) has its own program, worldmodels/cascade_walker.py.
 DOMAINS: dict[str, Callable[[int | None], Domain]] = {
     "maze": lambda max_steps: _maze(max_steps or 250),
-    "fourrooms": lambda max_steps: _minigrid("fourrooms", max_steps, 0.1),
-    "multiroom": lambda max_steps: _minigrid("multiroom", max_steps, 0.3),
+    "fourrooms": lambda max_steps: _minigrid("fourrooms", max_steps),
+    "multiroom": lambda max_steps: _minigrid("multiroom", max_steps),
+}
+ENVS = (*DOMAINS, "walker")
+
+# Table D.3 per environment: (CASCADE weight lambda, offline model train steps, explorer train
+# steps). The maze is FourRooms' stand-in; the walker's lambda is the one for random data (0.3
+# for medium and expert data).
+TABLE_D3 = {
+    "maze": (0.1, 20_000, 10_000),
+    "fourrooms": (0.1, 20_000, 10_000),
+    "multiroom": (0.3, 20_000, 10_000),
+    "walker": (0.1, 5_000, 250),
 }
 
 
 def make_domain(name: str, max_steps: int | None = None) -> Domain:
     if name not in DOMAINS:
-        raise ValueError(f"--env {name!r} unknown; allowed: {', '.join(DOMAINS)}")
+        raise ValueError(f"--env {name!r} unknown; allowed: {', '.join(ENVS)}")
     return DOMAINS[name](max_steps)
 
 
@@ -176,10 +183,12 @@ class CascadeConfig:
     """Explorers B; default 10 (the published CASCADE MiniGrid configs), 1 for P2E."""
     lam: float | None = None
     """CASCADE weight lambda of PopDiv; default table D.3's value for the domain."""
-    model_steps: int = 20_000
-    """World-model (RSSM + ensemble) updates after each deployment (table D.3: 20k)."""
-    explorer_steps: int = 10_000
-    """Updates of all explorers in imagination after each deployment (table D.3: 10k)."""
+    model_steps: int | None = None
+    """World-model (RSSM + ensemble) updates after each deployment; default table D.3's for
+    the domain (MiniGrid 20k, walker 5k)."""
+    explorer_steps: int | None = None
+    """Updates of all explorers in imagination after each deployment; default table D.3's
+    (MiniGrid 10k, walker 250)."""
     num_envs: int = 10
     """Parallel environment copies per deployment (a multiple of the population)."""
     batch_size: int = 16
@@ -208,14 +217,22 @@ class CascadeConfig:
             pop = 1 if self.method == "p2e" else 10
         if self.method == "p2e" and pop != 1:
             raise ValueError(f"--population {pop}: P2E is one explorer; use pp2e for several")
-        lam = make_domain(self.env).lam if self.lam is None else self.lam
-        cfg = dataclasses.replace(self, population=pop, lam=lam)
+        if self.env not in ENVS:
+            raise ValueError(f"--env {self.env!r} unknown; allowed: {', '.join(ENVS)}")
+        lam, model_steps, explorer_steps = TABLE_D3[self.env]
+        cfg = dataclasses.replace(
+            self,
+            population=pop,
+            lam=lam if self.lam is None else self.lam,
+            model_steps=model_steps if self.model_steps is None else self.model_steps,
+            explorer_steps=explorer_steps if self.explorer_steps is None else self.explorer_steps,
+        )
         cfg.validate()
         return cfg
 
     def validate(self) -> None:
-        if self.env not in DOMAINS:
-            raise ValueError(f"--env {self.env!r} unknown; allowed: {', '.join(DOMAINS)}")
+        if self.env not in ENVS:
+            raise ValueError(f"--env {self.env!r} unknown; allowed: {', '.join(ENVS)}")
         objective_weights(self.method, float(self.lam if self.lam is not None else 0.0))
         for name in ("deployments", "deployment_size", "num_envs", "batch_size", "seq_len"):
             v = getattr(self, name)
@@ -226,6 +243,8 @@ class CascadeConfig:
             "zero_shot_task_steps",
         ):  # fmt: skip
             v = getattr(self, name)
+            if v is None and name in ("model_steps", "explorer_steps"):
+                continue  # table D.3's, filled in by resolved()
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"--{name.replace('_', '-')} {v!r} must be an integer >= 0")
         pop = self.population or 1
@@ -271,25 +290,28 @@ class CascadeProgram:
     environment, state coverage, world-model and explorer training."""
 
     def __init__(self, cfg: CascadeConfig):
+        self.domain = d = make_domain(cfg.env, cfg.max_steps)
+        self._build(cfg, d.obs_dim, d.num_actions, continuous=False)
+        self.collect = jax.jit(self._collect_impl, static_argnames=("steps", "fixed"))
+        self.zero_shot = jax.jit(self._zero_shot_impl, static_argnames=("n_reward", "n_task"))
+        # held-out levels: drawn once from a key independent of the seed
+        keys = jax.random.split(jax.random.key(2**31 - 1), max(cfg.eval_levels, 1))
+        self.eval_levels = jax.jit(jax.vmap(d.sample_level))(keys)
+
+    def _build(self, cfg: CascadeConfig, obs_dim: int, num_actions: int, continuous: bool):
+        """The learners every domain shares: world model, explorers, task policy, reward head."""
         self.cfg = cfg
-        self.domain = make_domain(cfg.env, cfg.max_steps)
-        d = self.domain
-        self.world = WorldModel.create(cfg.rssm, cfg.disagreement, d.obs_dim, d.num_actions)
+        self.world = WorldModel.create(cfg.rssm, cfg.disagreement, obs_dim, num_actions, continuous)
         self.explorers = Explorers(cfg.explorer, self.world, cfg.population)
         self.w_info, self.w_div, use_mask = objective_weights(cfg.method, cfg.lam)
         pop = cfg.population
         self.mask = cascade_mask(pop) if use_mask else jnp.zeros((pop, pop), bool)
         self.steps_per_env = cfg.deployment_size // cfg.num_envs
-        self.collect = jax.jit(self._collect_impl, static_argnames=("steps", "fixed"))
         self.train_model = jax.jit(self._train_model_impl, static_argnames="n")
         self.train_explorers = jax.jit(self._train_explorers_impl, static_argnames="n")
         self.task = Explorers(cfg.explorer, self.world, 1)
         self.reward_net = MLP(cfg.rssm.mlp, 1, activation=nn.elu)
         self.reward_opt = self.world.rssm.optimizer
-        self.zero_shot = jax.jit(self._zero_shot_impl, static_argnames=("n_reward", "n_task"))
-        # held-out levels: drawn once from a key independent of the seed
-        keys = jax.random.split(jax.random.key(2**31 - 1), max(cfg.eval_levels, 1))
-        self.eval_levels = jax.jit(jax.vmap(d.sample_level))(keys)
         self.init = jax.jit(
             lambda k_wm, k_ex: {"wm": self.world.init(k_wm), "explorers": self.explorers.init(k_ex)}
         )  # un-jitted, flax's init runs op by op: seconds on a CPU
@@ -416,7 +438,7 @@ class CascadeProgram:
 
             return jnp.swapaxes(jax.vmap(one)(stream, start), 0, 1)
 
-        batch = {k: window(data[k]) for k in DATA_KEYS}
+        batch = {k: window(v) for k, v in data.items()}
         batch["obs"] = batch["obs"].astype(jnp.float32)
         batch["is_first"] = batch["is_first"].at[0].set(True)
         return batch
@@ -458,12 +480,17 @@ class CascadeProgram:
 
     # -- zero-shot evaluation -------------------------------------------------------------
 
-    def _zero_shot_impl(self, wm, data, filled, key, *, n_reward: int, n_task: int):
-        """The thesis' zero-shot test: reward labels are given, a reward head is fitted on the
-        frozen world model's posterior features, a task policy is trained in imagination on
-        it, and that policy is tested on the held-out levels (one episode each)."""
+    def _task_target(self, batch: dict[str, jax.Array], task: jax.Array) -> jax.Array:
+        """The reward labels of the zero-shot task in a batch (the grids have one task)."""
+        del task
+        return batch["reward"]
+
+    def _fit_task_impl(self, wm, data, filled, key, task, *, n_reward: int, n_task: int):
+        """The thesis' zero-shot recipe up to the test: reward labels are given, a reward head
+        is fitted on the frozen world model's posterior features, and a task policy is trained
+        in imagination on it. ``task`` picks the labels (traced: one compilation for all)."""
         sg = jax.lax.stop_gradient
-        k_h, k_p, k_r, k_t, k_e = jax.random.split(key, 5)
+        k_h, k_p, k_r, k_t = jax.random.split(key, 4)
         head = self.reward_net.init(k_h, jnp.zeros((1, self.world.rssm.cfg.feat_size)))
 
         def head_loss(h, f, r):
@@ -472,7 +499,8 @@ class CascadeProgram:
         def r_step(c, k):
             h, opt = c
             _, batch, post = self._starts(wm, data, filled, k)
-            loss, g = jax.value_and_grad(head_loss)(h, sg(feat(post)), batch["reward"])
+            target = self._task_target(batch, task)
+            loss, g = jax.value_and_grad(head_loss)(h, sg(feat(post)), target)
             upd, opt = self.reward_opt.update(g, opt, h)
             return (optax.apply_updates(h, upd), opt), loss
 
@@ -489,24 +517,67 @@ class CascadeProgram:
             start, _, _ = self._starts(wm, data, filled, k_s)
             return self.task.train_step(wm, pop, start, k_i, task_reward)
 
-        task, m = jax.lax.scan(t_step, self.task.init(k_p), jax.random.split(k_t, n_task))
+        task_pop, m = jax.lax.scan(t_step, self.task.init(k_p), jax.random.split(k_t, n_task))
+        tail = max(1, n_task // 10)
+        metrics = {
+            "reward_head_loss": losses[-max(1, n_reward // 10) :].mean(),
+            "task_return_imagined": m["task_return"][-tail:].mean(),
+        }
+        return task_pop["actor"], metrics
+
+    def _zero_shot_impl(self, wm, data, filled, key, *, n_reward: int, n_task: int):
+        """The task policy, tested on the held-out levels (one episode each)."""
+        k_f, k_e = jax.random.split(key)
+        actor, metrics = self._fit_task_impl(
+            wm, data, filled, k_f, jnp.int32(0), n_reward=n_reward, n_task=n_task
+        )
         recs = self._collect_impl(
-            wm["model"], task["actor"], k_e, jnp.bool_(False),
+            wm["model"], actor, k_e, jnp.bool_(False),
             steps=self.domain.max_steps + 1, fixed=True,
         )  # fmt: skip
         first = jnp.cumsum(recs["is_first"], 1) == 1
         ret = jnp.sum(recs["reward"] * first, 1)
-        tail = max(1, n_task // 10)
+        success, mean = jnp.mean(ret > 0), jnp.mean(ret)
+        return {"zero_shot_success": success, "zero_shot_return": mean, **metrics}
+
+    # -- what the job calls ---------------------------------------------------------------
+
+    def empty_data(self, streams: int, steps: int) -> dict[str, np.ndarray]:
+        """Room for ``streams`` streams of ``steps`` steps (observations are binary: uint8)."""
+        n, t = streams, steps
         return {
-            "zero_shot_success": jnp.mean(ret > 0),
-            "zero_shot_return": jnp.mean(ret),
-            "reward_head_loss": losses[-max(1, n_reward // 10) :].mean(),
-            "task_return_imagined": m["task_return"][-tail:].mean(),
+            "obs": np.zeros((n, t, self.domain.obs_dim), np.uint8),
+            "prev_action": np.zeros((n, t), np.int32),
+            "reward": np.zeros((n, t), np.float32),
+            "terminal": np.zeros((n, t), bool),
+            "is_first": np.zeros((n, t), bool),
         }
+
+    def collect_deployment(self, model, actors, key, random: bool) -> dict[str, np.ndarray]:
+        """One deployment's streams ``[num_envs, T]`` on the host."""
+        new = self.collect(
+            model, actors, key, jnp.bool_(random), steps=self.steps_per_env, fixed=False
+        )
+        return {k: v for k, v in jax.device_get(new).items() if k in DATA_KEYS}
+
+    def data_metrics(self, new: dict[str, np.ndarray]) -> dict[str, Any]:
+        """What a deployment's data shows: episodes, and those that found the reward."""
+        return {
+            "episodes": int(np.sum(new["is_first"])),
+            "rewarding_episodes": int(np.sum(new["reward"] > 0)),
+        }
+
+    def zero_shot_eval(self, wm, data, filled, key, n_reward: int, n_task: int) -> dict[str, float]:
+        zs = self.zero_shot(wm, data, filled, key, n_reward=n_reward, n_task=n_task)
+        return {k: float(v) for k, v in jax.device_get(zs).items()}
 
 
 @functools.lru_cache(maxsize=8)
 def program(cfg: CascadeConfig) -> CascadeProgram:
+    if cfg.env == "walker":
+        from openended.worldmodels.cascade_walker import WalkerProgram
+
+        return WalkerProgram(cfg)
     return CascadeProgram(cfg)
 
 
@@ -529,14 +600,7 @@ class CascadeJob(driver.Job):
         return CascadeState(self.prog.init(k_wm, k_ex), self._empty_data(self.budget), 0, 0)
 
     def _empty_data(self, deployments: int) -> dict[str, np.ndarray]:
-        n, t = deployments * self.cfg.num_envs, self.steps_per_env
-        return {
-            "obs": np.zeros((n, t, self.prog.domain.obs_dim), np.uint8),
-            "prev_action": np.zeros((n, t), np.int32),
-            "reward": np.zeros((n, t), np.float32),
-            "terminal": np.zeros((n, t), bool),
-            "is_first": np.zeros((n, t), bool),
-        }
+        return self.prog.empty_data(deployments * self.cfg.num_envs, self.steps_per_env)
 
     def progress(self, state: CascadeState) -> int:
         return state.deployment
@@ -552,7 +616,7 @@ class CascadeJob(driver.Job):
 
     def restore(self, template: CascadeState, tree, host) -> CascadeState:
         data = self._empty_data(max(self.budget, int(host["deployment"])))
-        for k in DATA_KEYS:
+        for k in data:
             saved = np.asarray(host["data"][k])
             data[k][: len(saved)] = saved
         return CascadeState(tree, data, int(host["deployment"]), int(host["found"]))
@@ -561,7 +625,7 @@ class CascadeJob(driver.Job):
         need = budget * self.cfg.num_envs
         if len(state.data["obs"]) < need:  # a raised budget: room for the new deployments
             data = self._empty_data(budget)
-            for k in DATA_KEYS:
+            for k in data:
                 data[k][: len(state.data[k])] = state.data[k]
             state = dataclasses.replace(state, data=data)
         return state
@@ -576,23 +640,19 @@ class CascadeJob(driver.Job):
         model, actors = train["wm"]["model"], train["explorers"]["actor"]
 
         t0 = time.perf_counter()
-        new = self.prog.collect(
-            model, actors, k_col, jnp.bool_(random), steps=self.steps_per_env, fixed=False
-        )
-        new = jax.device_get(new)
+        new = self.prog.collect_deployment(model, actors, k_col, random)
         seconds = {"collect": time.perf_counter() - t0}
         lo, hi = d * cfg.num_envs, (d + 1) * cfg.num_envs
-        for k in DATA_KEYS:
+        for k in state.data:
             state.data[k][lo:hi] = new[k]
         cov, heat = self.prog.coverage(model, actors, k_cov, random)
-        rewarding = int(np.sum(new["reward"] > 0))
-        episodes = int(np.sum(new["is_first"]))
+        found = self.prog.data_metrics(new)
+        rewarding = found.get("rewarding_episodes", 0)
         row: dict[str, Any] = {
             "deployment": d,
             "policy": "random" if random else cfg.method,
             "transitions": (d + 1) * cfg.deployment_size,
-            "episodes": episodes,
-            "rewarding_episodes": rewarding,
+            **found,
             "rewarding_total": state.found + rewarding,
             **cov,
         }
@@ -620,11 +680,10 @@ class CascadeJob(driver.Job):
                     row[f"{k}_per_explorer"] = [float(x) for x in v]
         if cfg.zero_shot_task_steps:
             t0 = time.perf_counter()
-            zs = self.prog.zero_shot(
-                wm, data, filled, k_zero,
-                n_reward=cfg.zero_shot_reward_steps, n_task=cfg.zero_shot_task_steps,
-            )  # fmt: skip
-            row.update({k: float(v) for k, v in jax.device_get(zs).items()})
+            zs = self.prog.zero_shot_eval(
+                wm, data, filled, k_zero, cfg.zero_shot_reward_steps, cfg.zero_shot_task_steps
+            )
+            row.update(zs)
             seconds["zero_shot"] = time.perf_counter() - t0
         # wall-clock numbers under a timing key, so resumed and uninterrupted logs compare
         row["phase_seconds"] = seconds
@@ -645,13 +704,9 @@ class CascadeJob(driver.Job):
 
     def finish(self, run_dir: Path, state: CascadeState) -> dict[str, Any]:
         rows = [r for r in runs.MetricsLog(run_dir).read() if "deployment" in r]
-        curve = {
-            k: [r.get(k) for r in rows]
-            for k in (
-                "coverage", "coverage_per_explorer", "rewarding_episodes", "rewarding_total",
-                "zero_shot_success", "zero_shot_return",
-            )
-        }  # fmt: skip
+        keys = ["coverage", "coverage_per_explorer", "rewarding_episodes", "rewarding_total"]
+        keys += sorted({k for r in rows for k in r if k.startswith(("zero_shot_", "data_"))})
+        curve = {k: [r.get(k) for r in rows] for k in keys}
         last = rows[-1] if rows else {}
         return {
             "method": self.cfg.method,
@@ -661,6 +716,7 @@ class CascadeJob(driver.Job):
             "coverage": last.get("coverage"),
             "rewarding_total": state.found,
             "zero_shot_success": last.get("zero_shot_success"),
+            "zero_shot_score": last.get("zero_shot_score"),
             "per_deployment": curve,
         }
 
@@ -678,6 +734,9 @@ class CascadeJob(driver.Job):
         return out
 
     def summary(self, result):
+        score = result.get("zero_shot_score")
+        if isinstance(score, float):  # the walker
+            return f"zero-shot score {score:.3f} (mean over stand, walk, run, flip)"
         cov = result.get("coverage")
         cov_s = f"coverage {cov:.3f}, " if isinstance(cov, float) else ""
         return f"{cov_s}rewarding episodes {result.get('rewarding_total')}"
