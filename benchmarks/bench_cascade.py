@@ -1,7 +1,10 @@
 """CASCADE vs P2E vs PP2E vs Random on MiniGrid FourRooms or MultiRoom-N4-S5 (thesis fig. 6.2),
-reward-free, at a scaled-down table D.3 protocol, with bootstrap CIs across seeds.
+or on DeepMind Control's walker (fig. 6.4), reward-free, at a scaled-down table D.3 protocol,
+with bootstrap CIs across seeds.
 
     PYTHONPATH=src nice -n 5 .venv/bin/python benchmarks/bench_cascade.py --env fourrooms \\
+        --seeds 0 1 2
+    PYTHONPATH=src nice -n 5 .venv/bin/python benchmarks/bench_cascade.py --env walker \\
         --seeds 0 1 2
 
 Each (method, seed) is a run directory ``ROOT/ENV/METHOD-sSEED-D<deployments>``; one with
@@ -21,10 +24,18 @@ Random: 4 methods x 3 seeds x 2 domains in about 6 hours, the issue's budget. Th
 claim under test: CASCADE covers more states and finds more rewarding episodes than the
 baselines, and its zero-shot success is the highest.
 
+The walker's scale against its table D.3 protocol (the random initial dataset and 2 reward-free
+deployments of 200k transitions, 5k model and 250 explorer updates each): the same 3
+deployments, ``--deployment-size`` 20k (10%), 500 model updates (10%), all 250 explorer
+updates, population 4; zero-shot on each of stand, walk, run and flip (500 reward-head and
+500 task-policy updates, 4 real episodes each). Its claim (fig. 6.4): CASCADE's zero-shot IQM
+over the four tasks is above every baseline's after each deployment.
+
 Writes ``ROOT/ENV/comparison.json``, ``comparison.md`` and ``comparison.png``: per method and
 deployment, state coverage on the held-out levels, rewarding episodes found and zero-shot
-success (mean and 95% bootstrap CI over seeds), and rliable's IQM / probability of improvement
-on the final coverage.
+success (the walker: the zero-shot score per task and the data's walk return), mean and 95%
+bootstrap CI over seeds, and rliable's IQM / probability of improvement on the final coverage
+(the walker: on the final zero-shot scores, the four tasks as rliable's tasks).
 """
 
 from __future__ import annotations
@@ -39,13 +50,36 @@ import numpy as np
 from common import aggregate_markdown, run_grid
 from openended import driver
 from openended.atomic import atomic_write_text
+from openended.envs.dmc import TASKS
 from openended.evaluate.stats import per_task_ci
 from openended.worldmodels.cascade import ExplorerConfig
-from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
+from openended.worldmodels.cascade_run import TABLE_D3, CascadeConfig, CascadeJob
 
 METHODS = ("cascade", "pp2e", "p2e", "random")
-THESIS = {"deployment_size": 200_000, "model_steps": 20_000, "explorer_steps": 10_000}
-CURVES = ("coverage", "rewarding_episodes", "zero_shot_success")
+GRID_CURVES = ("coverage", "rewarding_episodes", "zero_shot_success")
+WALKER_CURVES = ("zero_shot_score", *(f"zero_shot_{t}" for t in TASKS), "data_walk")
+# the benchmark's scale per family, against table D.3 (see the module docstring)
+SCALE = {
+    "grid": {"deployments": 5, "deployment_size": 20_000, "model_steps": 400,
+             "explorer_steps": 200, "num_envs": 8, "zero_shot_reward_steps": 500,
+             "zero_shot_task_steps": 1_000, "eval_levels": 8},
+    "walker": {"deployments": 3, "deployment_size": 20_000, "model_steps": 500,
+               "explorer_steps": 250, "num_envs": 8, "zero_shot_reward_steps": 500,
+               "zero_shot_task_steps": 500, "eval_levels": 4},
+}  # fmt: skip
+
+
+def family(env: str) -> str:
+    return "walker" if env == "walker" else "grid"
+
+
+def thesis(env: str) -> dict[str, int]:
+    _, model_steps, explorer_steps = TABLE_D3[env]
+    return {
+        "deployment_size": 200_000,
+        "model_steps": model_steps,
+        "explorer_steps": explorer_steps,
+    }
 
 
 def config(method: str, seed: int, args: argparse.Namespace) -> CascadeConfig:
@@ -61,6 +95,7 @@ def config(method: str, seed: int, args: argparse.Namespace) -> CascadeConfig:
         num_envs=args.num_envs,
         zero_shot_reward_steps=args.zero_shot_reward_steps,
         zero_shot_task_steps=args.zero_shot_task_steps,
+        eval_levels=args.eval_levels,
         explorer=ExplorerConfig(starts=args.starts),
     )
 
@@ -69,9 +104,10 @@ def plot_curves(curves: dict, env: str, out_png: Path) -> Path:
     """Fig. 6.2's layout: per deployment, each method's mean over seeds with its 95% band."""
     from openended.evaluate.plots import new_figure, save_figure
 
-    fig = new_figure(4.0 * len(CURVES), 3.0)
-    axes = fig.subplots(1, len(CURVES), squeeze=False)[0]
-    for ax, name in zip(axes, CURVES):
+    names = list(next(iter(curves.values())))
+    fig = new_figure(4.0 * len(names), 3.0)
+    axes = fig.subplots(1, len(names), squeeze=False)[0]
+    for ax, name in zip(axes, names):
         for m, per in curves.items():
             pts = per[name]
             x = np.arange(len(pts))
@@ -88,20 +124,21 @@ def plot_curves(curves: dict, env: str, out_png: Path) -> Path:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--root", type=Path, default=Path("benchmarks/results/cascade_minigrid"))
-    ap.add_argument("--env", choices=("fourrooms", "multiroom"), default="fourrooms")
+    ap.add_argument("--env", choices=("fourrooms", "multiroom", "walker"), default="fourrooms")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    ap.add_argument("--deployments", type=int, default=5)
-    ap.add_argument("--deployment-size", type=int, default=20_000)
-    ap.add_argument("--model-steps", type=int, default=400)
-    ap.add_argument("--explorer-steps", type=int, default=200)
+    for name in SCALE["grid"]:
+        flag = "--" + name.replace("_", "-")
+        ap.add_argument(flag, type=int, default=None, help="default: the family's SCALE")
     ap.add_argument("--population", type=int, default=4)
-    ap.add_argument("--num-envs", type=int, default=8)
     ap.add_argument("--starts", type=int, default=256)
-    ap.add_argument("--zero-shot-reward-steps", type=int, default=500)
-    ap.add_argument("--zero-shot-task-steps", type=int, default=1_000)
     args = ap.parse_args()
+    for name, v in SCALE[family(args.env)].items():
+        if getattr(args, name) is None:
+            setattr(args, name, v)
     root = args.root / args.env
+    walker = args.env == "walker"
+    CURVES = WALKER_CURVES if walker else GRID_CURVES
 
     def train(method: str, seed: int, run: Path, resume: bool) -> None:
         driver.run(CascadeJob(config(method, seed, args)), run, resume, progress=True)
@@ -115,11 +152,23 @@ def main() -> int:
     for name in CURVES:
         # Deployments as the "tasks": a mean and a bootstrap CI across seeds for each.
         per = {m: [e["per_deployment"][name] for e in evs] for m, evs in evals.items()}
+        if any(x is None for runs_ in per.values() for r in runs_ for x in r):
+            # e.g. the data's task return when a deployment held no complete episode
+            print(f"{name}: missing in some deployment; left out of the curves")
+            CURVES = tuple(c for c in CURVES if c != name)
+            continue
         for m, est in per_task_ci(per).items():
             curves[m][name] = [{"mean": e["point"], "ci": list(e["ci"])} for e in est.values()]
-    final = {m: np.asarray([[e["coverage"]] for e in evs]) for m, evs in evals.items()}
-    agg, poi_rows, table = aggregate_markdown(final, "final coverage")
-    fractions = {k: getattr(args, k) / v for k, v in THESIS.items()}
+    if walker:  # the final zero-shot score of each task: rliable's tasks
+        final = {
+            m: np.asarray([[e["per_deployment"][f"zero_shot_{t}"][-1] for t in TASKS] for e in evs])
+            for m, evs in evals.items()
+        }
+        agg, poi_rows, table = aggregate_markdown(final, "final zero-shot score")
+    else:
+        final = {m: np.asarray([[e["coverage"]] for e in evs]) for m, evs in evals.items()}
+        agg, poi_rows, table = aggregate_markdown(final, "final coverage")
+    fractions = {k: getattr(args, k) / v for k, v in thesis(args.env).items()}
     out = {
         "env": args.env,
         "seeds": args.seeds,
@@ -127,7 +176,9 @@ def main() -> int:
         "fraction_of_thesis": {**fractions, "seeds": len(args.seeds) / 10},
         "settings": {k: v for k, v in vars(args).items() if k not in ("root", "seeds", "methods")},
         "per_deployment": curves,
-        "final_coverage": {m: v[:, 0].tolist() for m, v in final.items()},
+        ("final_zero_shot" if walker else "final_coverage"): {
+            m: (v if walker else v[:, 0]).tolist() for m, v in final.items()
+        },
         "aggregate": agg,
         "probability_of_improvement": poi_rows,
     }
