@@ -69,3 +69,44 @@ def test_walker_cascade_run_end_to_end(tmp_path):
     scores = [res["per_deployment"][f"zero_shot_{t}"] for t in dmc.TASKS]
     assert all(len(s) == 2 and all(0 <= x <= 1 for x in s) for s in scores)
     assert "zero-shot score" in (out / "report.md").read_text()
+
+
+def test_walker_datasets_sac_snapshots_pick_and_feed_deployment_zero(tmp_path):
+    from openended.rl.sac import SACConfig
+    from openended.worldmodels import walker_data as wd
+
+    cfg = wd.WalkerSACConfig(
+        steps=16, num_envs=2, random_steps=4, buffer=64, eval_every=8, eval_episodes=1,
+        sac=SACConfig(hidden=(8,), batch_size=8),
+    )  # fmt: skip
+    evals = wd.train_sac(cfg, tmp_path / "sac", log=lambda s: None)
+    assert [e["steps"] for e in evals] == [8, 16]
+    assert all((tmp_path / "sac" / e["snapshot"]).exists() for e in evals)
+    assert wd.train_sac(cfg, tmp_path / "sac") == evals  # finished: nothing to do
+    with pytest.raises(ValueError, match="another config"):
+        wd.train_sac(wd.WalkerSACConfig(steps=32), tmp_path / "sac")
+    fake = [{"return": r, "snapshot": f"s{i}"} for i, r in enumerate([10.0, 240.0, 420.0, 900.0])]
+    picked = wd.pick_snapshots(fake)
+    assert picked["expert"]["snapshot"] == "s3" and picked["medium"]["snapshot"] == "s2"
+    with pytest.raises(ValueError, match="train first"):
+        wd.pick_snapshots([])
+
+    params, apply_fn = wd.load_actor(tmp_path / "sac", evals[-1]["snapshot"], cfg)
+    data = wd.collect_dataset(params, apply_fn, num_envs=2, steps=40, seed=0)
+    path = wd.save_dataset(tmp_path / "medium.npz", data, {"kind": "medium"})
+    cfg_run = CascadeConfig(
+        env="walker", num_envs=2, population=2, deployment_size=80, seq_len=8, rssm=TINY,
+        initial_data=str(path),
+    ).resolved()  # fmt: skip
+    assert cfg_run.lam == 0.3  # table D.3: medium / expert data
+    loaded, kind = program(cfg_run).initial_dataset(str(path))
+    assert kind == "medium" and loaded["obs"].shape == (2, 40, 24)
+    np.testing.assert_array_equal(loaded["prev_action"], data["prev_action"])
+    wrong = CascadeConfig(
+        env="walker", num_envs=2, population=2, deployment_size=60, seq_len=8, rssm=TINY,
+        initial_data=str(path),
+    ).resolved()  # fmt: skip
+    with pytest.raises(ValueError, match="2 streams of 40 steps, but this run collects 2 of 30"):
+        program(wrong).initial_dataset(str(path))
+    with pytest.raises(ValueError, match="only the walker"):
+        CascadeConfig(initial_data=str(path)).resolved()

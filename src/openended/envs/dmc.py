@@ -142,3 +142,34 @@ class WalkerBatch:
     def close(self) -> None:
         for e in self.envs:
             e.close()
+
+
+def rollout(walkers: WalkerBatch, policy, steps: int) -> dict[str, np.ndarray]:
+    """``steps`` records per walker in DreamerV2's convention: record t holds the observation
+    o_t, the action that led to it (zeros at an episode's start), the four task rewards
+    received on arriving and ``is_first``; an episode's last observation is recorded, and the
+    record after it starts the next episode. ``policy(obs [n, 24], prev_action [n, 6],
+    is_first [n], t) -> actions [n, 6]`` sees each record as it is made (a recurrent policy
+    keeps its own state)."""
+    n = walkers.n
+    out = {
+        "obs": np.zeros((n, steps, OBS_DIM), np.float32),
+        "prev_action": np.zeros((n, steps, ACT_DIM), np.float32),
+        "labels": np.zeros((n, steps, len(TASKS)), np.float32),
+        "is_first": np.zeros((n, steps), bool),
+    }
+    obs = walkers.reset()
+    prev = np.zeros((n, ACT_DIM), np.float32)
+    rew = np.zeros((n, len(TASKS)), np.float32)
+    first, done = np.ones(n, bool), np.zeros(n, bool)
+    for t in range(steps):
+        out["obs"][:, t], out["prev_action"][:, t] = obs, prev
+        out["labels"][:, t], out["is_first"][:, t] = rew, first
+        act = np.asarray(policy(obs, prev, first, t))
+        for i in range(n):
+            if done[i]:  # o_t was the episode's last: the next record starts a new one
+                obs[i], prev[i], rew[i], first[i], done[i] = walkers.reset(i), 0, 0, True, False
+            else:
+                obs[i], rew[i], done[i] = walkers.step_one(i, act[i])
+                prev[i], first[i] = act[i], False
+    return out

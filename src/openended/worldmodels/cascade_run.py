@@ -198,7 +198,12 @@ class CascadeConfig:
     max_steps: int | None = None
     """Episode length; default the domain's own (the maze: 250)."""
     eval_levels: int = 8
-    """Held-out levels for state coverage and zero-shot tests (drawn once, seed-independent)."""
+    """Held-out levels for state coverage and zero-shot tests (drawn once, seed-independent);
+    the walker: zero-shot test episodes per task."""
+    initial_data: str | None = None
+    """The walker: a dataset file (``worldmodels.walker_data``: medium or expert) that is
+    deployment 0 instead of uniform random actions; it must hold ``num_envs`` streams of
+    ``deployment_size / num_envs`` steps. Table D.3's lambda is then 0.3."""
     zero_shot_reward_steps: int = 5_000
     """Updates of the task reward head on the frozen latents, after each deployment."""
     zero_shot_task_steps: int = 10_000
@@ -220,6 +225,8 @@ class CascadeConfig:
         if self.env not in ENVS:
             raise ValueError(f"--env {self.env!r} unknown; allowed: {', '.join(ENVS)}")
         lam, model_steps, explorer_steps = TABLE_D3[self.env]
+        if self.initial_data is not None:
+            lam = 0.3  # table D.3: walker, medium or expert data
         cfg = dataclasses.replace(
             self,
             population=pop,
@@ -234,6 +241,14 @@ class CascadeConfig:
         if self.env not in ENVS:
             raise ValueError(f"--env {self.env!r} unknown; allowed: {', '.join(ENVS)}")
         objective_weights(self.method, float(self.lam if self.lam is not None else 0.0))
+        if self.initial_data is not None:
+            if self.env != "walker":
+                raise ValueError(
+                    f"--initial-data {self.initial_data!r}: only the walker starts from a "
+                    f"dataset (--env {self.env!r} collects deployment 0 with random actions)"
+                )
+            if not Path(self.initial_data).is_file():
+                raise ValueError(f"--initial-data {self.initial_data!r}: no such file")
         for name in ("deployments", "deployment_size", "num_envs", "batch_size", "seq_len"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -640,7 +655,10 @@ class CascadeJob(driver.Job):
         model, actors = train["wm"]["model"], train["explorers"]["actor"]
 
         t0 = time.perf_counter()
-        new = self.prog.collect_deployment(model, actors, k_col, random)
+        if d == 0 and cfg.initial_data is not None:
+            new, kind = self.prog.initial_dataset(cfg.initial_data)
+        else:
+            new, kind = self.prog.collect_deployment(model, actors, k_col, random), None
         seconds = {"collect": time.perf_counter() - t0}
         lo, hi = d * cfg.num_envs, (d + 1) * cfg.num_envs
         for k in state.data:
@@ -650,7 +668,7 @@ class CascadeJob(driver.Job):
         rewarding = found.get("rewarding_episodes", 0)
         row: dict[str, Any] = {
             "deployment": d,
-            "policy": "random" if random else cfg.method,
+            "policy": f"dataset: {kind}" if kind else ("random" if random else cfg.method),
             "transitions": (d + 1) * cfg.deployment_size,
             **found,
             "rewarding_total": state.found + rewarding,

@@ -68,35 +68,18 @@ class WalkerProgram(CascadeProgram):
 
     def _run(self, model, actors, key, random: bool, steps: int, walkers: dmc.WalkerBatch,
              mode: bool = False) -> dict[str, np.ndarray]:  # fmt: skip
-        """``steps`` records per walker in DreamerV2's convention: record t holds o_t, the
-        action that led to it, the task rewards received on arriving and ``is_first``; the
-        last observation of an episode is recorded, then the next record starts a new one."""
-        n, a_dim = walkers.n, dmc.ACT_DIM
-        out = {
-            "obs": np.zeros((n, steps, dmc.OBS_DIM), np.float32),
-            "prev_action": np.zeros((n, steps, a_dim), np.float32),
-            "labels": np.zeros((n, steps, len(self.tasks)), np.float32),
-            "is_first": np.zeros((n, steps), bool),
-        }
-        obs = walkers.reset()
-        prev = np.zeros((n, a_dim), np.float32)
-        rew = np.zeros((n, len(self.tasks)), np.float32)
-        first, done = np.ones(n, bool), np.zeros(n, bool)
-        h = initial_state(self.world.rssm.cfg, (n,))
+        """:func:`openended.envs.dmc.rollout` with every walker's actor acting on its RSSM
+        posterior (the filter's state carried from record to record)."""
+        carry = {"h": initial_state(self.world.rssm.cfg, (walkers.n,))}
         flags = jnp.bool_(random), jnp.bool_(mode)
-        for t in range(steps):
-            out["obs"][:, t], out["prev_action"][:, t] = obs, prev
-            out["labels"][:, t], out["is_first"][:, t] = rew, first
-            h, act = self.act_step(model, actors, h, prev, obs, first, jax.random.fold_in(key, t),
-                                   *flags)  # fmt: skip
-            act = np.asarray(act)
-            for i in range(n):
-                if done[i]:  # o_t was the episode's last: the next record starts a new one
-                    obs[i], prev[i], rew[i], first[i], done[i] = walkers.reset(i), 0, 0, True, False
-                else:
-                    obs[i], rew[i], done[i] = walkers.step_one(i, act[i])
-                    prev[i], first[i] = act[i], False
-        return out
+
+        def policy(obs, prev, first, t):
+            carry["h"], act = self.act_step(
+                model, actors, carry["h"], prev, obs, first, jax.random.fold_in(key, t), *flags
+            )
+            return act
+
+        return dmc.rollout(walkers, policy, steps)
 
     # -- what the job calls ---------------------------------------------------------------
 
@@ -125,6 +108,24 @@ class WalkerProgram(CascadeProgram):
         rec["reward"] = np.zeros((n, t), np.float32)
         rec["terminal"] = np.zeros((n, t), bool)
         return rec
+
+    def initial_dataset(self, path: str) -> tuple[dict[str, np.ndarray], str]:
+        """Deployment 0 from a dataset file (medium or expert): its records and its kind."""
+        from openended.worldmodels.walker_data import load_dataset
+
+        data, meta = load_dataset(path)
+        want = (self.cfg.num_envs, self.steps_per_env)
+        got = data["is_first"].shape
+        if got != want:
+            raise ValueError(
+                f"--initial-data {path}: {got[0]} streams of {got[1]} steps, but this run "
+                f"collects {want[0]} of {want[1]} (--num-envs x --deployment-size / --num-envs)"
+            )
+        empty = self.empty_data(*want)
+        missing = set(empty) - set(data)
+        if missing:
+            raise ValueError(f"--initial-data {path}: lacks {', '.join(sorted(missing))}")
+        return {k: data[k].astype(v.dtype) for k, v in empty.items()}, str(meta.get("kind"))
 
     def coverage(self, model, actors, key, random):
         return {}, None  # a state space without cells: the walker reports data returns instead
