@@ -28,8 +28,12 @@ The walker's scale against its table D.3 protocol (the random initial dataset an
 deployments of 200k transitions, 5k model and 250 explorer updates each): the same 3
 deployments, ``--deployment-size`` 20k (10%), 500 model updates (10%), all 250 explorer
 updates, population 4; zero-shot on each of stand, walk, run and flip (500 reward-head and
-500 task-policy updates, 4 real episodes each). Its claim (fig. 6.4): CASCADE's zero-shot IQM
-over the four tasks is above every baseline's after each deployment.
+500 task-policy updates, 4 real episodes each). ``--initial-data medium`` or ``expert`` starts
+from a SAC policy's rollouts instead of random actions (``worldmodels/walker_data.py``: SAC on
+the walk task for ``--sac-steps``, made once under ``--work`` and reused), with table D.3's
+lambda 0.3; results go to ``ROOT/walker-<kind>/``. Its claim (fig. 6.4, pooled over the three
+datasets): CASCADE's zero-shot IQM over the four tasks is above every baseline's after each
+deployment.
 
 Writes ``ROOT/ENV/comparison.json``, ``comparison.md`` and ``comparison.png``: per method and
 deployment, state coverage on the held-out levels, rewarding episodes found and zero-shot
@@ -97,7 +101,30 @@ def config(method: str, seed: int, args: argparse.Namespace) -> CascadeConfig:
         zero_shot_task_steps=args.zero_shot_task_steps,
         eval_levels=args.eval_levels,
         explorer=ExplorerConfig(starts=args.starts),
+        initial_data=getattr(args, "initial_data_path", None),
     )
+
+
+def walker_dataset(kind: str, args: argparse.Namespace) -> Path:
+    """The walker's medium or expert initial dataset for this scale, made if missing: SAC on
+    the walk task (resumable snapshots under ``--work``), then a rollout of the picked snapshot
+    in ``num_envs`` streams. Kept out of git (tens of MB); remade identically from the same
+    snapshots if the work tree is fresh (else SAC retrains)."""
+    from openended.worldmodels import walker_data as wd
+
+    steps = args.deployment_size // args.num_envs
+    path = args.work / f"{kind}-{args.num_envs}x{steps}.npz"
+    if path.exists():
+        return path
+    cfg = wd.WalkerSACConfig(steps=args.sac_steps)
+    evals = wd.train_sac(cfg, args.work / "sac")
+    snap = wd.pick_snapshots(evals)[kind]
+    params, apply_fn = wd.load_actor(args.work / "sac", snap["snapshot"], cfg)
+    data = wd.collect_dataset(params, apply_fn, args.num_envs, steps, seed=1)
+    meta = {"kind": kind, "snapshot": snap, "sac": {"steps": args.sac_steps}}
+    wd.save_dataset(path, data, meta)
+    print(f"{kind} dataset: snapshot at {snap['steps']} steps (walk return {snap['return']:.0f})")
+    return path
 
 
 def plot_curves(curves: dict, env: str, out_png: Path) -> Path:
@@ -132,12 +159,22 @@ def main() -> int:
         ap.add_argument(flag, type=int, default=None, help="default: the family's SCALE")
     ap.add_argument("--population", type=int, default=4)
     ap.add_argument("--starts", type=int, default=256)
+    ap.add_argument(
+        "--initial-data",
+        choices=("random", "medium", "expert"),
+        default="random",
+        help="the walker's deployment 0 (medium / expert: SAC rollouts, made if missing)",
+    )
+    ap.add_argument("--sac-steps", type=int, default=100_000, help="SAC training for those")
+    ap.add_argument("--work", type=Path, default=Path("runs/walker_datasets"))
     args = ap.parse_args()
     for name, v in SCALE[family(args.env)].items():
         if getattr(args, name) is None:
             setattr(args, name, v)
-    root = args.root / args.env
     walker = args.env == "walker"
+    root = args.root / (f"walker-{args.initial_data}" if walker else args.env)
+    if walker and args.initial_data != "random":
+        args.initial_data_path = str(walker_dataset(args.initial_data, args))
     CURVES = WALKER_CURVES if walker else GRID_CURVES
 
     def train(method: str, seed: int, run: Path, resume: bool) -> None:
@@ -174,7 +211,11 @@ def main() -> int:
         "seeds": args.seeds,
         "deployments": args.deployments,
         "fraction_of_thesis": {**fractions, "seeds": len(args.seeds) / 10},
-        "settings": {k: v for k, v in vars(args).items() if k not in ("root", "seeds", "methods")},
+        "settings": {
+            k: str(v) if isinstance(v, Path) else v
+            for k, v in vars(args).items()
+            if k not in ("root", "seeds", "methods")
+        },
         "per_deployment": curves,
         ("final_zero_shot" if walker else "final_coverage"): {
             m: (v if walker else v[:, 0]).tolist() for m, v in final.items()
