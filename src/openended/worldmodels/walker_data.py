@@ -20,6 +20,7 @@ or the fully trained one (expert).
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 from dataclasses import asdict, dataclass, field
@@ -48,7 +49,8 @@ class WalkerSACConfig:
     """SAC updates per agent step of one walker (so ``num_envs`` per batch of steps)."""
     random_steps: int = 5_000
     """Agent steps of uniform actions before the policy acts."""
-    buffer: int = 1_000_000
+    buffer: int = 100_000
+    """Replay capacity in transitions (the whole run at the default steps)."""
     eval_every: int = 10_000
     eval_episodes: int = 2
     seed: int = 0
@@ -122,7 +124,10 @@ def train_sac(cfg: WalkerSACConfig, out: str | Path, log=print) -> list[dict[str
     n, k_task = cfg.num_envs, dmc.TASKS.index(TRAIN_TASK)
     act = _act_fn(state.actor.apply_fn)
 
-    @jax.jit
+    # the buffer is donated: without it every step would copy all of it
+    add = jax.jit(replay_add, donate_argnums=0)
+
+    @functools.partial(jax.jit, donate_argnums=(0, 1))
     def learn(state, buffer, trans, key):
         buffer = replay_add(buffer, trans)
 
@@ -150,7 +155,7 @@ def train_sac(cfg: WalkerSACConfig, out: str | Path, log=print) -> list[dict[str
             if steps + n > cfg.random_steps // 2:  # a few random steps fill the buffer first
                 state, buffer, _ = learn(state, buffer, trans, jax.random.fold_in(key, 1))
             else:
-                buffer = replay_add(buffer, trans)
+                buffer = add(buffer, trans)
             steps += n
             obs = walkers.reset() if timeout.all() else nxt
             if steps // cfg.eval_every > (steps - n) // cfg.eval_every or steps >= cfg.steps:
