@@ -64,7 +64,6 @@ from openended.runs import read_json, write_json  # noqa: E402
 from openended.worldmodels.rp1 import METHODS, RP1Config, best_at, run_rp1  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results"
-THESIS_HORIZON = {"halfcheetah": 100, "hopper": 200}  # appendix D.1
 
 
 def out_dir(args) -> Path:
@@ -103,7 +102,8 @@ def config(args, method: str, seed: int) -> RP1Config:
         min_policy_updates=args.min_policy_updates,
         max_policy_updates=args.max_policy_updates,
         model_envs=args.model_envs,
-        model_horizon=args.model_horizon or horizon(args),
+        model_horizon=args.model_horizon,
+        episode_steps=args.episode_steps,
         velocity_state=not args.no_velocity_state,
     )
 
@@ -115,14 +115,7 @@ def make_env(args, seed: int):
     from openended.envs.mujoco import MujocoDynamicsEnv, termination_fn
 
     env = MujocoDynamicsEnv(args.task, seed=seed, velocity_state=not args.no_velocity_state)
-    return env, None, termination_fn(args.task), horizon(args)
-
-
-def horizon(args) -> int:
-    """The real episode length: the flag, else appendix D.1's value for the task (200 for
-    Hopper, 100 for HalfCheetah and, by analogy, Walker2d); the imagined episodes are as long
-    unless ``--model-horizon`` says otherwise."""
-    return args.episode_steps or THESIS_HORIZON.get(args.task, 100)
+    return env, None, termination_fn(args.task), config(args, "rp1", seed).episode_steps
 
 
 def train_all(args) -> None:
@@ -337,7 +330,10 @@ def main() -> None:
     )
     ap.add_argument("--task", default="pendulum", choices=["pendulum", *MUJOCO_TASKS])
     ap.add_argument(
-        "--episode-steps", type=int, default=None, help="real episode length (MuJoCo; D.1's)"
+        "--episode-steps",
+        type=int,
+        default=None,
+        help="real episode length (MuJoCo; default RP1Config's: appendix D.1's per task)",
     )
     ap.add_argument("--init-samples", type=int, default=1000)
     ap.add_argument("--max-samples", type=int, default=d.max_samples)

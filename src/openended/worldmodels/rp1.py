@@ -151,9 +151,9 @@ class RP1Config:
     (docs/benchmarks.md: residual quantiles on HalfCheetah for delta 1e-4 .. 1e-2)."""
     greedy_noise: float = 0.2
     vr_lambda: float = 0.5
-    model_horizon: int = 100
-    """Imagined episode length (thesis: 100 for HalfCheetah and Ant, 200 for Swimmer, Hopper;
-    set it and ``episode_steps`` to 200 for Hopper)."""
+    model_horizon: int | None = None
+    """Imagined episode length; default appendix D.1's for the task: 200 for Hopper (and
+    Swimmer), 100 otherwise (HalfCheetah, Ant)."""
     model_envs: int = 500
     """Imagined episodes per PPO batch: 500 x 100 steps = the thesis' 50,000-sample batch."""
     min_policy_updates: int = 10
@@ -198,9 +198,17 @@ class RP1Config:
     task: Literal["pendulum", "halfcheetah", "walker2d", "hopper"] = "pendulum"
     """pendulum: our JAX env; halfcheetah / walker2d / hopper: gymnasium MuJoCo
     (openended[mujoco]; Hopper without termination, as appendix D.1 runs it)."""
-    episode_steps: int = 100
-    """Real episode length on MuJoCo tasks (the thesis: 100 for HalfCheetah); the pendulum's
-    episodes last its own max_steps."""
+    episode_steps: int | None = None
+    """Real episode length on MuJoCo tasks; default appendix D.1's, as ``model_horizon`` (100
+    for HalfCheetah, 200 for Hopper); the pendulum's episodes last its own max_steps."""
+
+    def __post_init__(self) -> None:
+        # appendix D.1: "We train the policy for 100 time steps in HalfCheetah and Ant, and for
+        # 200 time steps in Swimmer and Hopper"
+        default = 200 if self.task == "hopper" else 100
+        for name in ("model_horizon", "episode_steps"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, default)
 
     def validate(self) -> None:
         if self.method not in METHODS:
