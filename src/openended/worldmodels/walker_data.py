@@ -68,6 +68,7 @@ class WalkerSACConfig:
         self.sac.validate()
 
 
+@functools.lru_cache(maxsize=4)  # one compilation per actor network, not per evaluation
 def _act_fn(apply_fn):
     @jax.jit
     def act(params, obs, key, deterministic):
