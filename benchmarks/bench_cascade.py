@@ -78,7 +78,7 @@ def family(env: str) -> str:
 
 
 def thesis(env: str) -> dict[str, int]:
-    _, model_steps, explorer_steps = TABLE_D3[env]
+    _, _, model_steps, explorer_steps = TABLE_D3[env]
     return {
         "deployment_size": 200_000,
         "model_steps": model_steps,

@@ -333,6 +333,7 @@ def test_cascade_config_errors():
     assert (cfg.lam, cfg.model_steps, cfg.explorer_steps) == (0.3, 20_000, 10_000)
     cfg = CascadeConfig(env="walker", num_envs=10, explorer_steps=7).resolved()
     assert (cfg.lam, cfg.model_steps, cfg.explorer_steps) == (0.1, 5_000, 7)  # flags win
+    assert cfg.deployments == 3 and CascadeConfig().resolved().deployments == 5
 
 
 @pytest.mark.parametrize("name", ["fourrooms", "multiroom"])

@@ -146,14 +146,15 @@ DOMAINS: dict[str, Callable[[int | None], Domain]] = {
 }
 ENVS = (*DOMAINS, "walker")
 
-# Table D.3 per environment: (CASCADE weight lambda, offline model train steps, explorer train
-# steps). The maze is FourRooms' stand-in; the walker's lambda is the one for random data (0.3
-# for medium and expert data).
+# Table D.3 per environment: (CASCADE weight lambda, deployments, offline model train steps,
+# explorer train steps). The maze is FourRooms' stand-in. The walker's lambda is the one for
+# random data (0.3 for medium and expert data), and its deployments count the initial dataset
+# and the 2 reward-free deployments after it.
 TABLE_D3 = {
-    "maze": (0.1, 20_000, 10_000),
-    "fourrooms": (0.1, 20_000, 10_000),
-    "multiroom": (0.3, 20_000, 10_000),
-    "walker": (0.1, 5_000, 250),
+    "maze": (0.1, 5, 20_000, 10_000),
+    "fourrooms": (0.1, 5, 20_000, 10_000),
+    "multiroom": (0.3, 5, 20_000, 10_000),
+    "walker": (0.1, 3, 5_000, 250),
 }
 
 
@@ -175,8 +176,9 @@ class CascadeConfig:
     method: Literal["cascade", "p2e", "pp2e", "random"] = "cascade"
     env: str = "fourrooms"
     """The domain, a key of cascade_run.DOMAINS: fourrooms, multiroom (MiniGrid) or maze."""
-    deployments: int = 5
-    """The budget: reward-free deployments, the first one random."""
+    deployments: int | None = None
+    """The budget: reward-free deployments, the first one random; default table D.3's for the
+    domain (MiniGrid 5; the walker 3: its initial dataset and 2 more)."""
     deployment_size: int = 200_000
     """Transitions collected per deployment (table D.3's batch size), split across explorers."""
     population: int | None = None
@@ -224,13 +226,14 @@ class CascadeConfig:
             raise ValueError(f"--population {pop}: P2E is one explorer; use pp2e for several")
         if self.env not in ENVS:
             raise ValueError(f"--env {self.env!r} unknown; allowed: {', '.join(ENVS)}")
-        lam, model_steps, explorer_steps = TABLE_D3[self.env]
+        lam, deployments, model_steps, explorer_steps = TABLE_D3[self.env]
         if self.initial_data is not None:
             lam = 0.3  # table D.3: walker, medium or expert data
         cfg = dataclasses.replace(
             self,
             population=pop,
             lam=lam if self.lam is None else self.lam,
+            deployments=deployments if self.deployments is None else self.deployments,
             model_steps=model_steps if self.model_steps is None else self.model_steps,
             explorer_steps=explorer_steps if self.explorer_steps is None else self.explorer_steps,
         )
@@ -251,6 +254,8 @@ class CascadeConfig:
                 raise ValueError(f"--initial-data {self.initial_data!r}: no such file")
         for name in ("deployments", "deployment_size", "num_envs", "batch_size", "seq_len"):
             v = getattr(self, name)
+            if v is None and name == "deployments":
+                continue  # table D.3's, filled in by resolved()
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"--{name.replace('_', '-')} {v!r} must be a positive integer")
         for name in (
