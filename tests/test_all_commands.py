@@ -271,6 +271,9 @@ def test_command_runs_resumes_and_refuses(name, tmp_path, dataset, job_cache, mo
         assert (full / f).exists(), f
     saved = runs.read_json(full / "config.json")
     assert saved["seed"] == 0 and saved["versions"]["jax"] and saved["created"]
+    assert isinstance(saved["command"], str) and saved["command"]  # which command made it
+    if name == "cascade":
+        assert saved["command"] == "cascade"
     ev = runs.read_json(full / "eval.json")
     assert ev["primary_metric"] and driver.get_field(ev, ev["primary_metric"]) is not None
     # 2. a second run into the same directory is refused

@@ -455,7 +455,7 @@ def _run_locked(
         _refuse_changed(job, saved_doc["config"], given, run_dir)
         job.check_resume(saved_doc["config"])
     else:
-        runs.write_config(run_dir, given, job.seed)
+        runs.write_config(run_dir, given, job.seed, job.spec.command)
 
     job.run_dir = run_dir
     state = job.init()

@@ -79,10 +79,15 @@ def config_diff(saved: dict[str, Any], given: dict[str, Any], prefix: str = "") 
     return out
 
 
-def write_config(run_dir: Path, config: dict[str, Any], seed: int) -> None:
+def write_config(
+    run_dir: Path, config: dict[str, Any], seed: int, command: str | None = None
+) -> None:
+    """``config.json``: the full config, the seed, the command that made the run (``openended
+    <command>``), versions and the creation time."""
     write_json(
         run_dir / "config.json",
         {
+            "command": command,
             "config": config,
             "seed": seed,
             "versions": versions(),

@@ -54,7 +54,10 @@ def is_cascade_run(run_dir: str | os.PathLike[str]) -> bool:
     path = Path(run_dir) / "config.json"
     if not path.exists():
         return False
-    cfg = read_json(path).get("config", {})
+    saved = read_json(path)
+    if saved.get("command") is not None:
+        return saved["command"] == "cascade"
+    cfg = saved.get("config", {})  # a run made before config.json named its command
     return "deployments" in cfg and "explorer_steps" in cfg
 
 
