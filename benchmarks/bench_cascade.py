@@ -28,7 +28,10 @@ The walker's scale against its table D.3 protocol (the random initial dataset an
 deployments of 200k transitions, 5k model and 250 explorer updates each): the same 3
 deployments, ``--deployment-size`` 20k (10%), 500 model updates (10%), all 250 explorer
 updates, population 4; zero-shot on each of stand, walk, run and flip (500 reward-head and
-500 task-policy updates, 4 real episodes each). ``--initial-data medium`` or ``expert`` starts
+200 task-policy updates, 4 real episodes each). Backpropagating through imagination makes the
+walker's explorers (0.5 updates/s for B = 4) and task policies (3.8/s) slow on a CPU: about 35
+minutes a CASCADE or PP2E run, 20-25 for P2E and Random, so ~5.5 hours for 4 methods x 3
+seeds on the random dataset. ``--initial-data medium`` or ``expert`` starts
 from a SAC policy's rollouts instead of random actions (``worldmodels/walker_data.py``: SAC on
 the walk task for ``--sac-steps``, made once under ``--work`` and reused), with table D.3's
 lambda 0.3; results go to ``ROOT/walker-<kind>/``. Its claim (fig. 6.4, pooled over the three
@@ -69,7 +72,7 @@ SCALE = {
              "zero_shot_task_steps": 1_000, "eval_levels": 8},
     "walker": {"deployments": 3, "deployment_size": 20_000, "model_steps": 500,
                "explorer_steps": 250, "num_envs": 8, "zero_shot_reward_steps": 500,
-               "zero_shot_task_steps": 500, "eval_levels": 4},
+               "zero_shot_task_steps": 200, "eval_levels": 4},
 }  # fmt: skip
 
 
