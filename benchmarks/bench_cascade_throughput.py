@@ -81,10 +81,13 @@ def main() -> None:
     data = {k: jnp.asarray(v) for k, v in state.data.items()}
     filled = jnp.int32(cfg.num_envs)
     _, t_model = timed(prog.train_model, train["wm"], data, filled, key, n=args.model_steps)
-    _, t_expl = timed(
-        prog.train_explorers, train["wm"], train["explorers"], data, filled, key,
-        n=args.explorer_steps,
-    )  # fmt: skip
+    # explorer rate from the difference of n and 3n updates, so fixed costs (sampling the start
+    # states, the first call's overheads) drop out
+    wm, ex = train["wm"], train["explorers"]
+    expl = functools.partial(prog.train_explorers, wm, ex, data, filled, key)
+    _, t_e1 = timed(expl, n=args.explorer_steps)
+    _, t_e3 = timed(expl, n=3 * args.explorer_steps)
+    t_expl = (t_e3 - t_e1) / 2
 
     # zero-shot test (reward head, task policy in imagination, held-out episodes): two task
     # lengths, so the task policy's update rate separates from the fixed part
