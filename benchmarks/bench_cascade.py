@@ -189,14 +189,22 @@ def main() -> int:
 
     evals = {m: [json.loads((d / "eval.json").read_text()) for d in ds] for m, ds in runs.items()}
     curves: dict[str, dict[str, list[dict[str, float]]]] = {m: {} for m in evals}
+
+    def per_deployment(name):
+        return {m: [e["per_deployment"][name] for e in evs] for m, evs in evals.items()}
+
+    # a curve with a gap (the data's task return when a deployment held no complete episode)
+    # is left out
+    def has_gap(name):
+        return any(x is None for runs_ in per_deployment(name).values() for r in runs_ for x in r)
+
+    missing = [n for n in CURVES if has_gap(n)]
+    for name in missing:
+        print(f"{name}: missing in some deployment; left out of the curves")
+    CURVES = tuple(n for n in CURVES if n not in missing)
     for name in CURVES:
         # Deployments as the "tasks": a mean and a bootstrap CI across seeds for each.
-        per = {m: [e["per_deployment"][name] for e in evs] for m, evs in evals.items()}
-        if any(x is None for runs_ in per.values() for r in runs_ for x in r):
-            # e.g. the data's task return when a deployment held no complete episode
-            print(f"{name}: missing in some deployment; left out of the curves")
-            CURVES = tuple(c for c in CURVES if c != name)
-            continue
+        per = per_deployment(name)
         for m, est in per_task_ci(per).items():
             curves[m][name] = [{"mean": e["point"], "ci": list(e["ci"])} for e in est.values()]
     if walker:  # the final zero-shot score of each task: rliable's tasks

@@ -93,7 +93,7 @@ def main() -> None:
     # lengths, so the task policy's update rate separates from the fixed part
     zs = functools.partial(prog.zero_shot_eval, train["wm"], data, filled, key)
     r, t = args.zero_shot_reward_steps, args.zero_shot_task_steps
-    n_tasks = len(getattr(prog, "tasks", (None,)))  # the walker fits and tests 4 tasks
+    n_tasks = len(prog.tasks)  # the walker fits and tests 4 tasks
     _, t_zs1 = timed(zs, n_reward=r, n_task=t)
     _, t_zs2 = timed(zs, n_reward=r, n_task=2 * t)
     task_ups = n_tasks * t / max(t_zs2 - t_zs1, 1e-9)

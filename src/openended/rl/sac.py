@@ -135,9 +135,7 @@ def sac_init(key: jax.Array, obs_dim: int, act_dim: int, cfg: SACConfig) -> SACS
     )
 
 
-def tanh_gaussian_sample(
-    mean: jax.Array, log_std: jax.Array, key: jax.Array
-) -> tuple[jax.Array, jax.Array]:
+def _sample(mean: jax.Array, log_std: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
     """A tanh-squashed Gaussian sample and its log-density (with the change of variables)."""
     std = jnp.exp(log_std)
     eps = jax.random.normal(key, mean.shape)
@@ -156,7 +154,7 @@ def sac_act(
     mean, log_std = apply_fn(actor_params, obs)
     if deterministic:
         return jnp.tanh(mean)
-    return tanh_gaussian_sample(mean, log_std, key)[0]
+    return _sample(mean, log_std, key)[0]
 
 
 def sac_update(
@@ -169,7 +167,7 @@ def sac_update(
     alpha = jnp.exp(state.log_alpha)
 
     mean, log_std = state.actor.apply_fn(state.actor.params, batch["next_obs"])
-    next_a, next_logp = tanh_gaussian_sample(mean, log_std, k_next)
+    next_a, next_logp = _sample(mean, log_std, k_next)
     q_next = state.critic.apply_fn(state.target_critic, batch["next_obs"], next_a).min(0)
     not_done = 1.0 - batch["done"].astype(jnp.float32)
     target = batch["reward"] + cfg.gamma * not_done * (q_next - alpha * next_logp)
@@ -184,7 +182,7 @@ def sac_update(
 
     def actor_loss(params):
         mean, log_std = state.actor.apply_fn(params, batch["obs"])
-        a, logp = tanh_gaussian_sample(mean, log_std, k_pi)
+        a, logp = _sample(mean, log_std, k_pi)
         q = critic.apply_fn(critic.params, batch["obs"], a).min(0)
         return (alpha * logp - q).mean(), logp
 

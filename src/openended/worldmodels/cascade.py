@@ -47,7 +47,7 @@ import optax
 
 from openended.rl.gaussian import gaussian_entropy
 from openended.rl.mlp import MLP
-from openended.rl.sac import Actor, tanh_gaussian_sample
+from openended.rl.sac import Actor, sac_act
 from openended.worldmodels.rssm import RSSM, RSSMState, encode_action, feat
 
 Params = Any
@@ -335,8 +335,7 @@ class Explorers:
     def act(self, actor: Params, f: jax.Array, key: jax.Array) -> jax.Array:
         """A sampled action: an index, or a tanh-Gaussian vector in [-1, 1]."""
         if self.continuous:
-            mean, log_std = self.actor.apply(actor, f)
-            return tanh_gaussian_sample(mean, log_std, key)[0]
+            return sac_act(actor, self.actor.apply, f, key)
         return jax.random.categorical(key, self.actor.apply(actor, f), -1)
 
     def rewards(

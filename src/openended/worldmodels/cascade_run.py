@@ -312,6 +312,7 @@ class CascadeProgram:
     def __init__(self, cfg: CascadeConfig):
         self.domain = d = make_domain(cfg.env, cfg.max_steps)
         self._build(cfg, d.obs_dim, d.num_actions, continuous=False)
+        self.tasks = ("reward",)  # the zero-shot tasks: the grids' one reward
         self.collect = jax.jit(self._collect_impl, static_argnames=("steps", "fixed"))
         self.zero_shot = jax.jit(self._zero_shot_impl, static_argnames=("n_reward", "n_task"))
         # held-out levels: drawn once from a key independent of the seed

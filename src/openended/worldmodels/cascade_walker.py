@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from openended.envs import dmc
+from openended.rl.sac import sac_act
 from openended.worldmodels.cascade_run import CascadeConfig, CascadeProgram
 from openended.worldmodels.rssm import feat, initial_state
 
@@ -61,7 +62,8 @@ class WalkerProgram(CascadeProgram):
         f = feat(h)
         keys = jax.random.split(k_act, obs.shape[0])
         sampled = jax.vmap(self.explorers.act)(actors, f, keys)
-        greedy = jax.vmap(lambda a, x: jnp.tanh(self.explorers.actor.apply(a, x)[0]))(actors, f)
+        apply = self.explorers.actor.apply
+        greedy = jax.vmap(lambda a, x, k: sac_act(a, apply, x, k, True))(actors, f, keys)
         action = jnp.where(mode, greedy, sampled)
         uniform = jax.random.uniform(k_u, action.shape, minval=-1.0, maxval=1.0)
         return h, jnp.where(random, uniform, action)

@@ -72,8 +72,8 @@ class WalkerSACConfig:
 def _act_fn(apply_fn):
     @jax.jit
     def act(params, obs, key, deterministic):
-        sampled = sac_act(params, apply_fn, obs, key)
-        return jnp.where(deterministic, jnp.tanh(apply_fn(params, obs)[0]), sampled)
+        mode = sac_act(params, apply_fn, obs, key, True)
+        return jnp.where(deterministic, mode, sac_act(params, apply_fn, obs, key))
 
     return act
 
@@ -83,14 +83,14 @@ def evaluate(params, apply_fn, episodes: int, seed: int, task: str = TRAIN_TASK)
     act, k = _act_fn(apply_fn), dmc.TASKS.index(task)
     walkers = dmc.WalkerBatch(episodes, seed)
     try:
-        obs, ret = walkers.reset(), np.zeros(episodes)
-        for _ in range(walkers.agent_steps):
-            a = np.asarray(act(params, obs, jax.random.key(0), True))
-            obs, r, _ = walkers.step(a)
-            ret += r[:, k]
+        rec = dmc.rollout(
+            walkers,
+            lambda obs, prev, first, t: act(params, obs, jax.random.key(0), True),
+            walkers.agent_steps + 1,  # o_0 .. o_500: one whole episode
+        )
     finally:
         walkers.close()
-    return float(ret.mean())
+    return float(rec["labels"][:, :, k].sum(1).mean())
 
 
 def train_sac(cfg: WalkerSACConfig, out: str | Path, log=print) -> list[dict[str, Any]]:
