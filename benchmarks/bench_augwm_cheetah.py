@@ -13,7 +13,9 @@ steps in D4RL, ``--size`` here):
 - the two ablations of the Pendulum table on the same AugWM policy: z fixed to 1 (no
   adaptation) and a test range as wide as the training range;
 - figure 6.8: 1500-step episodes whose dynamics change to mass x0.75, damping x0.5 after 500
-  steps, ``--change-episodes`` each (the thesis: twenty).
+  steps, ``--change-episodes`` each (the thesis: twenty), for MOPO, AugWM and AugWM with z
+  fixed to 1 (whether the adaptation after the change comes from the context); Welch's test
+  over the seeds' mean returns after the change.
 
 Table D.5 trains MOPO for 400 and AugWM for 900 offline epochs (1000 SAC updates each, MOPO's
 epoch); ``--mopo-epochs`` / ``--augwm-epochs`` / ``--updates-per-epoch`` keep that 4:9 ratio at
@@ -80,6 +82,7 @@ EVALS = {
 }
 CHANGE = (500, 0.75, 0.5)  # figure 6.8: after 500 steps, mass x0.75, damping x0.5
 CHANGE_HORIZON = 1500
+CHANGE_EVALS = ("MOPO", "AugWM (DAS)", "AugWM z=1")
 
 
 def offline_config(args, tag: str) -> OfflineConfig:
@@ -208,13 +211,16 @@ def run_seed(args, env, data, seed: int, budget: Budget) -> bool:
             },
         )
         print(f"  {name} seed {seed}: mean return {grid.mean():.1f} ({time.time() - t:.0f} s)")
+    # Figure 6.8, plus the z = 1 ablation under the same change: does the adaptation after the
+    # change come from the online context or from the policy trained on augmented dynamics?
     cpath = sd / "change.json"
-    if not cpath.exists() and args.change_episodes > 0:
+    out = read_json(cpath) if cpath.exists() else {}
+    todo = [n for n in CHANGE_EVALS if n not in out]
+    if todo and args.change_episodes > 0:
         if budget.used():
             return False
         long_env = MujocoDynamicsEnv("halfcheetah", seed=seed, max_episode_steps=CHANGE_HORIZON)
-        out = {}
-        for name in ("MOPO", "AugWM (DAS)"):
+        for name in todo:
             tag, ctx = EVALS[name]
             s = states[tag]
             agent = make_agent(
@@ -239,8 +245,8 @@ def run_seed(args, env, data, seed: int, budget: Budget) -> bool:
                 "returns_before": r[:, : CHANGE[0]].sum(1).tolist(),
                 "returns_after": r[:, CHANGE[0] :].sum(1).tolist(),
             }
+            write_json(cpath, out)
         long_env.close()
-        write_json(cpath, out)
     return True
 
 
@@ -322,7 +328,20 @@ def report(args) -> dict:
                 "episodes": n,
                 "mean_return_before": float(np.mean(before)),
                 "mean_return_after": float(np.mean(after)),
+                "seed_mean_return_after": [float(np.mean(v["returns_after"])) for v in vs],
             }
+        # Seeds, not episodes, are the independent samples: Welch over per-seed means.
+        for name in ("AugWM (DAS)", "AugWM z=1"):
+            for ref in ("MOPO", "AugWM z=1"):
+                if name in fig68 and ref in fig68 and ref != name and len(change[name]) > 1:
+                    a, b = (
+                        fig68[name]["seed_mean_return_after"],
+                        fig68[ref]["seed_mean_return_after"],
+                    )
+                    if len(a) == len(b):
+                        r = stats.ttest_ind(a, b, equal_var=False)
+                        key = "welch_after_vs_" + tag_of(ref)
+                        fig68[name][key] = [float(r.statistic), float(r.pvalue)]
         plot_change(OUT / "change_random.png", fig68)
         if seeds:
             s0 = OUT / f"seed{seeds[0]}"
@@ -334,6 +353,11 @@ def report(args) -> dict:
             print(
                 f"fig 6.8 {name}: {v['episodes']} episodes, return of steps 0-499 "
                 f"{v['mean_return_before']:.0f}, of steps 500-1499 {v['mean_return_after']:.0f}"
+                + "".join(
+                    f"; after the change vs {k[15:]}: t {tp[0]:.2f}, p {tp[1]:.3f}"
+                    for k, tp in v.items()
+                    if k.startswith("welch_after_vs_")  # 15 characters
+                )
             )
     fraction = {
         t: getattr(args, f"{t}_epochs") * args.updates_per_epoch / (e * THESIS_UPDATES_PER_EPOCH)
