@@ -83,6 +83,7 @@ EVALS = {
 CHANGE = (500, 0.75, 0.5)  # figure 6.8: after 500 steps, mass x0.75, damping x0.5
 CHANGE_HORIZON = 1500
 CHANGE_EVALS = ("MOPO", "AugWM (DAS)", "AugWM z=1")
+CHANGE_TESTS = (("AugWM (DAS)", "MOPO"), ("AugWM (DAS)", "AugWM z=1"), ("AugWM z=1", "MOPO"))
 
 
 def offline_config(args, tag: str) -> OfflineConfig:
@@ -331,17 +332,13 @@ def report(args) -> dict:
                 "seed_mean_return_after": [float(np.mean(v["returns_after"])) for v in vs],
             }
         # Seeds, not episodes, are the independent samples: Welch over per-seed means.
-        for name in ("AugWM (DAS)", "AugWM z=1"):
-            for ref in ("MOPO", "AugWM z=1"):
-                if name in fig68 and ref in fig68 and ref != name and len(change[name]) > 1:
-                    a, b = (
-                        fig68[name]["seed_mean_return_after"],
-                        fig68[ref]["seed_mean_return_after"],
-                    )
-                    if len(a) == len(b):
-                        r = stats.ttest_ind(a, b, equal_var=False)
-                        key = "welch_after_vs_" + tag_of(ref)
-                        fig68[name][key] = [float(r.statistic), float(r.pvalue)]
+        for name, ref in CHANGE_TESTS:
+            if name not in fig68 or ref not in fig68:
+                continue
+            a, b = fig68[name]["seed_mean_return_after"], fig68[ref]["seed_mean_return_after"]
+            if len(a) > 1 and len(a) == len(b):
+                r = stats.ttest_ind(a, b, equal_var=False)
+                fig68[name]["welch_after_vs_" + tag_of(ref)] = [float(r.statistic), float(r.pvalue)]
         plot_change(OUT / "change_random.png", fig68)
         if seeds:
             s0 = OUT / f"seed{seeds[0]}"
@@ -354,9 +351,10 @@ def report(args) -> dict:
                 f"fig 6.8 {name}: {v['episodes']} episodes, return of steps 0-499 "
                 f"{v['mean_return_before']:.0f}, of steps 500-1499 {v['mean_return_after']:.0f}"
                 + "".join(
-                    f"; after the change vs {k[15:]}: t {tp[0]:.2f}, p {tp[1]:.3f}"
+                    f"; after the change vs {k.removeprefix('welch_after_vs_')}: "
+                    f"t {tp[0]:.2f}, p {tp[1]:.3f}"
                     for k, tp in v.items()
-                    if k.startswith("welch_after_vs_")  # 15 characters
+                    if k.startswith("welch_after_vs_")
                 )
             )
     fraction = {
