@@ -274,10 +274,21 @@ def report(args) -> None:
             q = np.percentile(per_round, [0, 25, 50, 75, 100]).tolist()
             samples[method] = {"rounds": len(per_round), "quantiles_0_25_50_75_100": q}
             print(f"{method}: samples per round over {len(per_round)} rounds, quantiles {q}")
-    fig61 = None
+    fig61, shares = None, {}
     if rp1_runs:
-        from openended.worldmodels.plots import plot_lambda_improvement
-        from openended.worldmodels.rp1 import lambda_improvement
+        from openended.worldmodels.plots import plot_lambda_improvement, plot_lambda_shares
+        from openended.worldmodels.rp1 import lambda_improvement, lambda_shares
+
+        grid = RP1Config().lambdas
+        shares = lambda_shares({r["run"]: r["lambdas"] for r in lam_rows}, grid)
+        plot_lambda_shares(out / "lambda_shares.png", shares, grid)
+        print_table(
+            ["run", "rounds"] + [f"lambda {x:g}" for x in grid],
+            [
+                [r["run"], len(r["lambdas"])] + [f"{v:.2f}" for v in shares[r["run"]]]
+                for r in lam_rows
+            ],
+        )
 
         fig61 = lambda_improvement(rp1_runs, RP1Config().lambdas)
         plot_lambda_improvement(
@@ -308,6 +319,7 @@ def report(args) -> None:
         {
             "table": table,
             "rp1_choices": lam_rows,
+            "rp1_lambda_shares": {k: v.tolist() for k, v in shares.items()},
             "samples_per_round": samples,
             "figure_6_1": {str(k): v for k, v in (fig61 or {}).items()},
             "seconds_per_run": seconds,

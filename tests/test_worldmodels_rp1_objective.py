@@ -229,3 +229,19 @@ def test_figure_6_1_statistic_pools_one_step_improvements_per_lambda(tmp_path):
     assert out[0.5]["mean"] == -3.0
     png = plot_lambda_improvement(tmp_path / "fig61.png", out)
     assert png.stat().st_size > 1000
+
+
+def test_lambda_shares_count_each_runs_choices_and_reject_foreign_lambdas(tmp_path):
+    from openended.worldmodels.plots import plot_lambda_shares
+    from openended.worldmodels.rp1 import lambda_shares
+
+    grid = (0.0, 0.5, 1.0)
+    out = lambda_shares({"rp1_s0": [0, 1, 1, 1], "rp1_s1": [0.5, 0.5]}, grid)
+    np.testing.assert_allclose(out["rp1_s0"], [0.25, 0.0, 0.75])
+    np.testing.assert_allclose(out["rp1_s1"], [0.0, 1.0, 0.0])
+    with pytest.raises(ValueError, match=r"lambda=0\.25.*grid"):
+        lambda_shares({"rp1_s2": [0.0, 0.25]}, grid)
+    with pytest.raises(ValueError, match="no rounds"):
+        lambda_shares({"rp1_s3": []}, grid)
+    png = plot_lambda_shares(tmp_path / "shares.png", out, grid)
+    assert png.stat().st_size > 1000

@@ -107,6 +107,27 @@ def plot_lambdas(
     return save_figure(fig, out_png)
 
 
+def plot_lambda_shares(
+    out_png: str | os.PathLike, shares: Mapping[str, np.ndarray], grid: Sequence[float]
+) -> Path:
+    """RP1: one stacked bar per run, the share of its rounds that chose each lambda (see
+    :func:`openended.worldmodels.rp1.lambda_shares`)."""
+    runs = list(shares)
+    mat = np.asarray([shares[r] for r in runs], float)
+    fig = new_figure(6.5, 0.9 + 0.32 * len(runs))
+    ax = fig.subplots()
+    colors = colormaps["viridis"](np.linspace(0, 1, len(grid)))
+    left = np.zeros(len(runs))
+    for i, lam in enumerate(grid):
+        ax.barh(runs, mat[:, i], left=left, color=colors[i], label=f"lambda={lam:g}")
+        left += mat[:, i]
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("share of rounds")
+    ax.invert_yaxis()
+    ax.legend(fontsize=7, ncol=len(grid), loc="lower center", bbox_to_anchor=(0.5, 1.0))
+    return save_figure(fig, out_png)
+
+
 def plot_lambda_improvement(
     out_png: str | os.PathLike, stats: Mapping[float, Mapping[str, float]], title: str = ""
 ) -> Path:

@@ -23,7 +23,7 @@ with ``l`` growing by the feedback): data the model predicted badly is the infor
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -709,6 +709,28 @@ def lambda_improvement(
         sem = float(d.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
         t = mean / sem if n > 1 and sem > 0 else float("nan")
         out[lam] = {"mean": mean, "sem": sem, "t": t, "n": n}
+    return out
+
+
+def lambda_shares(
+    choices: Mapping[str, Sequence[float]], grid: Sequence[float]
+) -> dict[str, np.ndarray]:
+    """The lambda distribution over rounds, per run: ``{run: share of its rounds that chose
+    each grid value}`` (rows sum to 1). A lambda outside ``grid`` is an error, not dropped,
+    because it means the runs were made with another grid than the one being reported."""
+    index = {float(x): i for i, x in enumerate(grid)}
+    out = {}
+    for run, lams in choices.items():
+        counts = np.zeros(len(index))
+        for lam in lams:
+            if float(lam) not in index:
+                raise ValueError(
+                    f"run {run!r} chose lambda={lam!r}, which is not in the grid {tuple(grid)}"
+                )
+            counts[index[float(lam)]] += 1
+        if not counts.sum():
+            raise ValueError(f"run {run!r} has no rounds")
+        out[run] = counts / counts.sum()
     return out
 
 
