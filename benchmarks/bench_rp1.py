@@ -54,7 +54,12 @@ import jax  # noqa: E402
 from common import REPO, machine_info, print_table, t_interval  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "openended-jax"))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+# Cache every compile, however small: RP1's data grows by one episode a round, so each round's
+# model fit meets new array shapes and recompiles ~70 small programs (~4 s of a ~7 s fit). The
+# sequence of sizes is the same in every seed, so from the second seed on they load from disk
+# (the same executables, so the same numbers).
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 import numpy as np  # noqa: E402
 
