@@ -66,6 +66,25 @@ def test_grad_step_cap_bounds_a_warm_started_fit(fitted):
         EnsembleConfig(max_grad_steps=0).validate()
 
 
+def test_a_growing_dataset_refits_without_compiling_within_a_size_bucket(fitted, caplog):
+    # RP1 refits on one more episode every round; if the fit compiled anew for each length
+    # (it used to: some 70 small programs, most of a round's model fit), a run of hundreds of
+    # rounds would spend most of its time in XLA
+    import logging
+
+    model, _, cfg = fitted
+    rng = np.random.default_rng(4)
+    data = _known_system(2100, rng, noise=NOISE)
+    small = EnsembleConfig(**{**cfg.__dict__, "max_epochs": 2})
+    # 2000 and 2040 rows: 1600 / 1632 train (bucket 2048, 6 batches), 400 / 408 held out (512)
+    model, _ = train_ensemble(jax.random.key(5), *[d[:2000] for d in data], small, init=model)
+    caplog.set_level(logging.DEBUG)
+    with jax.log_compiles(True):
+        model, info = train_ensemble(jax.random.key(6), *[d[:2040] for d in data], small, model)
+    compiles = [r.getMessage() for r in caplog.records if "Compiling" in r.getMessage()]
+    assert info["num_train"] == 1632 and compiles == []
+
+
 def test_uncertainty_grows_away_from_the_data(fitted):
     model, _, _ = fitted
     rng = np.random.default_rng(2)

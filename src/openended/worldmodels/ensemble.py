@@ -137,8 +137,11 @@ class Normalizer:
 
     @classmethod
     def fit(cls, x: Any, min_std: float = 1e-6) -> Normalizer:
-        x = jnp.asarray(x, jnp.float32)
-        return cls(mean=x.mean(0), std=jnp.maximum(x.std(0), min_std))
+        # on the host: the data's length changes every time a learner such as RP1 refits, and a
+        # device reduction would compile anew for each length
+        x = np.asarray(x, np.float64)
+        mean, std = x.mean(0), np.maximum(x.std(0), min_std)
+        return cls(mean=jnp.asarray(mean, jnp.float32), std=jnp.asarray(std, jnp.float32))
 
     def normalize(self, x: jax.Array) -> jax.Array:
         return (x - self.mean) / self.std
@@ -315,8 +318,10 @@ def _bucket(n: int) -> int:
     return max(64, 1 << (int(n) - 1).bit_length())
 
 
-def _pad(x: jax.Array, n: int) -> jax.Array:
-    return jnp.concatenate([x, jnp.zeros((n - x.shape[0],) + x.shape[1:], x.dtype)])
+def _pad(x: np.ndarray, n: int) -> jax.Array:
+    """Host array padded with zeros to length ``n``, then put on the device (one transfer)."""
+    x = np.asarray(x)
+    return jnp.asarray(np.concatenate([x, np.zeros((n - x.shape[0],) + x.shape[1:], x.dtype)]))
 
 
 @functools.lru_cache(maxsize=16)
@@ -374,13 +379,18 @@ def train_ensemble(
     if not (np.isfinite(x).all() and np.isfinite(y).all()):
         raise ValueError("transitions contain NaN or inf; clean the dataset before training")
     obs_dim, act_dim = np.shape(obs)[-1], np.shape(action)[-1]
-    k_split, k_init, k_train = jax.random.split(key, 3)
-    perm = np.asarray(jax.random.permutation(k_split, n))
+    k_split, k_init = jax.random.split(key)
+    # Everything whose shape follows the data's length (split, normalisation, bootstrap and
+    # shuffle indices) is done with numpy on the host, and the device only sees arrays padded
+    # to size buckets: a dataset that grows by one episode a round (RP1) then compiles once per
+    # bucket instead of some 70 small programs every round (most of a round's model fit).
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(k_split)).ravel())
+    perm = rng.permutation(n)
     n_hold = max(1, min(int(n * cfg.holdout_ratio), cfg.max_holdout))
     hold, train = perm[:n_hold], perm[n_hold:]
     in_norm, out_norm = Normalizer.fit(x[train]), Normalizer.fit(y[train])
-    xn, yn = in_norm.normalize(jnp.asarray(x)), out_norm.normalize(jnp.asarray(y))
-    x_tr, y_tr, x_ho, y_ho = xn[train], yn[train], xn[hold], yn[hold]
+    xn = ((x - np.asarray(in_norm.mean)) / np.asarray(in_norm.std)).astype(np.float32)
+    yn = ((y - np.asarray(out_norm.mean)) / np.asarray(out_norm.std)).astype(np.float32)
 
     module, params = init_ensemble(k_init, obs_dim, act_dim, cfg)
     if init is not None:
@@ -395,24 +405,22 @@ def train_ensemble(
     n_batches = max(1, n_tr // bs)
     chunk = min(CHUNK, n_batches)
     n_batches = -(-n_batches // chunk) * chunk  # whole chunks; indices wrap (a bootstrap anyway)
-    # Padding to size buckets means a growing dataset (RP1) recompiles only per bucket.
-    x_tr, y_tr = _pad(x_tr, _bucket(n_tr)), _pad(y_tr, _bucket(n_tr))
-    mask_ho = _pad(jnp.ones(n_hold), _bucket(n_hold))
-    x_ho, y_ho = _pad(x_ho, _bucket(n_hold)), _pad(y_ho, _bucket(n_hold))
+    x_tr, y_tr = _pad(xn[train], _bucket(n_tr)), _pad(yn[train], _bucket(n_tr))
+    mask_ho = _pad(np.ones(n_hold, np.float32), _bucket(n_hold))
+    x_ho, y_ho = _pad(xn[hold], _bucket(n_hold)), _pad(yn[hold], _bucket(n_hold))
     best = np.asarray(holdout_fn(state.params, x_ho, y_ho, mask_ho))
     best_params = state.params
     since, history, steps = 0, [], 0
     cap = cfg.max_grad_steps
     for ep in range(cfg.max_epochs):
-        k_train, k_boot, k_perm = jax.random.split(k_train, 3)
         if cfg.bootstrap:
-            boot = jax.random.randint(k_boot, (cfg.num_members, n_tr), 0, n_tr)
+            boot = rng.integers(0, n_tr, (cfg.num_members, n_tr))
         else:
-            boot = jnp.tile(jnp.arange(n_tr), (cfg.num_members, 1))
-        order = jax.vmap(jax.random.permutation)(jax.random.split(k_perm, cfg.num_members), boot)
+            boot = np.tile(np.arange(n_tr), (cfg.num_members, 1))
+        order = rng.permuted(boot, axis=1)  # each member's own shuffle of its own bootstrap
         reps = -(-n_batches * bs // n_tr)
-        order = jnp.tile(order, (1, reps))[:, : n_batches * bs]
-        idx = order.reshape(cfg.num_members, n_batches, bs).swapaxes(0, 1)
+        order = np.tile(order, (1, reps))[:, : n_batches * bs]
+        idx = order.reshape(cfg.num_members, n_batches, bs).swapaxes(0, 1).astype(np.int32)
         losses = []
         for c in range(0, n_batches, chunk):
             state, loss = epoch_fn(state, x_tr, y_tr, idx[c : c + chunk])
@@ -489,8 +497,15 @@ def model_rmse(model: EnsembleModel, obs, action, reward, next_obs) -> float:
 
 def _elite_rmse(model: EnsembleModel, x: np.ndarray, y: np.ndarray) -> float:
     # one definition for the error on new data and on the held-out split (``holdout_rmse``),
-    # so RP1's eq. D.1 divides an RMSE by an RMSE in the same units
+    # so RP1's eq. D.1 divides an RMSE by an RMSE in the same units; padded to a size bucket
+    # so that a held-out split that grows every round does not compile every round
+    n, b = len(x), _bucket(len(x))
+    mask = _pad(np.ones(n, np.float32), b)
+    return float(_elite_sq_err(model, _pad(x, b), _pad(y, b), mask, n))
+
+
+@jax.jit
+def _elite_sq_err(model: EnsembleModel, x, y, mask, n) -> jax.Array:
     od = model.obs_dim
-    pred = predict(model, jnp.asarray(x[:, :od]), jnp.asarray(x[:, od:]))
-    mean = pred.mean[model.elites].mean(0)
-    return float(jnp.sqrt(jnp.mean(jnp.square(mean - y))))
+    mean = predict(model, x[:, :od], x[:, od:]).mean[model.elites].mean(0)
+    return jnp.sqrt((jnp.square(mean - y).mean(-1) * mask).sum() / n)
