@@ -54,10 +54,10 @@ import jax  # noqa: E402
 from common import REPO, machine_info, print_table, t_interval  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "openended-jax"))
-# Cache every compile, however small: RP1's data grows by one episode a round, so each round's
-# model fit meets new array shapes and recompiles ~70 small programs (~4 s of a ~7 s fit). The
-# sequence of sizes is the same in every seed, so from the second seed on they load from disk
-# (the same executables, so the same numbers).
+# Cache every compile, however small: RP1's data grows by one episode a round, so its rounds
+# meet new array shapes (before commit 47a06a6 the model fit recompiled ~70 small programs a
+# round, ~4 s of a ~7 s fit; since then once per size bucket). The sequence of sizes is the
+# same in every seed, so from the second seed on they load from disk (the same executables).
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
@@ -279,12 +279,11 @@ def report(args) -> None:
             q = np.percentile(per_round, [0, 25, 50, 75, 100]).tolist()
             samples[method] = {"rounds": len(per_round), "quantiles_0_25_50_75_100": q}
             print(f"{method}: samples per round over {len(per_round)} rounds, quantiles {q}")
-    fig61, shares = None, {}
+    fig61, shares, grid = None, {}, RP1Config().lambdas
     if rp1_runs:
         from openended.worldmodels.plots import plot_lambda_improvement, plot_lambda_shares
         from openended.worldmodels.rp1 import lambda_improvement, lambda_shares
 
-        grid = RP1Config().lambdas
         shares = lambda_shares({r["run"]: r["lambdas"] for r in lam_rows}, grid)
         plot_lambda_shares(out / "lambda_shares.png", shares, grid)
         print_table(
@@ -295,7 +294,7 @@ def report(args) -> None:
             ],
         )
 
-        fig61 = lambda_improvement(rp1_runs, RP1Config().lambdas)
+        fig61 = lambda_improvement(rp1_runs, grid)
         plot_lambda_improvement(
             out / "lambda_improvement.png", fig61, f"RP1, {len(rp1_runs)} seeds ({args.task})"
         )
@@ -317,7 +316,7 @@ def report(args) -> None:
             out / "lambdas_rp1_s0.png",
             [r["lambda"] for r in rounds],
             np.asarray([r["probs"] for r in rounds]),
-            RP1Config().lambdas,
+            grid,
         )
     write_json(
         out / "summary.json",
