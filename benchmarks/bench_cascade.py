@@ -18,9 +18,12 @@ explorer updates per deployment, 10 seeds: the same 5 deployments, ``--deploymen
 (10%), ``--model-steps`` 400 and ``--explorer-steps`` 200 (2% each, so the thesis' 2:1 ratio
 of model to explorer training is kept) from 256 imagination starts, population 4 (the published
 configs' 10 costs 9x the explorer time here, see docs/benchmarks.md), zero-shot test with 500
-reward-head and 1000 task-policy updates. Measured on a quiet 2-core CPU (10 model and 1.6
-explorer updates/s) that is about 16 minutes a CASCADE or PP2E run and less for P2E and
-Random: 4 methods x 3 seeds x 2 domains in about 6 hours, the issue's budget. The thesis'
+reward-head and 1000 task-policy updates after the last deployment only (``--zero-shot-every
+5``: measured, one test costs ~135 s, as much as the explorers' training, which the
+throughput benchmark's rough task-policy rate had hidden; skipping the others changes nothing
+else in a run). Measured in the first deployment of the first run (2026-12-18, quiet 2-core
+CPU): collection 7 s, model 49 s, explorers 165 s, zero-shot 135 s, so about 20 minutes a
+CASCADE or PP2E run, ~12 for P2E and ~7 for Random: ~1 hour a seed, ~3 hours a domain. The thesis'
 claim under test: CASCADE covers more states and finds more rewarding episodes than the
 baselines, and its zero-shot success is the highest.
 
@@ -69,10 +72,10 @@ WALKER_CURVES = ("zero_shot_score", *(f"zero_shot_{t}" for t in TASKS), "data_wa
 SCALE = {
     "grid": {"deployments": 5, "deployment_size": 20_000, "model_steps": 400,
              "explorer_steps": 200, "num_envs": 8, "zero_shot_reward_steps": 500,
-             "zero_shot_task_steps": 1_000, "eval_levels": 8},
+             "zero_shot_task_steps": 1_000, "zero_shot_every": 5, "eval_levels": 8},
     "walker": {"deployments": 3, "deployment_size": 20_000, "model_steps": 500,
                "explorer_steps": 250, "num_envs": 8, "zero_shot_reward_steps": 500,
-               "zero_shot_task_steps": 200, "eval_levels": 4},
+               "zero_shot_task_steps": 200, "zero_shot_every": 1, "eval_levels": 4},
 }  # fmt: skip
 
 
@@ -102,6 +105,7 @@ def config(method: str, seed: int, args: argparse.Namespace) -> CascadeConfig:
         num_envs=args.num_envs,
         zero_shot_reward_steps=args.zero_shot_reward_steps,
         zero_shot_task_steps=args.zero_shot_task_steps,
+        zero_shot_every=args.zero_shot_every,
         eval_levels=args.eval_levels,
         explorer=ExplorerConfig(starts=args.starts),
         initial_data=getattr(args, "initial_data_path", None),
@@ -213,9 +217,17 @@ def main() -> int:
             for m, evs in evals.items()
         }
         agg, poi_rows, table = aggregate_markdown(final, "final zero-shot score")
-    else:
+    else:  # fig. 6.2's three end points, each with rliable's aggregates across seeds
         final = {m: np.asarray([[e["coverage"]] for e in evs]) for m, evs in evals.items()}
-        agg, poi_rows, table = aggregate_markdown(final, "final coverage")
+        ends = {"final coverage": final}
+        for key, name in (("rewarding_total", "rewarding episodes (total)"),
+                          ("zero_shot_success", "final zero-shot success")):  # fmt: skip
+            ends[name] = {m: np.asarray([[float(e[key])] for e in evs]) for m, evs in evals.items()}
+        agg, poi_rows, table = {}, [], []
+        for name, end_scores in ends.items():
+            agg[name], poi, lines_k = aggregate_markdown(end_scores, name)
+            poi_rows += [{"score": name, **r} for r in poi]
+            table += [f"{name}:", "", *lines_k, ""]
     fractions = {k: getattr(args, k) / v for k, v in thesis(args.env).items()}
     out = {
         "env": args.env,

@@ -246,6 +246,9 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     full, part = tmp_path / "full", tmp_path / "part"
     argv = ["--deployments", "2", *TINY_FLAGS]
     assert cli.main(["cascade", "--out", str(full), *argv]) == 0
+    # zero-shot only after the last deployment (the same compiled programs)
+    sparse = tmp_path / "sparse"
+    assert cli.main(["cascade", "--out", str(sparse), *argv, "--zero-shot-every", "2"]) == 0
     # the same run stopped after its first deployment (as by Ctrl-C), then resumed by the CLI
     cmd = commands.parse(
         "openended cascade", CascadeConfig, CascadeConfig(), "", ["--out", str(part), *argv]
@@ -263,6 +266,14 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
         return driver.without_timings(runs.MetricsLog(d).read())
 
     assert [r["deployment"] for r in rows(full)] == [0, 1]
+    # skipping deployment 0's zero-shot test leaves the exploration and the last test unchanged
+    s0, s1 = rows(sparse)
+    zs = ("zero_shot_", "reward_head_loss", "task_return_imagined")
+    assert not any(k.startswith(zs) for k in s0) and s1 == rows(full)[1]
+    assert s0 == {k: v for k, v in rows(full)[0].items() if not k.startswith(zs)}
+    assert json.loads((sparse / "eval.json").read_text())["per_deployment"][
+        "zero_shot_success"
+    ] == [None, s1["zero_shot_success"]]
     assert rows(part) == rows(full)
     res = json.loads((part / "eval.json").read_text())
     assert res["deployments"] == 2 and res["method"] == "cascade" and 0 < res["coverage"] <= 1
@@ -320,6 +331,8 @@ def test_cascade_config_errors():
         CascadeConfig(population=3, num_envs=10).resolved()
     with pytest.raises(ValueError, match="shorter than"):
         CascadeConfig(deployment_size=100, num_envs=10).resolved()
+    with pytest.raises(ValueError, match="--zero-shot-every 0 must be an integer >= 1"):
+        CascadeConfig(zero_shot_every=0).resolved()
     with pytest.raises(ValueError, match=r"--lam 1.5"):
         CascadeConfig(lam=1.5).resolved()
     with pytest.raises(

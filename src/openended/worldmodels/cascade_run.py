@@ -210,6 +210,10 @@ class CascadeConfig:
     """Updates of the task reward head on the frozen latents, after each deployment."""
     zero_shot_task_steps: int = 10_000
     """Updates of the task policy in imagination (0: no zero-shot evaluation)."""
+    zero_shot_every: int = 1
+    """Zero-shot test after every K-th deployment (deployment d when d + 1 is a multiple of K)
+    and after the last; 1 (the thesis' curves): after each. Skipping one changes nothing
+    else in the run (its random keys are its own)."""
     seed: int = 0
     rssm: RSSMConfig = field(default_factory=lambda: RSSMConfig(reward_scale=0.0))
     """Reward-free: the world model's own reward head is off (scale 0), so the latents never
@@ -267,6 +271,8 @@ class CascadeConfig:
                 continue  # table D.3's, filled in by resolved()
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"--{name.replace('_', '-')} {v!r} must be an integer >= 0")
+        if not isinstance(self.zero_shot_every, int) or self.zero_shot_every < 1:
+            raise ValueError(f"--zero-shot-every {self.zero_shot_every!r} must be an integer >= 1")
         pop = self.population or 1
         if pop < 1:
             raise ValueError(f"--population {pop} must be at least 1")
@@ -611,7 +617,7 @@ class CascadeJob(driver.Job):
         self.chunk = 1
         # the compiled programs do not depend on the budget or the seed: a resumed run in the
         # same process (tests, sweeps) reuses them
-        self.prog = program(dataclasses.replace(cfg, deployments=1, seed=0))
+        self.prog = program(dataclasses.replace(cfg, deployments=1, seed=0, zero_shot_every=1))
         self.steps_per_env = self.prog.steps_per_env
 
     # -- state ----------------------------------------------------------------------------
@@ -702,7 +708,8 @@ class CascadeJob(driver.Job):
                 row[k] = float(np.mean(v))
                 if k in ("infogain", "popdiv"):
                     row[f"{k}_per_explorer"] = [float(x) for x in v]
-        if cfg.zero_shot_task_steps:
+        last = d + 1 == self.budget
+        if cfg.zero_shot_task_steps and ((d + 1) % cfg.zero_shot_every == 0 or last):
             t0 = time.perf_counter()
             zs = self.prog.zero_shot_eval(
                 wm, data, filled, k_zero, cfg.zero_shot_reward_steps, cfg.zero_shot_task_steps
