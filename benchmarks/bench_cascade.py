@@ -155,6 +155,29 @@ def plot_curves(curves: dict, env: str, out_png: Path) -> Path:
     return save_figure(fig, out_png)
 
 
+def diagnostics(runs: dict[str, list[Path]]) -> list[str]:
+    """What the explorers were trained into, per method and deployment (mean over seeds, from
+    ``metrics.jsonl``): the policy entropy at the end of their training (ln 7 = 1.95 is
+    uniform over MiniGrid's actions) and the two terms of eq. 6.9, InfoGain summed over the
+    horizon and PopDiv at its end. The rows after deployment d describe the explorers that
+    collect deployment d + 1."""
+    from openended.runs import MetricsLog
+
+    keys = ("entropy", "infogain", "popdiv")
+    lines = ["", "Explorer training after each deployment (mean over seeds):", ""]
+    lines += ["| method | " + " | ".join(keys) + " (per deployment) |", "|---|---|---|---|"]
+    for m, dirs in runs.items():
+        rows = [[r for r in MetricsLog(d).read() if "deployment" in r] for d in dirs]
+        if not rows or not all(k in rows[0][0] for k in keys):
+            continue  # random: no explorers trained
+        cells = []
+        for k in keys:
+            per = np.mean([[r[k] for r in rr] for rr in rows], axis=0)
+            cells.append(" / ".join(f"{v:.3g}" for v in per))
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--root", type=Path, default=Path("benchmarks/results/cascade_minigrid"))
@@ -267,6 +290,7 @@ def main() -> int:
             lines.append(f"| {m} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += table
+    lines += diagnostics(runs)
     atomic_write_text(root / "comparison.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
