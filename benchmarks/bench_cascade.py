@@ -100,6 +100,7 @@ def config(method: str, seed: int, args: argparse.Namespace) -> CascadeConfig:
         deployments=args.deployments,
         deployment_size=args.deployment_size,
         population=1 if method == "p2e" else args.population,
+        lam=args.lam if method == "cascade" else None,
         model_steps=args.model_steps,
         explorer_steps=args.explorer_steps,
         num_envs=args.num_envs,
@@ -188,6 +189,12 @@ def main() -> int:
         flag = "--" + name.replace("_", "-")
         ap.add_argument(flag, type=int, default=None, help="default: the family's SCALE")
     ap.add_argument("--population", type=int, default=4)
+    ap.add_argument(
+        "--lam",
+        type=float,
+        default=None,
+        help="CASCADE's lambda (default: table D.3's); an ablation: give it its own --root",
+    )
     ap.add_argument("--starts", type=int, default=256)
     ap.add_argument(
         "--initial-data",
