@@ -331,8 +331,10 @@ def test_cascade_config_errors():
         CascadeConfig(population=3, num_envs=10).resolved()
     with pytest.raises(ValueError, match="shorter than"):
         CascadeConfig(deployment_size=100, num_envs=10).resolved()
-    with pytest.raises(ValueError, match="--zero-shot-every 0 must be an integer >= 1"):
+    with pytest.raises(ValueError, match="--zero-shot-every 0 must be a positive integer"):
         CascadeConfig(zero_shot_every=0).resolved()
+    with pytest.raises(ValueError, match="--zero-shot-every True must be a positive integer"):
+        CascadeConfig(zero_shot_every=True).resolved()
     with pytest.raises(ValueError, match=r"--lam 1.5"):
         CascadeConfig(lam=1.5).resolved()
     with pytest.raises(

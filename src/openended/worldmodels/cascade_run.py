@@ -256,7 +256,10 @@ class CascadeConfig:
                 )
             if not Path(self.initial_data).is_file():
                 raise ValueError(f"--initial-data {self.initial_data!r}: no such file")
-        for name in ("deployments", "deployment_size", "num_envs", "batch_size", "seq_len"):
+        for name in (
+            "deployments", "deployment_size", "num_envs", "batch_size", "seq_len",
+            "zero_shot_every",
+        ):  # fmt: skip
             v = getattr(self, name)
             if v is None and name == "deployments":
                 continue  # table D.3's, filled in by resolved()
@@ -271,8 +274,6 @@ class CascadeConfig:
                 continue  # table D.3's, filled in by resolved()
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"--{name.replace('_', '-')} {v!r} must be an integer >= 0")
-        if not isinstance(self.zero_shot_every, int) or self.zero_shot_every < 1:
-            raise ValueError(f"--zero-shot-every {self.zero_shot_every!r} must be an integer >= 1")
         pop = self.population or 1
         if pop < 1:
             raise ValueError(f"--population {pop} must be at least 1")
