@@ -108,6 +108,8 @@ def config(method: str, seed: int, args: argparse.Namespace) -> CascadeConfig:
         zero_shot_task_steps=args.zero_shot_task_steps,
         zero_shot_every=args.zero_shot_every,
         eval_levels=args.eval_levels,
+        # every method spends B episodes per held-out level on coverage (P2E's one explorer too)
+        coverage_episodes=args.population,
         explorer=ExplorerConfig(starts=args.starts),
         initial_data=getattr(args, "initial_data_path", None),
     )
@@ -255,7 +257,9 @@ def main() -> int:
             ends[name] = {m: np.asarray([[float(e[key])] for e in evs]) for m, evs in evals.items()}
         agg, poi_rows, table = {}, [], []
         for name, end_scores in ends.items():
-            agg[name], poi, lines_k = aggregate_markdown(end_scores, name)
+            # A count of episodes is no [0, 1] score: no optimality gap for it.
+            gap = name != "rewarding episodes (total)"
+            agg[name], poi, lines_k = aggregate_markdown(end_scores, name, optimality_gap=gap)
             poi_rows += [{"score": name, **r} for r in poi]
             table += [f"{name}:", "", *lines_k, ""]
     fractions = {k: getattr(args, k) / v for k, v in thesis(args.env).items()}

@@ -249,24 +249,28 @@ def run_grid(
 
 
 def aggregate_markdown(
-    scores: dict[str, Any], score_name: str
+    scores: dict[str, Any], score_name: str, optimality_gap: bool = True
 ) -> tuple[dict[str, Any], list[dict[str, Any]], list[str]]:
     """rliable's IQM, mean and optimality gap per algorithm and the probability of improvement
     of every pair (as ``evaluate.report`` does), with bootstrap CIs: the aggregates, the pairs
-    as JSON rows, and both as markdown tables."""
+    as JSON rows, and both as markdown tables. ``optimality_gap=False`` drops the gap for a
+    score that is not normalised to [0, 1] (a count), where the gap below 1 is meaningless."""
     import itertools
 
     from openended.evaluate.stats import aggregate_scores, probability_of_improvement
 
     agg = aggregate_scores(scores)
+    stats = ("iqm", "mean", "optimality_gap") if optimality_gap else ("iqm", "mean")
+    if not optimality_gap:
+        agg = {a: {m: ms[m] for m in stats} for a, ms in agg.items()}
     pairs = list(itertools.combinations(scores, 2))
     poi = probability_of_improvement(scores, pairs)
     iqm = f"IQM {score_name}".strip()
-    lines = [f"| algorithm | {iqm} | mean | optimality gap |", "|---|---|---|---|"]
+    head = ["algorithm", iqm, "mean"] + (["optimality gap"] if optimality_gap else [])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for a, ms in agg.items():
         cells = [
-            f"{ms[m]['point']:.3f} [{ms[m]['ci'][0]:.3f}, {ms[m]['ci'][1]:.3f}]"
-            for m in ("iqm", "mean", "optimality_gap")
+            f"{ms[m]['point']:.3f} [{ms[m]['ci'][0]:.3f}, {ms[m]['ci'][1]:.3f}]" for m in stats
         ]
         lines.append(f"| {a} | " + " | ".join(cells) + " |")
     lines += ["", "| X | Y | P(X > Y) | 95% CI |", "|---|---|---|---|"]

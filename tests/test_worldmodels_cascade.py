@@ -311,7 +311,7 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     redo = job.prog.collect(
         train["wm"]["model"], train["explorers"]["actor"], job.prog.keys(cfg.seed, 1)[0],
         jnp.bool_(False),
-        steps=job.steps_per_env, fixed=False,
+        steps=job.steps_per_env, per_level=0,
     )  # fmt: skip
     for k in ("obs", "prev_action", "is_first"):
         np.testing.assert_array_equal(np.asarray(redo[k]), final.data[k][4:8])
@@ -320,6 +320,39 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     a0 = jax.tree.leaves(after0.train["explorers"]["actor"])[0]
     a1 = jax.tree.leaves(final.train["explorers"]["actor"])[0]
     assert not np.array_equal(np.asarray(a0), np.asarray(a1))
+
+
+def test_coverage_spends_the_same_episodes_whatever_the_population(tmp_path):
+    import dataclasses
+
+    from openended import commands
+    from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
+
+    base = commands.parse(
+        "openended cascade",
+        CascadeConfig,
+        CascadeConfig(),
+        "",
+        ["--out", str(tmp_path), *TINY_FLAGS],
+    ).config
+    key = jax.random.key(3)
+
+    def coverage(**changes):
+        job = CascadeJob(dataclasses.replace(base, coverage_episodes=4, **changes))
+        job.run_dir = tmp_path
+        train = job.init().train
+        return job.prog.coverage(train["wm"]["model"], train["explorers"]["actor"], key, True)
+
+    (pp2e, heat_pp2e), (p2e, heat_p2e) = (
+        coverage(method="pp2e"),
+        coverage(method="p2e", population=1),
+    )
+    # uniform actions: 4 episodes per level are the same 4 whoever holds them
+    assert p2e == pp2e
+    assert heat_p2e["visits"].shape[0] == 1 and heat_pp2e["visits"].shape[0] == 2
+    assert heat_p2e["visits"].sum() == heat_pp2e["visits"].sum() > 0
+    # the union of one explorer's 4 episodes covers more than one episode does
+    assert p2e["coverage"] > p2e["coverage_per_explorer"] > 0
 
 
 def test_cascade_config_errors():
@@ -335,6 +368,10 @@ def test_cascade_config_errors():
         CascadeConfig(zero_shot_every=0).resolved()
     with pytest.raises(ValueError, match="--zero-shot-every True must be a positive integer"):
         CascadeConfig(zero_shot_every=True).resolved()
+    with pytest.raises(ValueError, match="--coverage-episodes 0 must be a positive integer"):
+        CascadeConfig(coverage_episodes=0).resolved()
+    assert CascadeConfig(population=20, num_envs=20).resolved().coverage_episodes == 20
+    assert CascadeConfig(method="p2e").resolved().coverage_episodes == 10
     with pytest.raises(ValueError, match=r"--lam 1.5"):
         CascadeConfig(lam=1.5).resolved()
     with pytest.raises(

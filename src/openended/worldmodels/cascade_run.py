@@ -6,7 +6,8 @@ One chunk of the driver is one deployment:
               in ``num_envs`` copies of the real environment, filtering their observations
               through the RSSM, for ``deployment_size`` transitions split evenly across the
               explorers; every episode is a fresh procedurally generated level
-    coverage  the same frozen policies, one episode on each held-out level
+    coverage  the same frozen policies on each held-out level, ``coverage_episodes`` episodes
+              per level shared by the explorers (the same number for every method)
     model     ``model_steps`` updates of the RSSM and the ensemble on all deployments' data
     explore   ``explorer_steps`` updates of the B explorers in imagination (eq. 6.9); none for
               Random
@@ -202,6 +203,10 @@ class CascadeConfig:
     eval_levels: int = 8
     """Held-out levels for state coverage and zero-shot tests (drawn once, seed-independent);
     the walker: zero-shot test episodes per task."""
+    coverage_episodes: int | None = None
+    """Episodes per held-out level for state coverage, shared by the explorers (explorer
+    e mod B runs episode e); default max(10, B). Methods compared must share it: then each
+    spends the same real episodes, whatever its population (P2E's one explorer runs all)."""
     initial_data: str | None = None
     """The walker: a dataset file (``worldmodels.walker_data``: medium or expert) that is
     deployment 0 instead of uniform random actions; it must hold ``num_envs`` streams of
@@ -240,6 +245,9 @@ class CascadeConfig:
             deployments=deployments if self.deployments is None else self.deployments,
             model_steps=model_steps if self.model_steps is None else self.model_steps,
             explorer_steps=explorer_steps if self.explorer_steps is None else self.explorer_steps,
+            coverage_episodes=(
+                max(10, pop) if self.coverage_episodes is None else self.coverage_episodes
+            ),
         )
         cfg.validate()
         return cfg
@@ -258,11 +266,11 @@ class CascadeConfig:
                 raise ValueError(f"--initial-data {self.initial_data!r}: no such file")
         for name in (
             "deployments", "deployment_size", "num_envs", "batch_size", "seq_len",
-            "zero_shot_every",
+            "zero_shot_every", "coverage_episodes",
         ):  # fmt: skip
             v = getattr(self, name)
-            if v is None and name == "deployments":
-                continue  # table D.3's, filled in by resolved()
+            if v is None and name in ("deployments", "coverage_episodes"):
+                continue  # filled in by resolved()
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"--{name.replace('_', '-')} {v!r} must be a positive integer")
         for name in (
@@ -320,7 +328,7 @@ class CascadeProgram:
         self.domain = d = make_domain(cfg.env, cfg.max_steps)
         self._build(cfg, d.obs_dim, d.num_actions, continuous=False)
         self.tasks = ("reward",)  # the zero-shot tasks: the grids' one reward
-        self.collect = jax.jit(self._collect_impl, static_argnames=("steps", "fixed"))
+        self.collect = jax.jit(self._collect_impl, static_argnames=("steps", "per_level"))
         self.zero_shot = jax.jit(self._zero_shot_impl, static_argnames=("n_reward", "n_task"))
         # held-out levels: drawn once from a key independent of the seed
         keys = jax.random.split(jax.random.key(2**31 - 1), max(cfg.eval_levels, 1))
@@ -351,18 +359,20 @@ class CascadeProgram:
 
     # -- collection in the real environment -----------------------------------------------
 
-    def _collect_impl(self, model, actors, key, random, *, steps: int, fixed: bool):
-        """Run the frozen policies (or uniform actions, where ``random``) in ``num_envs`` envs
-        (``fixed``: on the held-out levels, one row per (level, explorer)) for ``steps`` steps
-        each. ``random`` is traced, so deployment 0 and the rest share one compilation."""
+    def _collect_impl(self, model, actors, key, random, *, steps: int, per_level: int):
+        """Run the frozen policies (or uniform actions, where ``random``) for ``steps`` steps
+        in each of ``num_envs`` envs on fresh levels (``per_level`` 0), or on the held-out
+        levels: ``per_level`` rows per level, row e run by policy e mod B. ``random`` is traced,
+        so deployment 0 and the rest share one compilation."""
         cfg, dom, rssm = self.cfg, self.domain, self.world.rssm
         env, params = dom.env, dom.params
         pop = jax.tree.leaves(actors)[0].shape[0]  # explorers, or 1 task policy
+        fixed = per_level > 0
         if fixed:
             n_lv = self.eval_levels.agent_pos.shape[0]
-            levels = jax.tree.map(lambda x: jnp.repeat(x, pop, 0), self.eval_levels)
-            who = jnp.tile(jnp.arange(pop), n_lv)
-            n = n_lv * pop
+            levels = jax.tree.map(lambda x: jnp.repeat(x, per_level, 0), self.eval_levels)
+            who = jnp.tile(jnp.arange(per_level) % pop, n_lv)
+            n = n_lv * per_level
         else:
             n = cfg.num_envs
             levels = None
@@ -417,36 +427,38 @@ class CascadeProgram:
     def coverage(
         self, model, actors, key, random: bool
     ) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
-        """State coverage of the deployment's policies: one episode per held-out level. Also
-        the visit counts ``[B, H, W]`` of each explorer on held-out level 0 (figure 6.2 right)
-        and its wall map."""
+        """State coverage of the deployment's policies: ``coverage_episodes`` episodes per
+        held-out level, episode e run by explorer e mod B, so every method spends the same real
+        episodes (P2E's one explorer runs them all). ``coverage`` is the union's share of the
+        free cells, ``coverage_per_explorer`` one episode's. Also the visit counts ``[B, H, W]``
+        of each explorer on held-out level 0 (figure 6.2 right) and its wall map."""
         cfg = self.cfg
         if cfg.eval_levels == 0:
             return {}, None
+        eps, pop = cfg.coverage_episodes, cfg.population
         recs = jax.device_get(
             self.collect(model, actors, key, jnp.bool_(random), steps=self.domain.max_steps + 1,
-                          fixed=True)
+                         per_level=eps)
         )  # fmt: skip
-        pop = cfg.population
         first_ep = np.cumsum(recs["is_first"], 1) == 1  # [n, T]: steps of the first episode
         free = np.asarray(jax.jit(jax.vmap(self.domain.free_cells))(self.eval_levels))
-        union, per = 0, np.zeros(pop)
+        union, single = 0.0, 0.0
         for lv in range(cfg.eval_levels):
             cells = set()
-            for i in range(pop):
-                r = lv * pop + i
+            for e in range(eps):
+                r = lv * eps + e
                 mine = {tuple(p) for p in recs["pos"][r][first_ep[r]]}
-                per[i] += len(mine) / free[lv]
+                single += len(mine) / free[lv]
                 cells |= mine
             union += len(cells) / free[lv]
         walls = np.asarray(self.domain.walls(jax.tree.map(lambda x: x[0], self.eval_levels)))
         visits = np.zeros((pop, *walls.shape), np.int32)
-        for i in range(pop):
-            pos = recs["pos"][i][first_ep[i]]
-            np.add.at(visits[i], (pos[:, 0], pos[:, 1]), 1)
+        for e in range(eps):  # level 0's rows
+            pos = recs["pos"][e][first_ep[e]]
+            np.add.at(visits[e % pop], (pos[:, 0], pos[:, 1]), 1)
         metrics = {
             "coverage": float(union / cfg.eval_levels),
-            "coverage_per_explorer": float(per.mean() / cfg.eval_levels),
+            "coverage_per_explorer": float(single / (eps * cfg.eval_levels)),
         }
         return metrics, {"walls": walls, "visits": visits}
 
@@ -561,7 +573,7 @@ class CascadeProgram:
         )
         recs = self._collect_impl(
             wm["model"], actor, k_e, jnp.bool_(False),
-            steps=self.domain.max_steps + 1, fixed=True,
+            steps=self.domain.max_steps + 1, per_level=1,
         )  # fmt: skip
         first = jnp.cumsum(recs["is_first"], 1) == 1
         ret = jnp.sum(recs["reward"] * first, 1)
@@ -584,7 +596,7 @@ class CascadeProgram:
     def collect_deployment(self, model, actors, key, random: bool) -> dict[str, np.ndarray]:
         """One deployment's streams ``[num_envs, T]`` on the host."""
         new = self.collect(
-            model, actors, key, jnp.bool_(random), steps=self.steps_per_env, fixed=False
+            model, actors, key, jnp.bool_(random), steps=self.steps_per_env, per_level=0
         )
         return {k: v for k, v in jax.device_get(new).items() if k in DATA_KEYS}
 
