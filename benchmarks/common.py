@@ -264,7 +264,7 @@ def aggregate_markdown(
     if not optimality_gap:
         agg = {a: {m: ms[m] for m in stats} for a, ms in agg.items()}
     pairs = list(itertools.combinations(scores, 2))
-    poi = probability_of_improvement(scores, pairs)
+    poi = probability_of_improvement(scores, pairs) if pairs else {}  # one algorithm: no pairs
     iqm = f"IQM {score_name}".strip()
     head = ["algorithm", iqm, "mean"] + (["optimality gap"] if optimality_gap else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -273,7 +273,8 @@ def aggregate_markdown(
             f"{ms[m]['point']:.3f} [{ms[m]['ci'][0]:.3f}, {ms[m]['ci'][1]:.3f}]" for m in stats
         ]
         lines.append(f"| {a} | " + " | ".join(cells) + " |")
-    lines += ["", "| X | Y | P(X > Y) | 95% CI |", "|---|---|---|---|"]
+    if pairs:
+        lines += ["", "| X | Y | P(X > Y) | 95% CI |", "|---|---|---|---|"]
     for x, y in pairs:
         e = poi[(x, y)]
         lines.append(f"| {x} | {y} | {e['point']:.3f} | [{e['ci'][0]:.3f}, {e['ci'][1]:.3f}] |")
