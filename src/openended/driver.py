@@ -187,6 +187,11 @@ class Job(Generic[S]):
     def budget(self) -> int:
         return int(get_field(dataclasses.asdict(self.cfg), self.spec.budget))
 
+    @property
+    def label(self) -> str:
+        """What the progress bar calls the run (a command with several methods names it)."""
+        return self.spec.command
+
     def init(self) -> S:
         """The state before the first chunk; also the template checkpoints restore into."""
         raise NotImplementedError
@@ -501,7 +506,7 @@ def _run_locked(
         unit_scale=True,
         dynamic_ncols=True,
         disable=not progress,
-        desc=f"{spec.command} seed {job.seed}",
+        desc=f"{job.label} seed {job.seed}",
     )
     t_start = time.perf_counter()
     status = "finished"

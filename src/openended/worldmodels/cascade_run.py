@@ -633,6 +633,10 @@ class CascadeJob(driver.Job):
         self.prog = program(dataclasses.replace(cfg, deployments=1, seed=0, zero_shot_every=1))
         self.steps_per_env = self.prog.steps_per_env
 
+    @property
+    def label(self) -> str:
+        return self.cfg.method  # "p2e seed 2", not "cascade seed 2"
+
     # -- state ----------------------------------------------------------------------------
 
     def init(self) -> CascadeState:
