@@ -251,15 +251,18 @@ def main() -> int:
         agg, poi_rows, table = aggregate_markdown(final, "final zero-shot score")
     else:  # fig. 6.2's three end points, each with rliable's aggregates across seeds
         final = {m: np.asarray([[e["coverage"]] for e in evs]) for m, evs in evals.items()}
-        ends = {"final coverage": final}
-        for key, name in (("rewarding_total", "rewarding episodes (total)"),
-                          ("zero_shot_success", "final zero-shot success")):  # fmt: skip
-            ends[name] = {m: np.asarray([[float(e[key])] for e in evs]) for m, evs in evals.items()}
+        # (name, scores, in [0, 1]): a count of episodes has no optimality gap
+        ends = [("final coverage", final, True)]
+        more = (
+            ("rewarding_total", "rewarding episodes (total)", False),
+            ("zero_shot_success", "final zero-shot success", True),
+        )
+        for key, name, unit in more:
+            scores = {m: np.asarray([[float(e[key])] for e in evs]) for m, evs in evals.items()}
+            ends.append((name, scores, unit))
         agg, poi_rows, table = {}, [], []
-        for name, end_scores in ends.items():
-            # A count of episodes is no [0, 1] score: no optimality gap for it.
-            gap = name != "rewarding episodes (total)"
-            agg[name], poi, lines_k = aggregate_markdown(end_scores, name, optimality_gap=gap)
+        for name, end_scores, unit in ends:
+            agg[name], poi, lines_k = aggregate_markdown(end_scores, name, optimality_gap=unit)
             poi_rows += [{"score": name, **r} for r in poi]
             table += [f"{name}:", "", *lines_k, ""]
     fractions = {k: getattr(args, k) / v for k, v in thesis(args.env).items()}
