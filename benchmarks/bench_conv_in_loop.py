@@ -10,6 +10,12 @@ inside the epoch scan, and every UED step inside ``train_chunk``'s scan and a br
     .venv/bin/python benchmarks/bench_conv_in_loop.py [--reps 7]
 
 Prints the best-of-reps seconds per gradient and the in-loop / top-level ratio per variant.
+
+``--net carracing`` times the CarRacing student instead (dcd's six-conv CNN with strided
+layers on 96x96x12 pixels, ``ued.carracing_train.BetaCNN``, against the same network with
+``nn.Conv``): one gradient of its PPO loss on a 125-sample minibatch at the top level, and one
+PPO epoch (4 such minibatches with Adam steps) as the update runs it, inside a ``lax.scan``
+and with the scan unrolled.
 """
 
 from __future__ import annotations
@@ -59,11 +65,79 @@ def best_of(fn, args, reps: int) -> float:
     return min(times)
 
 
+class NativeBetaCNN(nn.Module):
+    """``BetaCNN`` with flax's ``nn.Conv`` (same parameter tree, init and outputs)."""
+
+    @nn.compact
+    def __call__(self, obs):
+        x = obs.astype(jnp.float32) / 128.0 - 1.0
+        for ch, k, s in ((8, 4, 2), (16, 3, 2), (32, 3, 2), (64, 3, 2), (128, 3, 1), (256, 3, 1)):
+            x = nn.relu(nn.Conv(ch, (k, k), (s, s), padding="VALID")(x))
+        x = x.reshape(x.shape[0], -1)
+        h = nn.relu(nn.Dense(100)(x))
+        alpha = 1.0 + nn.softplus(nn.Dense(3)(h))
+        beta = 1.0 + nn.softplus(nn.Dense(3)(h))
+        return alpha, beta, nn.Dense(1)(nn.relu(nn.Dense(100)(x)))[:, 0]
+
+
+def carracing_rows(reps: int) -> list[dict]:
+    from flax.training.train_state import TrainState
+
+    from openended.rl.ppo import make_optimizer
+    from openended.ued.carracing_train import BetaCNN, CarRacingConfig, beta_ppo_loss
+
+    cfg = CarRacingConfig().ppo
+    n, mb = 500, 125  # one update's batch at 4 envs x 125 steps, dcd's 4 minibatches
+    k = jax.random.split(jax.random.PRNGKey(0), 2)
+    obs = jax.random.randint(k[0], (n, 96, 96, 12), 0, 256).astype(jnp.uint8)
+    batch = {
+        "obs": obs,
+        "action": jax.random.uniform(k[1], (n, 3), minval=0.05, maxval=0.95),
+        "log_prob": jnp.zeros(n),
+        "value": jnp.zeros(n),
+        "advantage": jnp.linspace(-1.0, 1.0, n),
+        "target": jnp.ones(n),
+    }
+    perm = jax.random.permutation(jax.random.PRNGKey(2), n).reshape(-1, mb)
+    params = BetaCNN().init(jax.random.PRNGKey(1), obs[:1])
+    rows = []
+    for name, net in (("nn.Conv", NativeBetaCNN()), ("PatchConv", BetaCNN())):
+        grad_fn = jax.value_and_grad(beta_ppo_loss, has_aux=True)
+        state = TrainState.create(apply_fn=net.apply, params=params, tx=make_optimizer(cfg))
+
+        def step(st, idx, grad_fn=grad_fn):
+            (_, m), g = grad_fn(st.params, st.apply_fn, jax.tree.map(lambda a: a[idx], batch), cfg)
+            return st.apply_gradients(grads=g), m["loss/total"]
+
+        variants = {
+            "one minibatch gradient, top level": jax.jit(lambda st, s=step: s(st, perm[0])[1]),
+            "one epoch (4 minibatches), lax.scan": jax.jit(
+                lambda st, s=step: jax.lax.scan(s, st, perm)[0].params
+            ),
+            "one epoch (4 minibatches), scan unrolled": jax.jit(
+                lambda st, s=step: jax.lax.scan(s, st, perm, unroll=True)[0].params
+            ),
+        }
+        for where, fn in variants.items():
+            t = best_of(fn, (state,), reps)
+            rows.append({"net": "carracing", "conv": name, "where": where, "seconds": t})
+            print(f"{name:10s} {where:42s} {t:.3f} s", flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--reps", type=int, default=7)
+    ap.add_argument("--net", choices=("maze", "carracing"), default="maze")
     ap.add_argument("--no-save", action="store_true")
     args = ap.parse_args(argv)
+    if args.net == "carracing":
+        rows = carracing_rows(args.reps)
+        if not args.no_save:
+            append_result(
+                "conv_in_loop", {"machine": machine_info({"ours": ("flax",)}), "rows": rows}
+            )
+        return 0
 
     k = jax.random.split(jax.random.PRNGKey(0), 4)
     image = jax.random.bernoulli(k[0], 0.3, (T, N, 5, 5, 3)).astype(jnp.float32)

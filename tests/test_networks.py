@@ -56,23 +56,34 @@ def test_recurrent_state_resets_at_episode_start(cell):
     assert not np.allclose(logits[2:, 1], logits2[:, 1])  # env 1 did not restart
 
 
-@pytest.mark.parametrize("shape", [(4, 5, 5, 3), (2, 3, 9, 7, 3)])
-def test_patch_conv_equals_native_valid_conv(shape):
+@pytest.mark.parametrize(
+    "shape, kernel, strides",
+    [
+        ((4, 5, 5, 3), (3, 3), (1, 1)),
+        ((2, 3, 9, 7, 3), (3, 3), (1, 1)),
+        ((2, 12, 11, 4), (4, 4), (2, 2)),  # the CarRacing CNN's first layer, odd sizes
+        ((2, 9, 10, 2), (3, 2), (2, 3)),
+    ],
+)
+def test_patch_conv_equals_native_valid_conv(shape, kernel, strides):
     """Same parameter tree and init as ``nn.Conv(padding="VALID")``, same outputs and gradients."""
     import flax.linen as nn
 
     x = jax.random.normal(jax.random.PRNGKey(0), shape)
-    native = nn.Conv(16, kernel_size=(3, 3), padding="VALID")
+    native = nn.Conv(16, kernel_size=kernel, strides=strides, padding="VALID")
+    ours = PatchConv(16, kernel, strides)
     params = native.init(jax.random.PRNGKey(1), x)
-    ours_init = PatchConv(16).init(jax.random.PRNGKey(1), x)
+    ours_init = ours.init(jax.random.PRNGKey(1), x)
     for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(ours_init)):
         np.testing.assert_array_equal(a, b)
-    np.testing.assert_allclose(PatchConv(16).apply(params, x), native.apply(params, x), atol=1e-5)
+    out = ours.apply(params, x)
+    assert out.shape == native.apply(params, x).shape
+    np.testing.assert_allclose(out, native.apply(params, x), atol=1e-5)
 
     def loss(mod):
         return lambda p: jnp.sum(jnp.sin(mod.apply(p, x)))
 
     g_native = jax.grad(loss(native))(params)
-    g_ours = jax.grad(loss(PatchConv(16)))(params)
+    g_ours = jax.grad(loss(ours))(params)
     for a, b in zip(jax.tree.leaves(g_native), jax.tree.leaves(g_ours)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)

@@ -113,25 +113,34 @@ class ResetLSTM(nn.Module):
 class PatchConv(nn.Module):
     """A VALID 2-D convolution written as patch extraction plus one matmul.
 
-    Same parameters (``kernel [kh, kw, C_in, C_out]``, ``bias``) and outputs as
-    ``nn.Conv(padding="VALID")``. On XLA's CPU backend (jax 0.10.2) the gradient of the native
-    convolution costs ~0.13 s more per PPO epoch at the maze config when it sits inside a
-    ``lax.scan`` or ``lax.cond`` body, which is where every training loop puts it; the matmul
-    form runs at the same speed everywhere (docs/benchmarks.md, "Where the time goes").
+    Same parameters (``kernel [kh, kw, C_in, C_out]``, ``bias``), initialisers and outputs as
+    ``nn.Conv(padding="VALID")`` with the same ``strides``. On XLA's CPU backend (jax 0.10.2)
+    the gradient of the native convolution is slow inside a ``lax.scan`` or ``lax.cond`` body,
+    which is where every training loop puts it: ~0.13 s more per PPO epoch at the maze config,
+    ~12x slower for the CarRacing CNN's strided layers; the matmul form runs at the same speed
+    everywhere (docs/benchmarks.md, "Where the time goes", and ``bench_conv_in_loop.py``).
     """
 
     features: int
     kernel_size: tuple[int, int] = (3, 3)
+    strides: tuple[int, int] = (1, 1)
+    kernel_init: Any = nn.initializers.lecun_normal()
+    bias_init: Any = nn.initializers.zeros_init()
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        kh, kw = self.kernel_size
+        (kh, kw), (sh, sw) = self.kernel_size, self.strides
         c_in = x.shape[-1]
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (kh, kw, c_in, self.features))
-        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-        h, w = x.shape[-3] - kh + 1, x.shape[-2] - kw + 1
+        kernel = self.param("kernel", self.kernel_init, (kh, kw, c_in, self.features))
+        bias = self.param("bias", self.bias_init, (self.features,))
+        h, w = (x.shape[-3] - kh) // sh + 1, (x.shape[-2] - kw) // sw + 1
         patches = jnp.stack(
-            [x[..., i : i + h, j : j + w, :] for i in range(kh) for j in range(kw)], axis=-2
+            [
+                x[..., i : i + sh * (h - 1) + 1 : sh, j : j + sw * (w - 1) + 1 : sw, :]
+                for i in range(kh)
+                for j in range(kw)
+            ],
+            axis=-2,
         )  # [..., h, w, kh*kw, C_in], patch order matching the kernel's row-major layout
         k = kernel.reshape(kh * kw, c_in, self.features)
         return jnp.einsum("...pc,pco->...o", patches, k) + bias

@@ -62,6 +62,7 @@ from openended.envs import carracing_tracks as T
 from openended.envs.carracing import OBS_SHAPE, STOCK
 from openended.rl.gae import gae
 from openended.rl.gaussian import update
+from openended.rl.networks import PatchConv
 from openended.rl.ppo import PPOConfig, clipped_objective, make_optimizer
 from openended.ued import buffer as lb
 from openended.ued.host_ued import (
@@ -197,7 +198,9 @@ def make_vector_env(cfg: CarRacingConfig) -> Any:
 
 class BetaCNN(nn.Module):
     """dcd's ``CarRacingNetwork`` (uncropped): ``obs [B, 96, 96, 12] uint8 -> (alpha, beta
-    [B, 3], value [B])``; convolutions Xavier-initialised with bias 0.1 as dcd does."""
+    [B, 3], value [B])``; convolutions Xavier-initialised with bias 0.1 as dcd does. They are
+    ``PatchConv`` (``nn.Conv``'s parameters and outputs): inside the PPO update's scans XLA's
+    CPU gradient of the native strided convolution is ~12x slower (``bench_conv_in_loop.py``)."""
 
     hidden: int = 100
 
@@ -205,15 +208,16 @@ class BetaCNN(nn.Module):
     def __call__(self, obs: jax.Array):
         x = obs.astype(jnp.float32) / 128.0 - 1.0
         conv = nn.initializers.xavier_uniform()
-        for ch, k, s in ((8, 4, 2), (16, 3, 2), (32, 3, 2), (64, 3, 2), (128, 3, 1), (256, 3, 1)):
+        layers = ((8, 4, 2), (16, 3, 2), (32, 3, 2), (64, 3, 2), (128, 3, 1), (256, 3, 1))
+        for i, (ch, k, s) in enumerate(layers):
             x = nn.relu(
-                nn.Conv(
+                PatchConv(
                     ch,
                     (k, k),
                     (s, s),
-                    padding="VALID",
                     kernel_init=conv,
                     bias_init=nn.initializers.constant(0.1),
+                    name=f"Conv_{i}",  # nn.Conv's names: checkpoints from before still load
                 )(x)
             )
         x = x.reshape(x.shape[0], -1)  # [B, 256]
