@@ -13,9 +13,9 @@ Prints the best-of-reps seconds per gradient and the in-loop / top-level ratio p
 
 ``--net carracing`` times the CarRacing student instead (dcd's six-conv CNN with strided
 layers on 96x96x12 pixels, ``ued.carracing_train.BetaCNN``, against the same network with
-``nn.Conv``): one gradient of its PPO loss on a 125-sample minibatch at the top level, and one
-PPO epoch (4 such minibatches with Adam steps) as the update runs it, inside a ``lax.scan``
-and with the scan unrolled.
+``nn.Conv``): one PPO minibatch step (the gradient of its loss on 125 samples and an Adam
+step) at the top level, and one PPO epoch (4 such steps) as the update runs it, inside a
+``lax.scan`` and with the scan unrolled.
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ def carracing_rows(reps: int) -> list[dict]:
             return st.apply_gradients(grads=g), m["loss/total"]
 
         variants = {
-            "one minibatch gradient, top level": jax.jit(lambda st, s=step: s(st, perm[0])[1]),
+            "one minibatch step, top level": jax.jit(lambda st, s=step: s(st, perm[0])[0].params),
             "one epoch (4 minibatches), lax.scan": jax.jit(
                 lambda st, s=step: jax.lax.scan(s, st, perm)[0].params
             ),
