@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import append_result, machine_info  # noqa: E402
 from openended.rl.networks import PatchConv, ResetLSTM  # noqa: E402
+from openended.ued.carracing_train import CNN_LAYERS  # noqa: E402
 
 T, N, H = 256, 32, 256
 
@@ -66,12 +67,13 @@ def best_of(fn, args, reps: int) -> float:
 
 
 class NativeBetaCNN(nn.Module):
-    """``BetaCNN`` with flax's ``nn.Conv`` (same parameter tree, init and outputs)."""
+    """``BetaCNN`` with flax's ``nn.Conv``: the same parameter tree and outputs (it is run with
+    ``BetaCNN``'s parameters, so its own initialisers are never used)."""
 
     @nn.compact
     def __call__(self, obs):
         x = obs.astype(jnp.float32) / 128.0 - 1.0
-        for ch, k, s in ((8, 4, 2), (16, 3, 2), (32, 3, 2), (64, 3, 2), (128, 3, 1), (256, 3, 1)):
+        for ch, k, s in CNN_LAYERS:
             x = nn.relu(nn.Conv(ch, (k, k), (s, s), padding="VALID")(x))
         x = x.reshape(x.shape[0], -1)
         h = nn.relu(nn.Dense(100)(x))
@@ -100,22 +102,22 @@ def carracing_rows(reps: int) -> list[dict]:
     }
     perm = jax.random.permutation(jax.random.PRNGKey(2), n).reshape(-1, mb)
     params = BetaCNN().init(jax.random.PRNGKey(1), obs[:1])
+    grad_fn = jax.value_and_grad(beta_ppo_loss, has_aux=True)
+
+    def step(st, idx):
+        (_, m), g = grad_fn(st.params, st.apply_fn, jax.tree.map(lambda a: a[idx], batch), cfg)
+        return st.apply_gradients(grads=g), m["loss/total"]
+
     rows = []
     for name, net in (("nn.Conv", NativeBetaCNN()), ("PatchConv", BetaCNN())):
-        grad_fn = jax.value_and_grad(beta_ppo_loss, has_aux=True)
         state = TrainState.create(apply_fn=net.apply, params=params, tx=make_optimizer(cfg))
-
-        def step(st, idx, grad_fn=grad_fn):
-            (_, m), g = grad_fn(st.params, st.apply_fn, jax.tree.map(lambda a: a[idx], batch), cfg)
-            return st.apply_gradients(grads=g), m["loss/total"]
-
         variants = {
-            "one minibatch step, top level": jax.jit(lambda st, s=step: s(st, perm[0])[0].params),
+            "one minibatch step, top level": jax.jit(lambda st: step(st, perm[0])[0].params),
             "one epoch (4 minibatches), lax.scan": jax.jit(
-                lambda st, s=step: jax.lax.scan(s, st, perm)[0].params
+                lambda st: jax.lax.scan(step, st, perm)[0].params
             ),
             "one epoch (4 minibatches), scan unrolled": jax.jit(
-                lambda st, s=step: jax.lax.scan(s, st, perm, unroll=True)[0].params
+                lambda st: jax.lax.scan(step, st, perm, unroll=True)[0].params
             ),
         }
         for where, fn in variants.items():
@@ -125,20 +127,7 @@ def carracing_rows(reps: int) -> list[dict]:
     return rows
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--reps", type=int, default=7)
-    ap.add_argument("--net", choices=("maze", "carracing"), default="maze")
-    ap.add_argument("--no-save", action="store_true")
-    args = ap.parse_args(argv)
-    if args.net == "carracing":
-        rows = carracing_rows(args.reps)
-        if not args.no_save:
-            append_result(
-                "conv_in_loop", {"machine": machine_info({"ours": ("flax",)}), "rows": rows}
-            )
-        return 0
-
+def maze_rows(reps: int) -> list[dict]:
     k = jax.random.split(jax.random.PRNGKey(0), 4)
     image = jax.random.bernoulli(k[0], 0.3, (T, N, 5, 5, 3)).astype(jnp.float32)
     direction = jax.random.randint(k[1], (T, N), 0, 4)
@@ -164,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
                 lambda p, g=grad: jax.lax.scan(lambda c, _: (g(c), None), p, None, 1)[0]
             ),
         }
-        times = {name: best_of(fn, (params,), args.reps) for name, fn in variants.items()}
+        times = {name: best_of(fn, (params,), reps) for name, fn in variants.items()}
         conv = "PatchConv" if patch else "nn.Conv"
         for name, t in times.items():
             rows.append(
@@ -172,6 +161,16 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(f"{conv:10s} {name:28s} {t:.3f} s  ({t / times['top level']:.2f}x top level)")
 
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--reps", type=int, default=7)
+    ap.add_argument("--net", choices=("maze", "carracing"), default="maze")
+    ap.add_argument("--no-save", action="store_true")
+    args = ap.parse_args(argv)
+    rows = carracing_rows(args.reps) if args.net == "carracing" else maze_rows(args.reps)
     result = {"machine": machine_info({"ours": ("flax",)}), "rows": rows}
     if not args.no_save:
         append_result("conv_in_loop", result)

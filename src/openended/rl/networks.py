@@ -117,7 +117,7 @@ class PatchConv(nn.Module):
     ``nn.Conv(padding="VALID")`` with the same ``strides``. On XLA's CPU backend (jax 0.10.2)
     the gradient of the native convolution is slow inside a ``lax.scan`` or ``lax.cond`` body,
     which is where every training loop puts it: ~0.13 s more per PPO epoch at the maze config,
-    ~12x slower for the CarRacing CNN's strided layers; the matmul form runs at the same speed
+    ~15x slower for the CarRacing CNN's strided layers; the matmul form runs at the same speed
     everywhere (docs/benchmarks.md, "Where the time goes", and ``bench_conv_in_loop.py``).
     """
 

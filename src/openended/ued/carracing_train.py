@@ -196,11 +196,15 @@ def make_vector_env(cfg: CarRacingConfig) -> Any:
 # -- the student: dcd's CNN with a Beta policy ----------------------------------------------
 
 
+CNN_LAYERS = ((8, 4, 2), (16, 3, 2), (32, 3, 2), (64, 3, 2), (128, 3, 1), (256, 3, 1))
+"""dcd's convolutions as (channels, kernel, stride), all VALID."""
+
+
 class BetaCNN(nn.Module):
     """dcd's ``CarRacingNetwork`` (uncropped): ``obs [B, 96, 96, 12] uint8 -> (alpha, beta
     [B, 3], value [B])``; convolutions Xavier-initialised with bias 0.1 as dcd does. They are
     ``PatchConv`` (``nn.Conv``'s parameters and outputs): inside the PPO update's scans XLA's
-    CPU gradient of the native strided convolution is ~12x slower (``bench_conv_in_loop.py``)."""
+    CPU gradient of the native strided convolution is ~15x slower (``bench_conv_in_loop.py``)."""
 
     hidden: int = 100
 
@@ -208,8 +212,7 @@ class BetaCNN(nn.Module):
     def __call__(self, obs: jax.Array):
         x = obs.astype(jnp.float32) / 128.0 - 1.0
         conv = nn.initializers.xavier_uniform()
-        layers = ((8, 4, 2), (16, 3, 2), (32, 3, 2), (64, 3, 2), (128, 3, 1), (256, 3, 1))
-        for i, (ch, k, s) in enumerate(layers):
+        for i, (ch, k, s) in enumerate(CNN_LAYERS):
             x = nn.relu(
                 PatchConv(
                     ch,
