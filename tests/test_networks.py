@@ -87,3 +87,20 @@ def test_patch_conv_equals_native_valid_conv(shape, kernel, strides):
     g_ours = jax.grad(loss(ours))(params)
     for a, b in zip(jax.tree.leaves(g_native), jax.tree.leaves(g_ours)):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "kernel, strides, shape, match",
+    [
+        ((3, 3), (0, 1), (1, 5, 5, 2), r"strides=\(0, 1\) is invalid: allowed two integers >= 1"),
+        ((3, 3), (2,), (1, 5, 5, 2), r"strides=\(2,\) is invalid: allowed two integers >= 1"),
+        ((0, 3), (1, 1), (1, 5, 5, 2), r"kernel_size=\(0, 3\) is invalid: allowed two integers"),
+        ((3, 3), (True, 1), (1, 5, 5, 2), r"strides=\(True, 1\) is invalid"),
+        ((3, 3), (1, 1), (1, 2, 5, 2), r"shape=\(1, 2, 5, 2\) is invalid: .* H >= 3 and W >= 3"),
+    ],
+)
+def test_patch_conv_rejects_bad_geometry(kernel, strides, shape, match):
+    """A stride of 0 used to die in a ZeroDivisionError that named nothing; an input smaller
+    than the kernel has no VALID output. Each error names the bad value."""
+    with pytest.raises(ValueError, match=match):
+        PatchConv(4, kernel, strides).init(jax.random.PRNGKey(0), jnp.zeros(shape))

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from openended.checks import is_integer
 from openended.rl.lstm import lstm_gates, lstm_scan
 
 
@@ -129,7 +130,15 @@ class PatchConv(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
+        for name, pair in (("kernel_size", self.kernel_size), ("strides", self.strides)):
+            if len(pair) != 2 or not all(is_integer(v) and v >= 1 for v in pair):
+                raise ValueError(f"PatchConv {name}={pair!r} is invalid: allowed two integers >= 1")
         (kh, kw), (sh, sw) = self.kernel_size, self.strides
+        if x.ndim < 3 or x.shape[-3] < kh or x.shape[-2] < kw:
+            raise ValueError(
+                f"PatchConv input shape={x.shape} is invalid: allowed [..., H, W, C] with "
+                f"H >= {kh} and W >= {kw} (kernel_size {self.kernel_size}, VALID padding)"
+            )
         c_in = x.shape[-1]
         kernel = self.param("kernel", self.kernel_init, (kh, kw, c_in, self.features))
         bias = self.param("bias", self.bias_init, (self.features,))
