@@ -48,6 +48,8 @@ from typing import Any
 
 import numpy as np
 
+from openended.checks import check_integers
+
 # gymnasium's CarRacing geometry (gymnasium/envs/box2d/car_racing.py), in world units.
 SCALE = 6.0
 PLAYFIELD = 2000 / SCALE
@@ -430,8 +432,7 @@ def edit_track(
     """ACCEL's editor: ``num_edits`` edits, each moving (Gaussian step), adding (uniform) or
     removing one control point. An edit giving an invalid track is redrawn; after ``max_tries``
     invalid draws that edit is skipped, so the result is always a valid track."""
-    if num_edits < 1:
-        raise ValueError(f"num_edits={num_edits} is invalid: allowed an integer >= 1")
+    check_integers((("num_edits", num_edits),), 1)
     track = track.validate()
     for _ in range(num_edits):
         for _ in range(max_tries):

@@ -25,6 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from openended.checks import check_integers, is_integer
+
 # (drow, dcol): N, NE, E, SE, S, SW, W, NW.
 MOVES = np.array([[-1, 0], [-1, 1], [0, 1], [1, 1], [1, 0], [1, -1], [0, -1], [-1, -1]], np.int32)
 NUM_ACTIONS = 8
@@ -61,9 +63,8 @@ class LavaObs:
 
 
 def check_params(max_steps: int, view_size: int) -> LavaParams:
-    if not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"max_steps={max_steps!r} is invalid: allowed an integer >= 1")
-    if not isinstance(view_size, int) or view_size < 3 or view_size % 2 == 0:
+    check_integers((("max_steps", max_steps),), 1)
+    if not is_integer(view_size) or view_size < 3 or view_size % 2 == 0:
         raise ValueError(f"view_size={view_size!r} is invalid: allowed an odd integer >= 3")
     return LavaParams(max_steps=max_steps, view_size=view_size)
 
@@ -285,8 +286,7 @@ def sample_lava_crossing(key: jax.Array, size: int = 7, num_rivers: int = 1) -> 
 
 def sample_lava_gap(key: jax.Array, size: int = 5) -> LavaLevel:
     """A lava column across the room with a single gap (LavaGapS{size+2})."""
-    if size < 3:
-        raise ValueError(f"size={size} is invalid: allowed an integer >= 3")
+    check_integers((("size", size),), 3)
     k_col, k_gap = jax.random.split(key)
     col = jax.random.randint(k_col, (), 1, size - 1)
     gap = jax.random.randint(k_gap, (), 0, size)
@@ -381,8 +381,7 @@ COLORS = {
 def render_level(level: LavaLevel, tile: int = 16, agent_pos: Any = None) -> np.ndarray:
     """RGB ``uint8[H tile, W tile, 3]`` of one level; the agent (a disc) at ``agent_pos`` if
     given, else at its start."""
-    if tile < 4:
-        raise ValueError(f"tile={tile} is invalid: allowed an integer >= 4")
+    check_integers((("tile", tile),), 4)
     walls, lava = np.asarray(level.wall_map), np.asarray(level.lava_map)
     h, w = walls.shape
     cell = np.empty((h, w, 3), np.uint8)

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from openended.checks import check_integers
+
 FIELDS = (
     "stump_low",
     "stump_high",
@@ -124,8 +126,7 @@ def sample_easy(rng: np.random.Generator) -> WalkerLevel:
 def edit_level(rng: np.random.Generator, level: WalkerLevel, num_edits: int = 1) -> WalkerLevel:
     """ACCEL's edit (thesis B.3.1): pick one of the eight parameters and add or subtract its edit
     size (roughness: a draw from U(0, 0.6)); clipped to the design space."""
-    if num_edits < 1:
-        raise ValueError(f"num_edits={num_edits} is invalid: allowed an integer >= 1")
+    check_integers((("num_edits", num_edits),), 1)
     x = level.to_vector()
     for _ in range(num_edits):
         i = int(rng.integers(len(FIELDS)))

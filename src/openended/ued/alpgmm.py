@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from openended.checks import check_integers
+
 
 @dataclass(frozen=True)
 class ALPGMMConfig:
@@ -44,12 +46,9 @@ class ALPGMM:
         if not np.all(self.high > self.low):
             bad = np.nonzero(~(self.high > self.low))[0].tolist()
             raise ValueError(f"need high > low in every dimension; not so in dimensions {bad}")
-        if cfg.fit_rate < 2:
-            raise ValueError(f"fit_rate={cfg.fit_rate} is invalid: allowed an integer >= 2")
+        check_integers((("fit_rate", cfg.fit_rate), ("max_k", cfg.max_k)), 2)
         if not 0.0 <= cfg.random_ratio <= 1.0:
             raise ValueError(f"random_ratio={cfg.random_ratio} is invalid: allowed [0, 1]")
-        if cfg.max_k < 2:
-            raise ValueError(f"max_k={cfg.max_k} is invalid: allowed an integer >= 2")
         self.rng = np.random.default_rng(cfg.seed)
         self.params: list[np.ndarray] = []  # every level proposed and played, in order
         self.returns: list[float] = []

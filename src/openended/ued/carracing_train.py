@@ -58,6 +58,7 @@ from flax.training.train_state import TrainState
 from jax.scipy.special import betaln, digamma
 
 from openended import driver
+from openended.checks import check_integers
 from openended.envs import carracing_tracks as T
 from openended.envs.carracing import OBS_SHAPE, STOCK
 from openended.rl.gae import gae
@@ -67,7 +68,6 @@ from openended.rl.ppo import PPOConfig, clipped_objective, make_optimizer
 from openended.ued import buffer as lb
 from openended.ued.host_ued import (
     HostUEDJob,
-    check_integers,
     check_rollouts,
     host_leaves,
     restore_leaves,
@@ -525,12 +525,7 @@ class CarRacingJob(HostUEDJob):
 
         levels = tr.evaluate()
         result = {"env_steps": tr.env_steps, "levels": levels}
-        result["aggregate"] = summarize_run_eval(
-            {
-                k: {"solved_rate": v["lap_fraction"], "episodes": v["episodes"]}
-                for k, v in levels.items()
-            }
-        )
+        result["aggregate"] = summarize_run_eval(levels, score="lap_fraction")
         write_carracing_plots(run_dir, tr, levels)
         gif_frames = min(400, self.cfg.eval_max_frames or 400)
         write_episode_gif(tr, STOCK, run_dir / "plots" / "episode.gif", gif_frames)

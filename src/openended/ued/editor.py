@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from openended.checks import check_integers
+
 OBSTACLE = {"maze": "wall_map", "lava": "lava_map"}
 
 
@@ -37,8 +39,7 @@ class ToggleEditor:
     def __init__(self, domain: str, height: int, width: int, num_edits: int):
         if domain not in OBSTACLE:
             raise ValueError(f"domain={domain!r} is invalid: allowed {' | '.join(OBSTACLE)}")
-        if num_edits < 1:
-            raise ValueError(f"num_edits={num_edits} is invalid: allowed an integer >= 1")
+        check_integers((("num_edits", num_edits),), 1)
         self.field = OBSTACLE[domain]
         self.height, self.width, self.num_edits = height, width, num_edits
         self.num_actions = height * width

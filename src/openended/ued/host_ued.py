@@ -18,13 +18,6 @@ import numpy as np
 from openended import driver
 
 
-def check_integers(values: tuple[tuple[str, Any], ...], minimum: int) -> None:
-    """Each ``(name, value)`` must be an int (not a bool) of at least ``minimum``."""
-    for name, v in values:
-        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-            raise ValueError(f"{name}={v!r} is invalid: allowed an integer >= {minimum}")
-
-
 def check_rollouts(cfg: Any) -> None:
     """The curriculum's probabilities and temperature (``cfg.ued``) and the PPO batch of one
     rollout (``num_envs x num_steps``, split into ``ppo.minibatches``), then ``cfg.ppo``."""

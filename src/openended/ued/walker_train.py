@@ -33,6 +33,7 @@ import numpy as np
 from flax.training.train_state import TrainState
 
 from openended import driver
+from openended.checks import check_integers
 from openended.envs import walker as W
 from openended.rl.gae import gae
 from openended.rl.gaussian import GaussianActorCritic, act, update
@@ -41,7 +42,6 @@ from openended.ued import buffer as lb
 from openended.ued.alpgmm import ALPGMM, ALPGMMConfig
 from openended.ued.host_ued import (
     HostUEDJob,
-    check_integers,
     check_rollouts,
     host_leaves,
     restore_leaves,
