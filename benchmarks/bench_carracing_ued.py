@@ -39,7 +39,7 @@ DCD_STEPS, DCD_BUFFER = 5_500_000, 8000
 
 
 def config(algo: str, seed: int, args: argparse.Namespace) -> CarRacingConfig:
-    buffer = max(16, round(DCD_BUFFER * args.total_steps / DCD_STEPS))
+    buffer = args.buffer_size or max(16, round(DCD_BUFFER * args.total_steps / DCD_STEPS))
     return CarRacingConfig(
         algo=algo,
         seed=seed,
@@ -61,6 +61,14 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
     ap.add_argument("--num-envs", type=int, default=4)
+    ap.add_argument(
+        "--buffer-size",
+        type=int,
+        default=0,
+        help="level buffer size (default 0: 8000 x total-steps / 5.5M, at least 16). Set it to "
+        "hold the buffer of another budget's runs fixed, e.g. for Robust PLR at a larger "
+        "budget with as many PPO updates as DR's (use its own --root).",
+    )
     ap.add_argument("--eval-episodes", type=int, default=1)
     ap.add_argument("--eval-max-frames", type=int, default=0)
     ap.add_argument("--curve-every", type=int, default=10)

@@ -106,6 +106,9 @@ def test_cli_run_and_resume(tmp_path):
     ev = json.loads((out / "eval.json").read_text())
     assert set(ev["levels"]) == {"CarRacing", "Monaco"} and ev["env_steps"] == 24
     assert 0 < ev["levels"]["Monaco"]["lap_fraction"] < 1
+    agg = ev["aggregate"]  # aggregates, and is labelled as, the lap fraction
+    laps = [v["lap_fraction"] for v in ev["levels"].values()]
+    assert agg["score"] == "lap_fraction" and agg["mean"]["point"] == pytest.approx(np.mean(laps))
     assert (out / "plots" / "f1_tracks.png").exists()
     assert (out / "plots" / "episode.gif").exists()
 

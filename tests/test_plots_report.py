@@ -261,6 +261,29 @@ def test_write_report_uses_eval_aggregate_and_skips_missing_parts(tmp_path: Path
     assert "buffer_gallery" not in md and "episode.gif" not in md
 
 
+def test_write_report_of_a_lap_fraction_aggregate(tmp_path: Path) -> None:
+    """A CarRacing run aggregates the lap fraction while its solved rates (lap >= 0.95) are 0:
+    the report must show the lap fraction and label its aggregate by it, not call 0.5 the
+    aggregate of a column of zeros."""
+    laps = {"CarRacing": 0.8, "Monaco": 0.35, "Italy": 0.2, "Germany": 0.65}
+    levels = {
+        n: {"return_mean": 700 * f, "lap_fraction": f, "solved_rate": 0.0, "episodes": 1}
+        for n, f in laps.items()
+    }
+    agg = stats.summarize_run_eval(levels, reps=REPS, score="lap_fraction")
+    ev = {"env_steps": 80_000, "levels": levels, "aggregate": agg}
+    run = _make_run(tmp_path, ev=ev, extras=False)
+    md = report.write_report(run, reps=REPS).read_text()
+    assert _row(md, "level")[:3] == ["level", "lap fraction", "solved rate"]
+    assert _row(md, "Monaco")[:4] == ["Monaco", "0.350", "0.000", "245.000"]
+    assert "### Aggregate lap fraction over levels" in md
+    assert "Aggregate solved rate" not in md and "zero_shot.png" not in md
+    assert _row(md, "Mean")[1] == f"{np.mean(list(laps.values())):.3f}"
+    assert "1 − lap fraction clipped at 0" in md
+    assert "After 80,000 env steps." in md and "n/a" not in md.split("## Zero-shot")[1][:200]
+    _read_png(run / "plots" / "aggregate.png")
+
+
 def test_write_report_without_eval_or_config(tmp_path: Path) -> None:
     run = tmp_path / "partial"
     run.mkdir()

@@ -192,6 +192,20 @@ def test_summarize_run_eval() -> None:
     assert "levels" in agg["ci_method"]
     assert agg == stats.summarize_run_eval(levels, reps=REPS, seed=1)
     json.dumps(agg)  # goes straight into eval.json
+    assert agg["score"] == "solved_rate"
+
+
+def test_summarize_run_eval_other_score() -> None:
+    """CarRacing aggregates the lap fraction; its solved rate (lap >= 0.95) is mostly 0, so a
+    block that read the solved rate, or labelled the lap fraction as one, would show here."""
+    laps = [0.2, 0.4, 0.6, 0.9, 0.05, 0.3]
+    levels = {f"T{i}": {"lap_fraction": f, "solved_rate": 0.0} for i, f in enumerate(laps)}
+    agg = stats.summarize_run_eval(levels, reps=REPS, seed=1, score="lap_fraction")
+    assert agg["score"] == "lap_fraction"
+    assert agg["mean"]["point"] == pytest.approx(np.mean(laps))
+    assert agg["iqm"]["point"] == pytest.approx(scipy.stats.trim_mean(laps, 0.25))
+    with pytest.raises(ValueError, match="'T0' has no 'return_mean'"):
+        stats.summarize_run_eval(levels, reps=REPS, score="return_mean")
 
 
 @pytest.mark.parametrize(

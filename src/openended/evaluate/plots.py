@@ -397,8 +397,10 @@ def plot_aggregate(
     agg: Mapping[str, Any],
     out_png: str | os.PathLike[str],
     metrics: Sequence[str] = ("iqm", "mean", "optimality_gap"),
+    score_label: str = "solved rate",
 ) -> Path:
-    """rliable-style interval estimates: one panel per metric, one row per algorithm.
+    """rliable-style interval estimates: one panel per metric, one row per algorithm, on the
+    axis of ``score_label`` (the per-level score aggregated).
 
     Each algorithm's 95% CI is a horizontal bar with its point estimate as a black
     tick. ``agg`` is :func:`~openended.evaluate.stats.aggregate_scores` output, or one
@@ -433,7 +435,7 @@ def plot_aggregate(
         ax.set_yticklabels(algos)
         ax.grid(axis="x", alpha=0.3)
         ax.spines[["top", "right", "left"]].set_visible(False)
-    fig.supxlabel("solved rate (optimality gap: lower is better)", fontsize=9)
+    fig.supxlabel(f"{score_label} (optimality gap: lower is better)", fontsize=9)
     return save_figure(fig, out_png)
 
 

@@ -375,18 +375,22 @@ def binomial_ci(rate: float, n: int, confidence: float = CONFIDENCE) -> tuple[fl
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def summarize_run_eval(levels: Mapping[str, Any], reps: int = 2000, seed: int = 0) -> dict:
+def summarize_run_eval(
+    levels: Mapping[str, Any], reps: int = 2000, seed: int = 0, score: str = "solved_rate"
+) -> dict:
     """The ``"aggregate"`` block of one run's ``eval.json``.
 
-    Aggregates the per-level solved rates (IQM, mean, median, optimality gap with
+    Aggregates the per-level ``score`` (the solved rate, or another score in [0, 1] such as
+    CarRacing's lap fraction; the block records which) (IQM, mean, median, optimality gap with
     ``gamma = 1``) with 95% CIs from a bootstrap over levels, the only resampling
     available for a single run.
 
     Args:
-      levels: the ``"levels"`` block of ``eval.json``: ``{name: {"solved_rate": ...}}``.
+      levels: the ``"levels"`` block of ``eval.json``: ``{name: {score: ...}}``.
+      score: the per-level field to aggregate.
 
     Returns:
-      ``{"score": "solved_rate", "levels": [...], "num_levels", "reps", "seed",
+      ``{"score": score, "levels": [...], "num_levels", "reps", "seed",
       "confidence", "ci_method", "iqm": {"point", "ci"}, "mean": ..., "median": ...,
       "optimality_gap": ...}``.
     """
@@ -397,21 +401,19 @@ def summarize_run_eval(levels: Mapping[str, Any], reps: int = 2000, seed: int = 
     names: list[str] = []
     rates: list[float] = []
     for name, stats in levels.items():
-        if not isinstance(stats, Mapping) or "solved_rate" not in stats:
-            raise ValueError(f"level {name!r} has no 'solved_rate': {stats!r}")
+        if not isinstance(stats, Mapping) or score not in stats:
+            raise ValueError(f"level {name!r} has no {score!r}: {stats!r}")
         try:
-            rate = float(stats["solved_rate"])
+            rate = float(stats[score])
         except (TypeError, ValueError):
-            raise ValueError(
-                f"level {name!r} has a non-numeric solved_rate {stats['solved_rate']!r}"
-            ) from None
+            raise ValueError(f"level {name!r} has a non-numeric {score} {stats[score]!r}") from None
         if not math.isfinite(rate) or not 0.0 <= rate <= 1.0:
-            raise ValueError(f"level {name!r} has solved_rate {rate!r}; expected a value in [0, 1]")
+            raise ValueError(f"level {name!r} has {score} {rate!r}; expected a value in [0, 1]")
         names.append(str(name))
         rates.append(rate)
     agg = aggregate_scores({"run": np.asarray(rates)[None, :]}, reps=reps, seed=seed)["run"]
     out: dict[str, Any] = {
-        "score": "solved_rate",
+        "score": score,
         "levels": names,
         "num_levels": len(names),
         "reps": int(reps),

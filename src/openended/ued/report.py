@@ -238,30 +238,42 @@ def _eval_section(ev: Any, plot_dir: Path, reps: int, seed: int) -> list[str]:
     else:
         horizon_text = f"episode horizon {_int(horizon)} steps"
     steps = ev.get("env_steps")
-    lines.append(
-        f"Checkpoint at update {_int(ev.get('checkpoint_update'))}"
-        + (f" ({_steps(steps)} env steps)" if steps is not None else "")
-        + f"; {_int(ev.get('episodes_per_level'))} episodes per level; {horizon_text} "
-        "(an episode not solved within its horizon counts as unsolved)."
-    )
+    # Say what eval.json records and leave out what it does not (a host-env trainer such as
+    # CarRacing records the steps and per-level episodes, not an update or a horizon).
+    update = ev.get("checkpoint_update")
+    if update is None and steps is not None:
+        text = f"After {_steps(steps)} env steps"
+    else:
+        text = f"Checkpoint at update {_int(update)}"
+        text += f" ({_steps(steps)} env steps)" if steps is not None else ""
+    if ev.get("episodes_per_level") is not None:
+        text += f"; {_int(ev.get('episodes_per_level'))} episodes per level"
+    if horizon is not None or odd:
+        text += f"; {horizon_text} (an episode not solved within its horizon counts as unsolved)"
+    lines.append(text + ".")
     lines.append("")
-    header = ["level", "solved rate", "return (mean)", "length (mean)", "optimal return"]
-    header += ["episodes"] + (["horizon"] if odd else [])
-    rows = []
-    for name, s in levels.items():
-        s = s if isinstance(s, Mapping) else {}
-        row = [str(name)] + [
-            _num(s.get(k)) for k in ("solved_rate", "return_mean", "length_mean", "optimal_return")
-        ]
-        rows.append(row + [_int(s.get("episodes"))] + ([_int(s.get("horizon"))] if odd else []))
-    lines += _table(header, rows)
-    lines.append("")
-
     agg = ev.get("aggregate")
     computed = not _has_aggregate(agg)
     if computed:
         agg = summarize_run_eval(levels, reps=reps, seed=seed)
-    lines += ["### Aggregate solved rate over levels", ""]
+    # The aggregate block names the per-level score it aggregates (CarRacing: the lap
+    # fraction); the table shows that score and the headings and plots are labelled by it.
+    score = str(agg.get("score", "solved_rate"))
+    label = score.replace("_", " ")
+    columns = [("solved_rate", "solved rate"), ("return_mean", "return (mean)")]
+    columns += [("length_mean", "length (mean)"), ("optimal_return", "optimal return")]
+    if score != "solved_rate":
+        columns.insert(0, (score, label))
+    header = ["level"] + [h for _, h in columns] + ["episodes"] + (["horizon"] if odd else [])
+    rows = []
+    for name, s in levels.items():
+        s = s if isinstance(s, Mapping) else {}
+        row = [str(name)] + [_num(s.get(k)) for k, _ in columns]
+        rows.append(row + [_int(s.get("episodes"))] + ([_int(s.get("horizon"))] if odd else []))
+    lines += _table(header, rows)
+    lines.append("")
+
+    lines += [f"### Aggregate {label} over levels", ""]
     lines += _table(
         ["metric", "point", f"{CONFIDENCE:.0%} CI"],
         [[_METRIC_LABELS[m], _num(agg[m]["point"]), _ci(agg[m])] for m in METRICS],
@@ -271,19 +283,16 @@ def _eval_section(ev: Any, plot_dir: Path, reps: int, seed: int) -> list[str]:
     note = f"CI: {method}"
     if "reps" in agg:
         note += f", {agg['reps']} resamples, seed {agg.get('seed')}"
-    note += ". Optimality gap is 1 − solved rate clipped at 0 (lower is better)."
+    note += f". Optimality gap is 1 − {label} clipped at 0 (lower is better)."
     if computed:
         note += " eval.json has no aggregate block; computed for this report."
     lines += [note, ""]
 
-    plots.plot_zero_shot(levels, plot_dir / "zero_shot.png", aggregate=agg)
-    plots.plot_aggregate(agg, plot_dir / "aggregate.png")
-    lines += [
-        "![Zero-shot solved rate](plots/zero_shot.png)",
-        "",
-        "![Aggregate solved rate](plots/aggregate.png)",
-        "",
-    ]
+    if score == "solved_rate":  # per-level bars with Wilson intervals over episodes
+        plots.plot_zero_shot(levels, plot_dir / "zero_shot.png", aggregate=agg)
+        lines += ["![Zero-shot solved rate](plots/zero_shot.png)", ""]
+    plots.plot_aggregate(agg, plot_dir / "aggregate.png", score_label=label)
+    lines += [f"![Aggregate {label}](plots/aggregate.png)", ""]
     return lines
 
 
