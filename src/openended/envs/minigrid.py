@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from openended.checks import is_integer
 from openended.envs.maze import _BIG, MazeLevel, _bfs
 
 # (drow, dcol) for east, south, west, north: MiniGrid's DIR_TO_VEC with x and y swapped.
@@ -121,11 +122,11 @@ class MiniGridObs:
 
 def check_params(max_steps: int, view_size: int = 7) -> MiniGridParams:
     """Validated :class:`MiniGridParams` (an error names the bad value)."""
-    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)):
+    if not is_integer(max_steps):
         raise ValueError(f"max_steps must be an integer, got {max_steps!r}")
     if max_steps < 1:
         raise ValueError(f"max_steps must be at least 1, got {max_steps}")
-    if isinstance(view_size, bool) or not isinstance(view_size, (int, np.integer)):
+    if not is_integer(view_size):
         raise ValueError(f"view_size must be an integer, got {view_size!r}")
     if view_size < 3 or view_size % 2 == 0:
         raise ValueError(f"view_size must be odd and at least 3 (MiniGrid's rule), got {view_size}")

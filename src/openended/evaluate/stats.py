@@ -28,6 +28,8 @@ import numpy as np
 from rliable import library as rly
 from rliable import metrics
 
+from openended.checks import is_integer
+
 __all__ = [
     "CONFIDENCE",
     "METRICS",
@@ -83,7 +85,7 @@ def _global_seed(seed: int, key: str) -> Iterator[None]:
 
 
 def _check_reps(reps: int) -> None:
-    if isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1:
+    if not is_integer(reps) or reps < 1:
         raise ValueError(f"reps must be a positive integer, got {reps!r}")
 
 
@@ -364,7 +366,7 @@ def binomial_ci(rate: float, n: int, confidence: float = CONFIDENCE) -> tuple[fl
     uncertainty is across evaluation episodes. Wilson rather than the normal
     approximation because solved rates often sit at exactly 0 or 1.
     """
-    if not (isinstance(n, (int, np.integer)) and not isinstance(n, bool)) or n < 1:
+    if not is_integer(n) or n < 1:
         raise ValueError(f"n must be a positive integer number of episodes, got {n!r}")
     if not math.isfinite(rate) or not 0.0 <= rate <= 1.0:
         raise ValueError(f"rate must be in [0, 1], got {rate!r}")

@@ -31,6 +31,8 @@ import numpy as np
 from flax import struct
 from jax import lax
 
+from openended.checks import is_integer
+
 PRIORITIZATIONS = ("rank", "proportional")
 
 
@@ -159,7 +161,7 @@ def buffer_init(
             or an example array whose value is the fresh value, e.g.
             ``{"max_return": jnp.float32(-jnp.inf), "num_replays": ((), jnp.int32)}``.
     """
-    if isinstance(capacity, bool) or not isinstance(capacity, (int, np.integer)) or capacity < 1:
+    if not is_integer(capacity) or capacity < 1:
         raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
     capacity = int(capacity)
     levels = jax.tree.map(
@@ -249,7 +251,7 @@ def sample(
     Guarding that (e.g. filling the buffer before replaying) is the caller's job, because a
     jitted step cannot raise.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+    if not is_integer(n) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
     w = replay_weights(buf, prioritization, temperature, staleness_coef)
     # Inverse-CDF sampling. u in [0, 1) makes r in (0, total], and the left search returns the
