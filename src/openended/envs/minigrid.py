@@ -611,13 +611,9 @@ def sample_multiroom(key: jax.Array, num_rooms: int = 4, max_room_size: int = 5)
     The official MiniGrid-MultiRoom-N4-S5-v0 id builds 6 rooms in minigrid 3.x (a legacy
     configuration, its source says); -v1 and this function build 4, the thesis' "N4".
     """
-    if isinstance(num_rooms, bool) or not isinstance(num_rooms, (int, np.integer)) or num_rooms < 1:
+    if not is_integer(num_rooms) or num_rooms < 1:
         raise ValueError(f"num_rooms must be an integer of at least 1, got {num_rooms!r}")
-    if (
-        isinstance(max_room_size, bool)
-        or not isinstance(max_room_size, (int, np.integer))
-        or not 4 <= max_room_size <= MULTIROOM_SIZE - 2
-    ):
+    if not is_integer(max_room_size) or not 4 <= max_room_size <= MULTIROOM_SIZE - 2:
         raise ValueError(
             f"max_room_size must be an integer in [4, {MULTIROOM_SIZE - 2}] (MiniGrid requires "
             f"at least 4), got {max_room_size!r}"
@@ -756,7 +752,7 @@ def heldout_levels(env: str, n: int) -> MiniGridLevel:
     every ``n`` (the first 10 of 100 are the 10), on every machine with JAX's default PRNG.
     """
     domain = _domain(env)
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+    if not is_integer(n) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
     base = jax.random.key(HELDOUT_SEED + sorted(DOMAINS).index(env))
     keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(int(n)))
