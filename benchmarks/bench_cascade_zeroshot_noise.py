@@ -38,28 +38,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bench_cascade import SCALE
+from bench_cascade import SCALE, config
 from common import cpu_model
 from openended.atomic import atomic_write_text
 from openended.envs.dmc import TASKS
-from openended.worldmodels.cascade import ExplorerConfig
 from openended.worldmodels.cascade_run import CascadeConfig, program
 
 ROOT = Path("benchmarks/results/cascade_minigrid/walker-random")
 
 
 def walker_config(seed: int) -> CascadeConfig:
-    """The comparison's walker config (bench_cascade.config for a Random run at SCALE)."""
-    s = SCALE["walker"]
-    return CascadeConfig(
-        method="random",
-        env="walker",
-        seed=seed,
-        population=4,
-        coverage_episodes=4,
-        explorer=ExplorerConfig(starts=256),
-        **s,
-    ).resolved()
+    """The comparison's walker config: bench_cascade's own, for a Random run at its SCALE."""
+    args = argparse.Namespace(env="walker", population=4, lam=None, starts=256, **SCALE["walker"])
+    return config("random", seed, args).resolved()
 
 
 def variance_split(scores: np.ndarray) -> dict[str, float]:
