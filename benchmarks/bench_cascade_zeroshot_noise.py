@@ -20,9 +20,9 @@ are 0.005-0.017. This script holds the data fixed and splits that spread into it
 Model 0 / fit 0 is the comparison's own deployment-0 evaluation, so its score must equal the
 ``zero_shot_score`` of deployment 0 in ``walker-random/<method>-s<seed>-D3/metrics.jsonl``
 (printed as a check when that file is present). Results go to ``--out`` after every fit, and a
-rerun skips the fits already there. Reported: every score, the mean and standard deviation of
-the fits within each model, the pooled within-model and the between-model standard
-deviations (a one-way random-effects split), and the per-task spread.
+rerun skips the fits already there. Reported: every fit's scores, and over the models whose
+fits are all done their mean and range, the pooled within-model and the between-model standard
+deviations (a one-way random-effects split), and each task's standard deviation.
 """
 
 from __future__ import annotations
@@ -86,6 +86,47 @@ def main() -> int:
         raise SystemExit(f"{out_path} was made with another config; give --out a new path")
     fits: dict[str, dict] = done.get("fits", {})
 
+    def save() -> dict:
+        rec = {"config": cfg_json, "machine": cpu_model(), "jax": jax.__version__, "fits": fits}
+        models = sorted({int(k.split("/")[0]) for k in fits})
+        complete = [m for m in models if all(f"{m}/{j}" in fits for j in range(args.fits))]
+        if complete:
+
+            def table(name: str) -> np.ndarray:  # [model, fit]
+                return np.asarray(
+                    [[fits[f"{m}/{j}"][name] for j in range(args.fits)] for m in complete]
+                )
+
+            grid = table("zero_shot_score")
+            rec["summary"] = {
+                "models": len(complete),
+                "fits_per_model": args.fits,
+                "mean": float(grid.mean()),
+                "min": float(grid.min()),
+                "max": float(grid.max()),
+                **variance_split(grid),
+                "per_task_sd": {t: float(np.std(table(f"zero_shot_{t}"), ddof=1)) for t in TASKS},
+            }
+        atomic_write_text(out_path, json.dumps(rec, indent=1))
+        return rec
+
+    todo = {m: [j for j in range(args.fits) if f"{m}/{j}" not in fits] for m in range(args.models)}
+    if any(todo.values()):
+        run_fits(cfg, todo, fits, save)
+    summary = save().get("summary")
+    if summary:
+        print(json.dumps(summary, indent=1))
+    run0 = ROOT / f"random-s{args.seed}-D3" / "metrics.jsonl"
+    if run0.exists() and "0/0" in fits:
+        logged = json.loads(run0.read_text().splitlines()[0])["zero_shot_score"]
+        got = fits["0/0"]["zero_shot_score"]
+        print(f"check: model 0 fit 0 scores {got:.6f}; the comparison's run logged {logged:.6f}")
+    return 0
+
+
+def run_fits(cfg: CascadeConfig, todo: dict[int, list[int]], fits: dict, save) -> None:
+    """Collect the seed's deployment-0 data, then train each model in ``todo`` and make its
+    missing fits, adding each to ``fits`` and calling ``save`` after it."""
     # the same program, keys and initialisation as the comparison's run of this seed
     prog = program(dataclasses.replace(cfg, deployments=1, seed=0, zero_shot_every=1))
     k_col, _, k_model, _, k_zero = prog.keys(cfg.seed, 0)
@@ -101,49 +142,14 @@ def main() -> int:
     data = {k: jnp.asarray(v) for k, v in buf.items()}
     filled = jnp.int32(cfg.num_envs)
 
-    def save() -> None:
-        rec = {
-            "config": cfg_json,
-            "machine": cpu_model(),
-            "jax": jax.__version__,
-            "fits": fits,
-        }
-        keys = sorted(fits, key=lambda s: tuple(map(int, s.split("/"))))
-        m_done = sorted({int(k.split("/")[0]) for k in keys})
-        complete = [m for m in m_done if all(f"{m}/{j}" in fits for j in range(args.fits))]
-        if complete:
-            grid = np.asarray(
-                [[fits[f"{m}/{j}"]["zero_shot_score"] for j in range(args.fits)] for m in complete]
-            )
-            rec["summary"] = {
-                "models": len(complete),
-                "fits_per_model": args.fits,
-                "mean": float(grid.mean()),
-                "min": float(grid.min()),
-                "max": float(grid.max()),
-                **variance_split(grid),
-                "per_task_sd": {
-                    t: float(
-                        np.std(
-                            [fits[f"{m}/{j}"][f"zero_shot_{t}"] for m in complete
-                             for j in range(args.fits)],
-                            ddof=1,
-                        )
-                    )
-                    for t in TASKS
-                },
-            }  # fmt: skip
-        atomic_write_text(out_path, json.dumps(rec, indent=1))
-
-    for m in range(args.models):
-        todo = [j for j in range(args.fits) if f"{m}/{j}" not in fits]
-        if not todo:
+    for m, js in todo.items():
+        if not js:
             continue
         t0 = time.perf_counter()
         key_m = k_model if m == 0 else jax.random.fold_in(k_model, m)
         wm, _ = prog.train_model(train["wm"], data, filled, key_m, n=cfg.model_steps)
         model_s = time.perf_counter() - t0
-        for j in todo:
+        for j in js:
             t0 = time.perf_counter()
             key_j = k_zero if j == 0 else jax.random.fold_in(k_zero, j)
             zs = prog.zero_shot_eval(
@@ -158,16 +164,6 @@ def main() -> int:
                 flush=True,
             )
             save()
-    save()
-    summary = json.loads(out_path.read_text()).get("summary")
-    if summary:
-        print(json.dumps(summary, indent=1))
-    run0 = ROOT / f"random-s{args.seed}-D3" / "metrics.jsonl"
-    if run0.exists() and "0/0" in fits:
-        logged = json.loads(run0.read_text().splitlines()[0])["zero_shot_score"]
-        got = fits["0/0"]["zero_shot_score"]
-        print(f"check: model 0 fit 0 scores {got:.6f}; the comparison's run logged {logged:.6f}")
-    return 0
 
 
 if __name__ == "__main__":
