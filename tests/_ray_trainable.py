@@ -32,6 +32,7 @@ def trainable(config: dict) -> None:
             tune.report(
                 {
                     "score": state["acc"],
+                    "step": state["step"],  # the trainable's own count, beside Tune's
                     "owner": state["owner"],
                     "restores": state["restores"],
                     "lr": config["lr"],

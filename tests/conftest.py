@@ -20,3 +20,106 @@ if _WORKER:
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# -- where the time goes: OPENENDED_COMPILE_PROFILE=FILE appends one line per test phase with its
+# wall time and the seconds JAX spent tracing, lowering and compiling in it (each xdist worker
+# appends its own lines). Summarise with `python tests/compile_profile.py FILE`.
+_PROFILE = os.environ.get("OPENENDED_COMPILE_PROFILE")
+if _PROFILE:
+    import json
+    import time
+
+    import pytest
+
+    _SPENT = {"trace": 0.0, "lower": 0.0, "compile": 0.0, "compiles": 0}
+    _EVENTS = {
+        "/jax/core/compile/jaxpr_trace_duration": "trace",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+        "/jax/core/compile/backend_compile_duration": "compile",
+    }
+
+    def _on_duration(event: str, duration: float, **_: object) -> None:
+        kind = _EVENTS.get(event)
+        if kind:
+            _SPENT[kind] += duration
+            _SPENT["compiles"] += kind == "compile"
+
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        before, t0 = dict(_SPENT), time.perf_counter()
+        yield
+        row = {k: round(_SPENT[k] - before[k], 3) for k in _SPENT}
+        row.update(test=item.nodeid, wall=round(time.perf_counter() - t0, 3), worker=_WORKER)
+        with open(_PROFILE, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+
+# -- scheduling: parts of the suite, and units across the two xdist workers ---------------------
+# `make test` runs the suite as several pytest processes (OPENENDED_TEST_PART=k/n: part k), each
+# on two workers with --dist loadgroup. A unit of work is a file, as with --dist loadfile (a file's
+# tests share compiled functions and module fixtures), except the files in SPLIT_BY_PARAM, whose
+# tests are grouped by their parametrisation id: test_all_commands.py holds one test pair per
+# command, and as one unit it was the critical path of its process (570 s of 604 s on a cold
+# cache, 2026-12-23). Units are costed by tests/durations.json (seconds per unit, written by
+# `python tests/compile_profile.py PROFILE --write-durations`; a unit not in it counts
+# DEFAULT_UNIT_S), dealt to the parts heaviest first, each to the part with the least so far, and
+# handed to the workers heaviest first (longest processing time first), so that no part or worker
+# waits on one long unit at the end.
+SPLIT_BY_PARAM = ("tests/test_all_commands.py",)
+DEFAULT_UNIT_S = 5.0
+
+
+def _unit(nodeid: str) -> str:
+    path, _, rest = nodeid.partition("::")
+    if path in SPLIT_BY_PARAM and rest.endswith("]"):
+        return f"{path}[{rest[rest.index('[') + 1 : -1]}]"
+    return path
+
+
+def _costs() -> dict[str, float]:
+    import json as _json
+    from pathlib import Path
+
+    f = Path(__file__).with_name("durations.json")
+    return _json.loads(f.read_text()) if f.exists() else {}
+
+
+def _part(spec: str) -> tuple[int, int]:
+    k, _, n = spec.partition("/")
+    if not (k.isdigit() and n.isdigit() and 1 <= int(k) <= int(n)):
+        raise ValueError(f"OPENENDED_TEST_PART={spec!r}: expected k/n with 1 <= k <= n, e.g. 1/3")
+    return int(k), int(n)
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest as _pytest
+
+    cost = _costs()
+    order: dict[str, int] = {}
+    for it in items:
+        order.setdefault(_unit(it.nodeid), len(order))
+
+    def weight(unit: str) -> float:
+        return cost.get(unit, DEFAULT_UNIT_S)
+
+    spec = os.environ.get("OPENENDED_TEST_PART")
+    if spec:
+        k, n = _part(spec)
+        load = [0.0] * n
+        mine = set()
+        for unit in sorted(order, key=lambda u: (-weight(u), order[u])):
+            j = min(range(n), key=lambda i: load[i])
+            load[j] += weight(unit)
+            if j == k - 1:
+                mine.add(unit)
+        drop = [it for it in items if _unit(it.nodeid) not in mine]
+        items[:] = [it for it in items if _unit(it.nodeid) in mine]
+        config.hook.pytest_deselected(items=drop)
+    if config.getoption("dist", "no") == "loadgroup":
+        for it in items:
+            it.add_marker(_pytest.mark.xdist_group(_unit(it.nodeid)))
+        # Stable: units keep their collection order among equals, tests their order in a unit.
+        items.sort(key=lambda it: (-weight(_unit(it.nodeid)), order[_unit(it.nodeid)]))

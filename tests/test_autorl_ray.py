@@ -47,7 +47,35 @@ def local_ray():
     ray.shutdown()
 
 
+class _History(tune.Callback):
+    """Every trial's results, checkpoints, restores and completions, in order: printed when a
+    trial does not end at the stop, so that a failing CI run carries its own evidence."""
+
+    def __init__(self) -> None:
+        self.events: list[str] = []
+
+    def _log(self, trial, what: str) -> None:
+        self.events.append(f"{trial.trial_id} {trial.status:<10} {what}")
+
+    def on_trial_start(self, iteration, trials, trial, **info):
+        self._log(trial, "start")
+
+    def on_trial_restore(self, iteration, trials, trial, **info):
+        self._log(trial, "restore")
+
+    def on_trial_result(self, iteration, trials, trial, result, **info):
+        keys = ("training_iteration", "step", "owner", "restores")
+        self._log(trial, "result " + " ".join(f"{k}={result.get(k)}" for k in keys))
+
+    def on_checkpoint(self, iteration, trials, trial, checkpoint, **info):
+        self._log(trial, f"checkpoint {os.path.basename(checkpoint.path)}")
+
+    def on_trial_complete(self, iteration, trials, trial, **info):
+        self._log(trial, "complete")
+
+
 def _fit(sched, tmp_path, name: str, **tune_config):
+    history = _History()
     tuner = tune.Tuner(
         # All four trials at once on 2 CPUs: no pausing and resuming between them.
         tune.with_resources(trainable, {"cpu": 0.5}),
@@ -57,7 +85,11 @@ def _fit(sched, tmp_path, name: str, **tune_config):
             scheduler=sched, num_samples=4, reuse_actors=True, **tune_config
         ),
         run_config=tune.RunConfig(
-            storage_path=str(tmp_path), name=name, verbose=0, stop={"training_iteration": STEPS}
+            storage_path=str(tmp_path),
+            name=name,
+            verbose=0,
+            stop={"training_iteration": STEPS},
+            callbacks=[history],
         ),
     )
     results = tuner.fit()
@@ -66,7 +98,8 @@ def _fit(sched, tmp_path, name: str, **tune_config):
     # memory: the per-trial result files behind metrics_dataframe are re-copied on every
     # restore, and in one CI run a trial's file lacked its last rows.
     final = [r.metrics["training_iteration"] for r in results]
-    assert final == [STEPS] * len(final), final
+    steps = [r.metrics["step"] for r in results]
+    assert final == [STEPS] * len(final) and steps == final, (final, steps, *history.events)
     return [r.metrics_dataframe for r in results]
 
 
