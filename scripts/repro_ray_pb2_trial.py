@@ -88,8 +88,13 @@ class LoggingPB2(PB2):
             donor_result_it=(donor.last_result or {}).get("training_iteration"),
             donor_ckpt_step=_ckpt_step(ck),
             donor_ckpt=getattr(ck, "path", repr(ck)),
+            trial_saving=trial.is_saving,
         )
-        return super()._exploit(tune_controller, trial, trial_to_clone)
+        out = super()._exploit(tune_controller, trial, trial_to_clone)
+        # What the controller will do with the trial once its next save resolves.
+        cached = tune_controller._tune_controller._cached_trial_decisions.get(trial.trial_id)
+        log("after_exploit", trial=trial.trial_id, status=trial.status, cached_decision=cached)
+        return out
 
     def on_trial_complete(self, tune_controller, trial, result):
         log("scheduler_complete", trial=trial.trial_id, it=(result or {}).get("training_iteration"))
@@ -117,7 +122,24 @@ class Events(tune.Callback):
         log("error", trial=trial.trial_id)
 
 
-def one_run(storage: str, name: str) -> list[int]:
+def slow_save_trainable(seconds: float):
+    """The test's trainable whose every save waits ``seconds`` first: trials that reported at a
+    sync point are then still saving when the last one arrives and the exploits run."""
+    import time as _time
+
+    from ray.tune.trainable import wrap_function
+
+    base = wrap_function(trainable)
+
+    class SlowSave(base):
+        def save(self, checkpoint_dir=None):
+            _time.sleep(seconds)
+            return super().save(checkpoint_dir)
+
+    return SlowSave
+
+
+def one_run(storage: str, name: str, slow_save: float = 0.0) -> list[int]:
     sched = LoggingPB2(
         time_attr="training_iteration",
         perturbation_interval=2,
@@ -131,7 +153,9 @@ def one_run(storage: str, name: str) -> list[int]:
         synch=True,
     )
     tuner = tune.Tuner(
-        tune.with_resources(trainable, {"cpu": 0.5}),
+        tune.with_resources(
+            slow_save_trainable(slow_save) if slow_save else trainable, {"cpu": 0.5}
+        ),
         param_space={"lr": tune.loguniform(1e-4, 1e-1), "opt": tune.choice(["a", "b"])},
         tune_config=tune.TuneConfig(
             scheduler=sched, num_samples=4, reuse_actors=True, metric="score", mode="max"
@@ -158,6 +182,9 @@ def main() -> None:
         help="a new Ray session per run (the test's first Tuner run meets cold workers)",
     )
     ap.add_argument("--keep-all", action="store_true", help="write every run's history")
+    ap.add_argument(
+        "--slow-save", type=float, default=0.0, help="seconds each trial save waits (0: none)"
+    )
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)
     path = os.pathsep.join([TESTS, os.path.join(os.path.dirname(HERE), "src")])
@@ -177,7 +204,7 @@ def main() -> None:
         if a.fresh_ray and i:
             ray.shutdown()
             start()
-        final = one_run(os.path.join(a.out, "storage"), f"run{i}")
+        final = one_run(os.path.join(a.out, "storage"), f"run{i}", a.slow_save)
         ok = final == [STEPS] * len(final)
         fails += not ok
         print(f"run {i}: {final} {'ok' if ok else 'FAIL'}", flush=True)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import time
 
 import numpy as np
 from ray import tune
+from ray.tune.trainable import wrap_function
 
 STEPS = 6  # 3 ready steps at the tests' perturbation_interval=2
 
@@ -20,7 +22,10 @@ def trainable(config: dict) -> None:
         with ckpt.as_directory() as d, open(os.path.join(d, "state.json")) as f:
             loaded = json.load(f)
         state.update(loaded, restores=loaded["restores"] + 1)
+    _wait_for_the_others(config)
     while state["step"] < STEPS:
+        if config["lr"] >= config.get("slow_below_lr", 0.0):
+            time.sleep(config.get("step_s", 0.0))
         state["step"] += 1
         target = 0.01 * (1 + state["step"] / STEPS)
         bonus = 0.3 if config["opt"] == "b" else 0.0
@@ -41,3 +46,27 @@ def trainable(config: dict) -> None:
                 },
                 checkpoint=tune.Checkpoint.from_directory(d),
             )
+
+
+def _wait_for_the_others(config: dict) -> None:
+    """With ``config["barrier"]`` (a folder), a trial's first start waits until ``population``
+    trials have started, so that the paced run below does not depend on how long Ray takes to
+    start each actor."""
+    folder = config.get("barrier")
+    if folder is None or tune.get_checkpoint() is not None:
+        return
+    open(os.path.join(folder, tune.get_context().get_trial_id()), "w").close()
+    while len(os.listdir(folder)) < config["population"]:
+        time.sleep(0.02)
+
+
+class SlowSaves(wrap_function(trainable)):
+    """The trainable above whose trials with ``lr < config["slow_below_lr"]`` take
+    ``config["save_s"]`` seconds per save, and whose other trials ``config["step_s"]`` per step:
+    the slow saver reports first at a sync point and is still saving its pause checkpoint when
+    the last trial arrives (tests/test_autorl_ray.py)."""
+
+    def save(self, checkpoint_dir=None):
+        if self.config["lr"] < self.config["slow_below_lr"]:
+            time.sleep(self.config["save_s"])
+        return super().save(checkpoint_dir)

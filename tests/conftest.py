@@ -1,19 +1,31 @@
 """Test configuration: a persistent JAX compilation cache keeps the suite fast on 2 cores.
 
-JAX writes a cache entry in place, so a run killed while writing one, or two suites run at once,
-can leave a truncated entry that a later run crashes on. Run one suite at a time; if a run dies
-inside ``jax/_src/compilation_cache.py``, delete the cache folder below. ``make test`` runs each
-third of the suite on two pytest-xdist workers; each worker gets its own folder, so the two never
-write one entry at once.
+A run killed while JAX writes a cache entry can leave a truncated entry that a later run crashes
+on; if a run dies inside ``jax/_src/compilation_cache.py``, delete the cache folder below.
 """
 
 import os
 
-import jax
+# Compile fast, run slower: on a cold cache about four fifths of the suite's time is XLA compiling
+# small programs that then run for a second or less. LLVM's optimisation passes are most of that
+# compile time; without them test_networks.py compiles in 9.5 s instead of 22.7 s and
+# test_paired.py in 25 s instead of 41 s, while their run time stays the same (2 cores,
+# 2026-12-23). The flags change how fast the code runs, not what it computes: XLA's algebraic
+# simplifications, fusion and layout still run. Set before JAX starts its CPU backend; flags the
+# user already passes in XLA_FLAGS win (the last occurrence of a flag counts). JAX's cache key
+# includes the flags, so cache entries from other flag settings are never reused.
+_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if os.environ.get("OPENENDED_TEST_FAST_COMPILE", "1") != "0":
+    os.environ["XLA_FLAGS"] = f"{_FAST_COMPILE} {os.environ.get('XLA_FLAGS', '')}".strip()
+
+import jax  # noqa: E402
 
 _CACHE = os.environ.get(
     "OPENENDED_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "openended-jax")
 )
+# Each xdist worker gets its own folder: JAX writes an entry in place and unlocked (unless a cache
+# size limit is set, whose eviction then scans every entry on each write: the suite ran half as
+# fast again with one), so two workers must never write one entry at once.
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1" under xdist, else unset
 if _WORKER:
     _CACHE = os.path.join(_CACHE, _WORKER)
@@ -118,8 +130,11 @@ def pytest_collection_modifyitems(config, items):
         drop = [it for it in items if _unit(it.nodeid) not in mine]
         items[:] = [it for it in items if _unit(it.nodeid) in mine]
         config.hook.pytest_deselected(items=drop)
-    if config.getoption("dist", "no") == "loadgroup":
+    # xdist's workers, which collect and send the group names, see dist="no" and loadgroup=True.
+    if config.getoption("dist", "no") == "loadgroup" or getattr(config.option, "loadgroup", False):
         for it in items:
-            it.add_marker(_pytest.mark.xdist_group(_unit(it.nodeid)))
+            # xdist reads "name@group" and takes a group ending in "]" for part of the name.
+            group = _unit(it.nodeid).replace("[", "::").replace("]", "").replace("@", "_")
+            it.add_marker(_pytest.mark.xdist_group(group))
         # Stable: units keep their collection order among equals, tests their order in a unit.
         items.sort(key=lambda it: (-weight(_unit(it.nodeid)), order[_unit(it.nodeid)]))

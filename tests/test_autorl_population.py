@@ -69,15 +69,16 @@ def test_population_run_is_reproducible_and_learns(runner):
 def test_categorical_optimizer_switches_inside_jit_without_recompiling(runner):
     states, sched = runner.init(jax.random.key(2))
     base = {k: jnp.asarray(v) for k, v in sched.hparams.items()}
-    n_compiled = runner._train._cache_size()
-    outs = []
+    outs, compiled = [], []
     for opt in (0, 2):
         hp = dict(
             base, optimizer=jnp.full((4,), opt, jnp.int32), lr=jnp.full((4,), 1e-3, jnp.float32)
         )
         s, _ = runner._train(jax.tree.map(jnp.copy, states), hp)
         outs.append(s)
-    assert runner._train._cache_size() == n_compiled
+        compiled.append(runner._train._cache_size())
+    # The second optimiser ran in the program the first one compiled (whichever test compiled it).
+    assert compiled[1] == compiled[0]
     idx = [int(np.asarray(s.train_state.opt_state[1].index)[0]) for s in outs]
     assert idx == [0, 2]
     p0, p2 = (np.asarray(jax.tree.leaves(s.train_state.params)[0]) for s in outs)

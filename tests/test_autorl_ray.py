@@ -17,7 +17,7 @@ from ray import tune  # noqa: E402
 
 # The trainable lives in a module that imports only numpy and Ray: Tune's actors unpickle it by
 # module, and importing this one (JAX, openended) in every restarted actor cost seconds each.
-from _ray_trainable import STEPS, trainable  # noqa: E402
+from _ray_trainable import STEPS, SlowSaves, trainable  # noqa: E402
 from openended.autorl import bandits as bd  # noqa: E402
 from openended.autorl.ray_tune import (  # noqa: E402
     PB2,
@@ -74,21 +74,23 @@ class _History(tune.Callback):
         self._log(trial, "complete")
 
 
-def _fit(sched, tmp_path, name: str, **tune_config):
+def _fit(
+    sched, tmp_path, name: str, fn=trainable, space=None, samples=4, stop=STEPS, **tune_config
+):
     history = _History()
     tuner = tune.Tuner(
         # All four trials at once on 2 CPUs: no pausing and resuming between them.
-        tune.with_resources(trainable, {"cpu": 0.5}),
+        tune.with_resources(fn, {"cpu": 0.5}),
         # Ray domains in the param space; "mom" is left out: the scheduler fills it in.
-        param_space={"lr": tune.loguniform(1e-4, 1e-1), "opt": tune.choice(["a", "b"])},
+        param_space=space or {"lr": tune.loguniform(1e-4, 1e-1), "opt": tune.choice(["a", "b"])},
         tune_config=tune.TuneConfig(
-            scheduler=sched, num_samples=4, reuse_actors=True, **tune_config
+            scheduler=sched, num_samples=samples, reuse_actors=True, **tune_config
         ),
         run_config=tune.RunConfig(
             storage_path=str(tmp_path),
             name=name,
             verbose=0,
-            stop={"training_iteration": STEPS},
+            stop={"training_iteration": stop},
             callbacks=[history],
         ),
     )
@@ -99,7 +101,7 @@ def _fit(sched, tmp_path, name: str, **tune_config):
     # restore, and in one CI run a trial's file lacked its last rows.
     final = [r.metrics["training_iteration"] for r in results]
     steps = [r.metrics["step"] for r in results]
-    assert final == [STEPS] * len(final) and steps == final, (final, steps, *history.events)
+    assert final == [stop] * len(final) and steps == final, (final, steps, *history.events)
     return [r.metrics_dataframe for r in results]
 
 
@@ -140,6 +142,48 @@ def test_tuner_runs_our_pb2_given_the_ray_way(local_ray, tmp_path):
     )
     dfs = _fit(sched, tmp_path, "pb2", metric="score", mode="max")
     _check_run(dfs, sched)
+
+
+class _SavingAtExploit(PB2):
+    """PB2 noting, at each exploit, whether the exploited trial was still saving."""
+
+    saving_at_exploit: list[bool] = []
+
+    def _exploit(self, tune_controller, trial, trial_to_clone):
+        self.saving_at_exploit.append(trial.is_saving)
+        super()._exploit(tune_controller, trial, trial_to_clone)
+
+
+def test_a_trial_exploited_while_it_saves_its_pause_checkpoint_runs_to_the_stop(
+    local_ray, tmp_path
+):
+    # Issue 36's [6, 3, 6, 6], made certain. With synch=True the trials that reach a sync point
+    # first pause with a checkpoint and stay RUNNING until it is saved; the lower-quantile one is
+    # exploited during that save. Ray then kept a STOP decision that ended the trial at its
+    # next save, one step after the exploit, with no error (see _OpenEndedPBT._exploit). Here
+    # the worst trial (lr 1e-4: score 0) takes 2 s per save and the others 1.5 s per step, so
+    # it reaches the sync point first (at 2 s) and is still saving (until 4 s) when the last
+    # trial arrives (at 3 s). A barrier starts the four trials' first steps together.
+    barrier = tmp_path / "barrier"
+    barrier.mkdir()
+    sched = _SavingAtExploit(
+        time_attr="training_iteration",
+        perturbation_interval=2,
+        hyperparam_bounds={"lr": tune.loguniform(1e-4, 1e-1), "mom": [0.0, 0.9]},
+        max_data=32,
+        gp_min_capacity=32,
+        synch=True,
+    )
+    sched.saving_at_exploit = []
+    space = {
+        "lr": tune.grid_search([1e-4, 0.01, 0.012, 0.015]),
+        "opt": "a",
+        **{"barrier": str(barrier), "population": 4},
+        **{"slow_below_lr": 1e-3, "save_s": 2.0, "step_s": 1.5},
+    }
+    _fit(sched, tmp_path, "saving", SlowSaves, space, 1, 4, metric="score", mode="max")
+    # The run met the case it is about: an exploit of a trial whose save was under way.
+    assert True in sched.saving_at_exploit, sched.saving_at_exploit
 
 
 @pytest.mark.slow

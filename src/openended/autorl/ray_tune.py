@@ -577,6 +577,21 @@ class _OpenEndedPBT(_RayPBT):  # type: ignore[misc,valid-type]
             gp_full_rows=self._full_rows,
         )
 
+    def _exploit(self, tune_controller: Any, trial: Any, trial_to_clone: Any) -> None:
+        # Ray 2.x drops a trial that is exploited while it saves its pause checkpoint, which
+        # with synch=True is every trial that reached the sync point before the last one (a
+        # trial pausing with a checkpoint stays RUNNING until the save resolves). The exploit
+        # pauses it: Ray stops its actor and discards the pending save, but a stop during a
+        # save also leaves a STOP decision "for when the save resolves". That save is never
+        # processed, so the STOP waits for the trial's next save, after the restore from the
+        # donor: the trial ends one step after its exploit (iteration 3 of 6 in
+        # tests/test_autorl_ray.py), with no error. Ray's own PBT does the same. The pending
+        # save holds the trial's own state, which the donor's checkpoint replaces anyway:
+        # forget it before Ray pauses the trial, and the stop leaves no decision behind.
+        if trial.status == "RUNNING" and trial.is_saving:
+            trial.temporary_state.saving_to = None
+        super()._exploit(tune_controller, trial, trial_to_clone)
+
     def _get_new_config(self, trial: Any, trial_to_clone: Any) -> tuple[dict, dict]:
         self._wait_for_warmup()
         core, sp = self.core, self.space
