@@ -15,18 +15,19 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/openended demo
 
-# Three pytest processes, one after the other: XLA's CPU runtime has crashed (a segfault in
+# Two pytest processes, one after the other: XLA's CPU runtime has crashed (a segfault in
 # libgcc_s while unwinding) late in single-process runs that had compiled several hundred
-# programs; a fresh process per third of the suite stays far below that. Each third runs on two
-# pytest-xdist workers, a file at a time (compiles are single-threaded: two workers use both
-# cores); tests/conftest.py gives each worker its own JAX cache folder. --durations lists each
-# third's slowest tests, so a CI log shows where the time goes.
-# Fresh clone, cold JAX cache, quiet 2-core AMD EPYC (2026-12-17): 492 + 439 + 575 s; the first
-# third in one process without workers took 629 s.
-TEST_GROUPS := 'tests/test_[a-c]*.py' 'tests/test_[d-p]*.py' 'tests/test_[q-z]*.py'
+# programs; a fresh process per half of the suite keeps that count down. tests/conftest.py
+# deals the units of work (a test file, or one command of test_all_commands.py) to the parts by
+# their cost in tests/durations.json, heaviest first, and each part runs on two pytest-xdist
+# workers a unit at a time (compiles are single-threaded: two workers use both cores), each with
+# its own JAX cache folder. --durations lists each part's slowest tests, so a CI log shows where
+# the time goes; OPENENDED_COMPILE_PROFILE=FILE records compile time per test
+# (tests/compile_profile.py summarises it and rewrites tests/durations.json).
+TEST_PARTS := 1/2 2/2
 
 test: $(STAMP)
-	@rc=0; for g in $(TEST_GROUPS); do $(PY) -m pytest -q -n 2 --dist loadfile --durations=10 $$g || rc=1; done; exit $$rc
+	@rc=0; for p in $(TEST_PARTS); do OPENENDED_TEST_PART=$$p $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=10 tests || rc=1; done; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

@@ -7,14 +7,18 @@ on; if a run dies inside ``jax/_src/compilation_cache.py``, delete the cache fol
 import os
 
 # Compile fast, run slower: on a cold cache about four fifths of the suite's time is XLA compiling
-# small programs that then run for a second or less. LLVM's optimisation passes are most of that
-# compile time; without them test_networks.py compiles in 9.5 s instead of 22.7 s and
-# test_paired.py in 25 s instead of 41 s, while their run time stays the same (2 cores,
-# 2026-12-23). The flags change how fast the code runs, not what it computes: XLA's algebraic
-# simplifications, fusion and layout still run. Set before JAX starts its CPU backend; flags the
-# user already passes in XLA_FLAGS win (the last occurrence of a flag counts). JAX's cache key
-# includes the flags, so cache entries from other flag settings are never reused.
-_FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+# small programs that then run for a second or less. Most of that compile time is LLVM's
+# optimisation passes and XLA's newer CPU fusion emitters: with both off, test_paired.py compiled
+# in 16.5 s instead of 68.6 s and ran in 34 s instead of 92 s (2 cores, 2026-12-23; LLVM's passes
+# off alone: 38 to 42 s of compile). The flags change how fast the code runs, not what it
+# computes: XLA's algebraic simplification, fusion decisions and layout still run. Set before
+# JAX starts its CPU backend; flags the user already passes in XLA_FLAGS win (the last
+# occurrence of a flag counts), and OPENENDED_TEST_FAST_COMPILE=0 leaves XLA's defaults. JAX's
+# cache key includes the flags, so cache entries from other flag settings are never reused.
+_FAST_COMPILE = (
+    "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+    " --xla_cpu_use_fusion_emitters=false"
+)
 if os.environ.get("OPENENDED_TEST_FAST_COMPILE", "1") != "0":
     os.environ["XLA_FLAGS"] = f"{_FAST_COMPILE} {os.environ.get('XLA_FLAGS', '')}".strip()
 
