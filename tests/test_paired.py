@@ -195,8 +195,6 @@ def test_paired_run_directory_end_to_end(paired_run):
     for r in rows:
         assert "loss/teacher_policy" in r and "loss/antagonist_policy" in r
         assert all(np.isfinite(v) for v in r.values() if isinstance(v, float))
-        # The teacher's return is the regret: antagonist minus protagonist return.
-        assert r["paired/teacher_return"] == pytest.approx(r["paired/regret"])
     ev = json.loads((paired_run / "eval.json").read_text())
     assert ev["checkpoint_update"] == 4 and "SmallCorridor" in ev["levels"]
     assert (paired_run / "report.md").exists() and (paired_run / "buffer_gallery.png").exists()
@@ -215,14 +213,63 @@ def test_paired_step_trains_all_three_agents(paired_run):
     assert bool(jnp.all(jax.vmap(mz.is_valid)(jax.tree.map(jnp.asarray, after.last_levels))))
 
 
+def _spied_step(tr: PAIREDTrainer):
+    """``tr.train_step``, jitted, that also returns what the students played (reward and done per
+    step) and the reward sequence the teacher's PPO update was given, captured while it traces.
+    The tests recompute the teacher's return from the rollouts with a plain loop."""
+    seen: dict = {}
+    play, update = tr._play, tr._update
+
+    def spy_play(params, levels, key):
+        out = play(params, levels, key)
+        role = "pro" if params is seen["state"].train_state.params else "ant"
+        seen[role] = (out[1].reward, out[1].done)
+        return out
+
+    def spy_update(ts, key, batch, ppo_cfg):
+        if ppo_cfg is tr.teacher_ppo:
+            seen["teacher_reward"] = batch[1].reward
+        return update(ts, key, batch, ppo_cfg)
+
+    def step(state):
+        seen.clear()
+        seen["state"] = state
+        new, metrics = tr.train_step(state)
+        return new, metrics, {k: v for k, v in seen.items() if k != "state"}
+
+    tr._play, tr._update = spy_play, spy_update
+    return jax.jit(step)
+
+
+def test_paired_teacher_return_is_the_antagonists_best_minus_the_protagonists_mean():
+    tr = PAIREDTrainer(SMALL)
+    assert SMALL.paired.antagonist == "max"
+    s1, m, seen = jax.device_get(_spied_step(tr)(tr.init(jax.random.PRNGKey(0))))
+    ant, pro = _numpy_returns(*seen["ant"]), _numpy_returns(*seen["pro"])
+    want = np.array([(max(a) if a else 0.0) - (np.mean(p) if p else 0.0) for a, p in zip(ant, pro)])
+    # Non-zero somewhere, so that a sign error or the students swapped would show.
+    assert np.any(np.abs(want) > 0.05), want
+    reward = np.asarray(seen["teacher_reward"])
+    np.testing.assert_allclose(reward[-1], want, atol=1e-5)
+    assert not reward[:-1].any()  # the design steps themselves pay nothing
+    np.testing.assert_allclose(s1.last_scores, want, atol=1e-5)
+    assert float(m["paired/teacher_return"]) == pytest.approx(want.mean(), abs=1e-5)
+    assert float(m["paired/regret"]) == pytest.approx(want.mean(), abs=1e-5)
+
+
 def test_minimax_teacher_gets_minus_the_student_return():
     cfg = dataclasses.replace(SMALL, algo="minimax")
     tr = PAIREDTrainer(cfg)
     s0 = tr.init(jax.random.PRNGKey(0))
     ant_before = jax.device_get(s0.antagonist.params)
-    s1, m = jax.device_get(tr.train_chunk(s0, 2))
+    s1, m, seen = jax.device_get(_spied_step(tr)(s0))
+    assert "ant" not in seen  # one student: no antagonist rollout
+    want = -np.array([np.mean(p) if p else 0.0 for p in _numpy_returns(*seen["pro"])])
+    # Some student finished an episode with a positive return, so a sign error would show.
+    assert np.any(want < -0.05), want
+    np.testing.assert_allclose(np.asarray(seen["teacher_reward"])[-1], want, atol=1e-5)
+    np.testing.assert_allclose(s1.last_scores, want, atol=1e-5)
     np.testing.assert_allclose(m["paired/regret"], 0.0)
-    assert np.all(m["paired/teacher_return"] <= 0.0)
     assert all(
         np.array_equal(x, y)
         for x, y in zip(jax.tree.leaves(ant_before), jax.tree.leaves(s1.antagonist.params))
