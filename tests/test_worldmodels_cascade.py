@@ -107,9 +107,36 @@ def test_imagined_rollouts_shapes_and_finite(trained):
     np.testing.assert_array_equal(states.deter[0], start.deter)
     assert np.all(np.isfinite(np.asarray(feat(states))))
     np.testing.assert_allclose(np.asarray(states.stoch[1:]).sum(-1), 1.0, atol=1e-6)
-    # the prior predicts the observation it has not seen: decode imagined one-hot states
+    # the prior predicts the observation it has not seen: the chain's next state is
+    # (s + a) mod 6, so the decoded imagined states must follow the actions from the last
+    # observed state (a model that ignored the action would be right about 1 time in 3)
     obs_hat, _, _ = rssm.heads(wm["model"], feat(states))
     assert np.all(np.isfinite(np.asarray(obs_hat)))
+    s = np.asarray(data["obs"][-1]).argmax(-1)
+    truth = [s]
+    for a in np.asarray(actions):
+        truth.append((truth[-1] + a) % 6)
+    decoded = np.asarray(obs_hat).argmax(-1)
+    np.testing.assert_array_equal(decoded[0], truth[0])  # the posterior start
+    hit = decoded[1:] == np.stack(truth[1:])
+    assert hit.mean() > 0.9, hit.mean(1)
+
+
+def _member_variance(dis, params, f, a) -> np.ndarray:
+    """InfoGain by hand: each member applied on its own, the population variance across
+    members (numpy, two-pass), averaged over the predicted dimensions."""
+    x = jnp.concatenate([f, jax.nn.one_hot(a, dis.num_actions)], -1)
+    preds = [
+        np.asarray(dis.net.apply(jax.tree.map(lambda p, i=i: p[i], params), x), np.float64)
+        for i in range(dis.cfg.members)
+    ]
+    return np.var(np.stack(preds), axis=0).mean(-1)
+
+
+def _assert_intrinsic_is_the_member_variance(dis, params, f, a):
+    want = _member_variance(dis, params, f, a)
+    got = np.asarray(dis.intrinsic(params, f, a))
+    np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-7)
 
 
 def test_ensemble_variance_zero_for_equal_members_and_grows_off_data():
@@ -120,6 +147,7 @@ def test_ensemble_variance_zero_for_equal_members_and_grows_off_data():
     same = jax.tree.map(lambda p: jnp.broadcast_to(p[:1], p.shape), params)
     assert float(jnp.max(dis.intrinsic(same, x, a))) == 0.0
     assert float(jnp.min(dis.intrinsic(params, x, a))) > 0.0
+    _assert_intrinsic_is_the_member_variance(dis, params, x, a)
 
     target = jnp.stack([jnp.sin(x[:, 0]), x[:, 1] * a, jnp.cos(x[:, 2])], -1)
 
@@ -136,6 +164,8 @@ def test_ensemble_variance_zero_for_equal_members_and_grows_off_data():
         return jax.lax.scan(step, (p, opt), None, length=400)[0][0]
 
     params = fit(params)
+    # after the fit the members agree closely: the streaming formula's cancellation is hardest
+    _assert_intrinsic_is_the_member_variance(dis, params, x, a)
     inside = float(dis.intrinsic(params, x, a).mean())
     outside = float(dis.intrinsic(params, x + 6.0, a).mean())
     assert outside > 10 * inside
@@ -196,7 +226,7 @@ def test_objective_first_explorer_is_infogain_only(trained):
     reward, stats = jax.jit(ex.rewards, static_argnums=(4, 5))(
         wm["ensemble"], states, actions, cascade_mask(3), w_info, w_div
     )
-    info = jax.jit(world.disagreement.intrinsic)(wm["ensemble"], feat(states)[:, :-1], actions)
+    info = _member_variance(world.disagreement, wm["ensemble"], feat(states)[:, :-1], actions)
     np.testing.assert_allclose(np.asarray(reward[0]), 0.7 * np.asarray(info[0]), rtol=1e-6)
     assert float(stats["popdiv"][0]) == 0.0 and float(stats["popdiv"][2]) > 0.0
     # later explorers get PopDiv on the last imagined step only
@@ -322,6 +352,24 @@ def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
     assert not np.array_equal(np.asarray(a0), np.asarray(a1))
 
 
+def _reachable(walls: np.ndarray, start) -> np.ndarray:
+    """Cells reachable from ``start`` in 4-connected moves through non-wall cells."""
+    from collections import deque
+
+    seen = np.zeros_like(walls, bool)
+    seen[tuple(start)] = True
+    queue = deque([tuple(int(v) for v in start)])
+    while queue:
+        r, c = queue.popleft()
+        for dr, dc in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+            n = (r + dr, c + dc)
+            inside = 0 <= n[0] < walls.shape[0] and 0 <= n[1] < walls.shape[1]
+            if inside and not walls[n] and not seen[n]:
+                seen[n] = True
+                queue.append(n)
+    return seen
+
+
 def test_coverage_spends_the_same_episodes_whatever_the_population(tmp_path):
     import dataclasses
 
@@ -337,10 +385,14 @@ def test_coverage_spends_the_same_episodes_whatever_the_population(tmp_path):
     ).config
     key = jax.random.key(3)
 
+    levels = []
+
     def coverage(**changes):
-        job = CascadeJob(dataclasses.replace(base, coverage_episodes=4, **changes))
+        # one held-out level, so that its visit counts (the heat map) are the whole union
+        job = CascadeJob(dataclasses.replace(base, coverage_episodes=4, eval_levels=1, **changes))
         job.run_dir = tmp_path
         train = job.init().train
+        levels.append(jax.tree.map(lambda x: np.asarray(x[0]), job.prog.eval_levels))
         return job.prog.coverage(train["wm"]["model"], train["explorers"]["actor"], key, True)
 
     (pp2e, heat_pp2e), (p2e, heat_p2e) = (
@@ -353,6 +405,17 @@ def test_coverage_spends_the_same_episodes_whatever_the_population(tmp_path):
     assert heat_p2e["visits"].sum() == heat_pp2e["visits"].sum() > 0
     # the union of one explorer's 4 episodes covers more than one episode does
     assert p2e["coverage"] > p2e["coverage_per_explorer"] > 0
+    # coverage by hand: the share of the cells reachable from the start (a breadth-first search
+    # here; FourRooms has no doors) that the episodes visited
+    level = levels[1]
+    assert not level.door_mask.any()
+    reach = _reachable(level.wall_map, level.agent_pos)
+    visited = heat_p2e["visits"][0] > 0
+    assert not np.any(visited & ~reach)
+    assert p2e["coverage"] == pytest.approx(visited.sum() / reach.sum(), rel=1e-6)
+    assert pp2e["coverage"] == pytest.approx(
+        ((heat_pp2e["visits"] > 0).any(0)).sum() / reach.sum(), rel=1e-6
+    )
 
 
 def test_cascade_config_errors():
