@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from _exp3_oracle import exp3_update_loop
 from openended.autorl import bandits as bd
 
 DRAWS = 20_000
@@ -106,6 +107,42 @@ def test_cap_is_temporary_and_probabilities_are_valid():
     assert float(new.weights[0]) > nu
 
 
+def test_exp3_gain_step_by_hand():
+    # C = 4, k = 2, T = 50 from uniform weights: no cap, p_c = 1/2 for every arm. Arm 1 played
+    # with gain 1 gives ghat = 2 and grows by exp(k gamma ghat / C) = exp(gamma); the share term
+    # is e alpha / C * sum w = e / 200 for every arm; then the weights are normalised.
+    cfg = bd.Exp3Config(num_arms=4, plays=2, horizon=50).validate()
+    gamma = np.sqrt(4 * np.log(2) / ((np.e - 1) * 2 * 50))
+    assert gamma == pytest.approx(0.127027, abs=1e-6) and cfg.gamma == pytest.approx(gamma)
+    st = bd.exp3_init(cfg)
+    p, s0 = bd.exp3_probabilities(st, cfg)
+    np.testing.assert_allclose(np.asarray(p), 0.5, rtol=1e-6)
+    assert not np.asarray(s0).any()
+    played = jnp.asarray([False, True, False, False])
+    new = bd.exp3_update(st, cfg, played, jnp.asarray([0.7, 1.0, 0.7, 0.7]), p, s0)
+    num = np.array([0.25, 0.25 * np.exp(gamma), 0.25, 0.25]) + np.e / 200
+    np.testing.assert_allclose(np.asarray(new.weights), num / num.sum(), rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(new.weights), [0.242221, 0.273337, 0.242221, 0.242221], atol=2e-6
+    )
+    assert int(new.t) == 1
+
+
+def test_exp3_update_matches_a_loop_with_a_capped_arm_played():
+    # The capped arm (S0) keeps its weight even when played with a gain; the others grow.
+    cfg = bd.Exp3Config(num_arms=4, plays=2, horizon=50).validate()
+    w = np.array([0.85, 0.1, 0.03, 0.02])
+    st = bd.Exp3State(weights=jnp.asarray(w), t=jnp.asarray(3))
+    p, s0 = bd.exp3_probabilities(st, cfg)
+    assert np.asarray(s0).tolist() == [True, False, False, False]
+    played = np.array([True, True, False, True])
+    gains = np.array([1.0, 0.5, 0.9, 1.7])  # 0.9 unplayed: ignored; 1.7 clipped to 1
+    new = bd.exp3_update(st, cfg, jnp.asarray(played), jnp.asarray(gains), p, s0)
+    want = exp3_update_loop(w, 4, 2, 50, played, gains, np.asarray(p), np.asarray(s0))
+    np.testing.assert_allclose(np.asarray(new.weights), want, rtol=1e-5)
+    assert int(new.t) == 4
+
+
 def test_exp3_config_validation():
     with pytest.raises(ValueError, match="plays"):
         bd.Exp3Config(num_arms=3, plays=3, horizon=10).validate()
@@ -131,14 +168,13 @@ def test_exp3_feedback_counts_only_the_arms_given_to_explorers():
     got = sch._exp3_feedback(st, pend, y)
     gains = np.zeros(3, np.float32)
     gains[2] = (y[5] - y.min()) / (y.max() - y.min())
-    want = bd.exp3_update(
-        st, cfg, np.array([False, False, True]), gains, np.asarray(p) / 2, np.asarray(s0)
-    )
-    np.testing.assert_allclose(np.asarray(got.weights), np.asarray(want.weights), rtol=1e-6)
+    w0, p, s0 = np.asarray(st.weights), np.asarray(p), np.asarray(s0)
+    want = exp3_update_loop(w0, 3, 2, cfg.horizon, [False, False, True], gains, p / 2, s0)
+    np.testing.assert_allclose(np.asarray(got.weights), want, rtol=1e-5)
     assert int(got.t) == 1
     # With both drawn arms given out, both are played with probability p_c.
     pend["assign"] = [(5, 2), (6, 0)]
     got = sch._exp3_feedback(st, pend, y)
     gains[0] = (y[6] - y.min()) / (y.max() - y.min())
-    want = bd.exp3_update(st, cfg, drawn, gains, np.asarray(p), np.asarray(s0))
-    np.testing.assert_allclose(np.asarray(got.weights), np.asarray(want.weights), rtol=1e-6)
+    want = exp3_update_loop(w0, 3, 2, cfg.horizon, drawn, gains, p, s0)
+    np.testing.assert_allclose(np.asarray(got.weights), want, rtol=1e-5)

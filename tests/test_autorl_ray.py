@@ -445,30 +445,34 @@ def test_bandit_draws_and_updates_once_per_round(monkeypatch):
 
 
 def test_bandit_arm_drawn_for_no_explorer_is_not_played(monkeypatch):
+    from _exp3_oracle import exp3_update_loop
+
     sched, trials, draws = _bandit_setup(8, monkeypatch)
     cfg = sched.core.exp3_cfg
-    w0 = sched._exp3
-    updates = []
-    real_update = bd.exp3_update
-    monkeypatch.setattr(bd, "exp3_update", lambda *a: updates.append(a) or real_update(*a))
+    w0 = np.asarray(sched._exp3.weights)
     # One explorer in round 2: of the k = 2 drawn arms only the one it gets is played, with
     # probability p_c / 2 (it used to be p_c, and each explore its own draw and update).
     c0, _ = sched._get_new_config(trials[0], trials[7])
     trials[0].config = c0
     sched._trial_state[trials[0]].last_train_time = 10
     _report(sched, trials[0], 15, 20.0)  # round 2 complete: its update is applied
-    # The next round draws again (one draw per round).
+    assert int(sched._exp3.t) == 1
+    # The next round draws again (one draw per round) without updating again.
     sched._trial_state[trials[7]].last_train_time = 15
     sched._get_new_config(trials[1], trials[7])
-    assert len(updates) == 1 and len(draws) == 2
-    (_, _, played, gains, p_used, _) = updates[0]
+    assert len(draws) == 2 and int(sched._exp3.t) == 1
     arm = "abcd".index(c0["opt"])
-    assert np.flatnonzero(played).tolist() == [arm]
-    mask, p, s0 = draws[0]
-    assert int(np.asarray(mask).sum()) == 2
-    np.testing.assert_allclose(p_used, np.asarray(p) / 2, 1e-6)
-    want = real_update(w0, cfg, played, gains, np.asarray(p) / 2, np.asarray(s0))
-    np.testing.assert_allclose(np.asarray(sched._exp3.weights), np.asarray(want.weights), 1e-6)
+    mask, p, s0 = (np.asarray(x) for x in draws[0])
+    assert int(mask.sum()) == 2 and mask[arm]
+    # The explorer went on from T7's score 14 at iteration 10: a change of (20 - 14) / 5 = 1.2
+    # per iteration. Round 1's changes were i / 5 for trials i = 0..7, so min-max scaled over
+    # all of them the gain is 1.2 / 1.4.
+    assert sched._rows[-1][4] == pytest.approx(1.2)
+    gains = np.zeros(4)
+    gains[arm] = 1.2 / 1.4
+    played = np.arange(4) == arm
+    want = exp3_update_loop(w0, 4, 2, cfg.horizon, played, gains, p / 2, s0)
+    np.testing.assert_allclose(np.asarray(sched._exp3.weights), want, rtol=1e-5)
 
 
 def test_population_and_horizon_are_read_from_tune_and_checked():
