@@ -81,6 +81,45 @@ def test_invalid_tracks_are_rejected_with_the_reason():
         T.track_from_json({"kind": "spiral"})
 
 
+def test_is_valid_is_false_for_each_broken_constraint():
+    # is_valid is what the DR sampler and the editor filter on; each constraint broken once.
+    ang = np.arange(12) * 2 * np.pi / 12
+    ring = 0.5 + 0.4 * np.stack([np.cos(ang), np.sin(ang)], 1)
+    assert T.BezierTrack(ring).is_valid()
+    bad = {
+        "a point outside the unit square": [[0, 0], [1.5, 0], [1, 1], [0, 1]],
+        "two points closer than a road width": [[0.1, 0.1], [0.1, 0.1001], [0.9, 0.5], [0.5, 0.9]],
+        "a hairpin": [[0.76, 0.5], [0.53, 0.79], [0.41, 0.73], [0.71, 0.93], [0.11, 0.73]],
+    }
+    for name, pts in bad.items():
+        assert not T.BezierTrack(pts).is_valid(), name
+    with pytest.raises(T.InvalidTrackError, match="must be finite"):
+        T.BezierTrack([[0.1, 0.1], [np.nan, 0.5], [0.9, 0.9]])
+    # centre-line tracks: a circle of radius 100 in a playfield of 150 is valid
+    ang = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    circle = 100 * np.stack([np.cos(ang), np.sin(ang)], 1)
+    good = dict(name="ring", xy=circle, playfield=150.0, full_zoom=0.2, max_episode_steps=900)
+    assert T.CentreLineTrack(**good).is_valid()
+    broken = {
+        "does not close": (dict(good, xy=circle[:100]), "does not close"),
+        "leaves the playfield": (dict(good, playfield=90.0), "beyond the playfield"),
+        "zoom 0": (dict(good, full_zoom=0.0), "full_zoom=0.0 must be > 0"),
+        "no steps": (dict(good, max_episode_steps=0), "max_episode_steps=0 must be > 0"),
+    }
+    for name, (kw, msg) in broken.items():
+        tr = T.CentreLineTrack(**kw)
+        assert not tr.is_valid(), name
+        with pytest.raises(T.InvalidTrackError, match=msg):
+            tr.validate()
+    with pytest.raises(T.InvalidTrackError, match="10 <= n <= 100000"):
+        T.CentreLineTrack(**dict(good, xy=circle[:9]))
+    # the vector form the level buffer holds
+    with pytest.raises(T.InvalidTrackError, match="a track vector has 25 entries"):
+        T.BezierTrack.from_vector(np.zeros(24))
+    with pytest.raises(T.InvalidTrackError, match="allowed 3..12"):
+        T.BezierTrack.from_vector(np.r_[2.0, np.zeros(24)])
+
+
 def test_json_and_vector_round_trips():
     tr = T.sample_dr(np.random.default_rng(1), num_points=7)
     back = T.track_from_json(json.dumps(T.track_to_json(tr)))

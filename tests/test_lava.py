@@ -168,6 +168,41 @@ def test_text_format_round_trip_and_errors():
     assert tuple(img[4, 20]) == lv.COLORS["lava"] and tuple(img[20, 20]) == lv.COLORS["goal"]
 
 
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("@.G\n@..", r"second '@' at row 1, column 0"),
+        ("@.L\n...", r"no goal 'G'"),
+        (123, r"a level is a string of rows .*; got int 123"),
+    ],
+)
+def test_parse_errors_for_a_second_agent_no_goal_and_a_non_string(text, message):
+    with pytest.raises(lv.LavaFormatError, match=message):
+        lv.parse_level(text)
+
+
+def test_is_valid_rejects_each_kind_of_bad_level():
+    # Generators, the editor and the buffer tests lean on is_valid: each clause is broken once.
+    # LEVEL: agent (0, 0), lava (0, 2), wall (1, 1), goal (2, 2), 3 x 3 cells.
+    base = jax.tree.map(jnp.asarray, lv.parse_level(LEVEL))
+    pos = lambda r, c: jnp.array([r, c], jnp.int32)  # noqa: E731
+    cases = {
+        "valid": base,
+        "agent on lava": base.replace(agent_pos=pos(0, 2)),
+        "agent on a wall": base.replace(agent_pos=pos(1, 1)),
+        "goal on lava": base.replace(goal_pos=pos(0, 2)),
+        "goal on a wall": base.replace(goal_pos=pos(1, 1)),
+        "agent above the grid": base.replace(agent_pos=pos(-1, 0)),
+        "agent right of the grid": base.replace(agent_pos=pos(0, 3)),
+        "goal below the grid": base.replace(goal_pos=pos(3, 2)),
+        "goal left of the grid": base.replace(goal_pos=pos(2, -1)),
+        "agent on the goal": base.replace(agent_pos=pos(2, 2)),
+    }
+    levels = jax.tree.map(lambda *xs: jnp.stack(xs), *cases.values())
+    got = np.asarray(jax.vmap(lv.is_valid)(levels))
+    assert dict(zip(cases, got.tolist())) == {name: name == "valid" for name in cases}
+
+
 LAVA = TrainConfig(
     algo="accel",
     env="lava",

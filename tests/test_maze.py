@@ -120,6 +120,33 @@ def test_parse_errors_name_row_column_and_char(text, message):
         mz.parse_level(text)
 
 
+def test_is_valid_rejects_each_kind_of_bad_level():
+    # The generators, the editor, PAIRED's designs and the buffer tests all lean on is_valid, so
+    # each of its clauses is broken once here. CORRIDOR: agent (0, 0), goal (0, 3), walls at
+    # (0, 2) and (1, 2), 3 x 4 cells.
+    base = jax.tree.map(jnp.asarray, mz.parse_level(CORRIDOR))
+    pos = lambda r, c: jnp.array([r, c], jnp.int32)  # noqa: E731
+    cases = {
+        "valid": base,
+        "agent above the grid": base.replace(agent_pos=pos(-1, 0)),
+        "agent below the grid": base.replace(agent_pos=pos(3, 0)),
+        "agent right of the grid": base.replace(agent_pos=pos(1, 4)),
+        "agent left of the grid": base.replace(agent_pos=pos(1, -1)),
+        "goal outside the grid": base.replace(goal_pos=pos(0, 4)),
+        "goal below the grid": base.replace(goal_pos=pos(3, 3)),
+        "agent on a wall": base.replace(agent_pos=pos(0, 2)),
+        "goal on a wall": base.replace(goal_pos=pos(1, 2)),
+        "agent on the goal": base.replace(agent_pos=pos(0, 3)),
+        "direction -1": base.replace(agent_dir=jnp.int32(-1)),
+        "direction 4": base.replace(agent_dir=jnp.int32(4)),
+        # solvability is not part of validity: a walled-off goal is a valid (unsolvable) level
+        "goal walled off": jax.tree.map(jnp.asarray, mz.parse_level(">.#.\n..#G\n..#.")),
+    }
+    got = np.asarray(jax.vmap(mz.is_valid)(mz.stack_levels(list(cases.values()))))
+    want = [name in ("valid", "goal walled off") for name in cases]
+    assert dict(zip(cases, got.tolist())) == dict(zip(cases, want))
+
+
 def _bfs(level) -> int:
     walls = np.asarray(level.wall_map)
     h, w = walls.shape

@@ -378,6 +378,29 @@ def _corridor_level():
     )
 
 
+def test_is_valid_rejects_each_kind_of_bad_level():
+    # Each clause of is_valid broken once on the corridor level (agent (1, 1), closed door
+    # (1, 2), goal (1, 4), a floor cell (3, 3) walled off from the rest).
+    base = _corridor_level()
+    pos = lambda r, c: jnp.array([r, c], jnp.int32)  # noqa: E731
+    cases = {
+        "valid": base,
+        "agent on a wall": base.replace(agent_pos=pos(0, 1)),
+        "agent on the door": base.replace(agent_pos=pos(1, 2)),
+        "agent outside the grid": base.replace(agent_pos=pos(1, 6)),
+        "goal on a wall": base.replace(goal_pos=pos(2, 4)),
+        "goal on the door": base.replace(goal_pos=pos(1, 2)),
+        "goal outside the grid": base.replace(goal_pos=pos(-1, 4)),
+        "goal unreachable": base.replace(goal_pos=pos(3, 3)),
+        "agent on the goal": base.replace(agent_pos=pos(1, 4)),
+        "direction 4": base.replace(agent_dir=jnp.int32(4)),
+        "direction -1": base.replace(agent_dir=jnp.int32(-1)),
+    }
+    levels = jax.tree.map(lambda *xs: jnp.stack(xs), *cases.values())
+    got = np.asarray(jax.vmap(mg.is_valid)(levels))
+    assert dict(zip(cases, got.tolist())) == {name: name == "valid" for name in cases}
+
+
 def test_doors_goal_reward_and_timeout_by_hand():
     level = _corridor_level()
     params = mg.check_params(max_steps=6)
