@@ -50,6 +50,14 @@ def _hand_ensemble(seed: int, out_shift: float = 0.0) -> EnsembleModel:
     )
 
 
+def _sharp(model: EnsembleModel) -> EnsembleModel:
+    """The same members with their log-variance bounds pinned at -40: noise-free samples."""
+    p = model.params["params"]
+    pinned = {**p, "max_logvar": jnp.full_like(p["max_logvar"], -40.0)}
+    pinned["min_logvar"] = jnp.full_like(p["min_logvar"], -40.0)
+    return model.replace(params={**model.params, "params": pinned})
+
+
 def _numpy_reward_means(model: EnsembleModel, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
     """Every member's predicted mean reward, by hand: ``[members, batch]``."""
     p = jax.tree.map(np.asarray, model.params)["params"]
@@ -95,13 +103,23 @@ def test_exploration_term_is_the_ensembles_variance_of_the_predicted_reward():
     np.testing.assert_allclose(
         np.asarray(im.traj.reward).sum(0), hand.reshape(6, 5).sum(0), rtol=2e-4
     )
-    # lambda = 0.25 mixes it with the task reward: (1 - lambda) r_hat + lambda Var
-    mixed = _imagine(model, WIDE, jnp.float32(0.25))
+    # lambda = 0.25 mixes it with the task reward: (1 - lambda) r_hat + lambda Var. With the
+    # members' log-variance pinned near -40 the sampled reward is, to ~1e-8, the mean of the
+    # member each row drew (TS-1), so the task reward too can be checked by hand: it must be one
+    # of the members' means, and the mix must use it and the hand variance.
+    sharp = _sharp(model)
+    mixed = _imagine(sharp, WIDE, jnp.float32(0.25))
+    obs = np.asarray(mixed.traj.obs).reshape(-1, OD)
+    act = np.clip(np.asarray(mixed.traj.action).reshape(-1, AD), -1, 1)
+    means = _numpy_reward_means(sharp, obs, act)  # [members, steps]
+    task = np.asarray(mixed.task_reward).ravel()
+    gap = np.abs(means - task).min(0)
+    assert gap.max() < 1e-4 * (1 + np.abs(task).max()), gap.max()
+    which = np.abs(means - task).argmin(0)
+    assert len(set(which.tolist())) > 1  # rows draw different members
+    var = means.var(0)
     np.testing.assert_allclose(
-        np.asarray(mixed.traj.reward),
-        0.75 * np.asarray(mixed.task_reward) + 0.25 * np.asarray(mixed.bonus),
-        rtol=1e-5,
-        atol=1e-6,
+        np.asarray(mixed.traj.reward).ravel(), 0.75 * task + 0.25 * var, rtol=2e-4, atol=1e-5
     )
 
 
