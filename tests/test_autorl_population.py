@@ -60,9 +60,11 @@ def test_population_run_is_reproducible_and_learns(runner):
     np.testing.assert_array_equal(a, b)
     assert [r.hparams for r in runs[0].history] == [r.hparams for r in runs[1].history]
     assert a != c
-    # CartPole returns rise from the random policy's ~20.
-    first, last = np.mean(a[0]), np.max(a[-1])
-    assert last > first + 15, (first, last)
+    # CartPole returns rise from the random policy's: uniformly random actions last 22.2 steps on
+    # average (gymnasium's CartPole-v1, 5000 episodes, standard error 0.17). The population's
+    # mean, not its luckiest agent, must clear twice that and its own first round by 15.
+    first, last = np.mean(a[0]), np.mean(a[-1])
+    assert last > 2 * 22.2 and last > first + 15, (first, last)
     assert any(any(r.explored) for r in runs[0].history)
 
 
