@@ -110,7 +110,21 @@ def test_dvd_td3_training_loop_runs_and_fills_buffer():
     assert int(state.buffer.size) == 80 * TINY.num_agents
     assert np.isnan(np.asarray(m["critic_loss"][:50])).all()  # warm-up: no learning
     assert np.isfinite(np.asarray(m["critic_loss"][50:])).all()
-    ev = algo.evaluate(state, dt.probe_states(jax.random.PRNGKey(1)))
-    assert ev["returns"].shape == (3,) and 0.0 <= float(ev["diversity"]) <= 1.0 + 1e-5
+    probes = dt.probe_states(jax.random.PRNGKey(1))
+    ev = algo.evaluate(state, probes)
+    assert ev["returns"].shape == (3,)
+    # det K by hand: each actor's actions on the probes, z-scored per coordinate across the
+    # population, an RBF kernel with length scale l sqrt(dim), numpy's determinant
+    acts = [
+        np.asarray(algo.td3.act(jax.tree.map(lambda x, i=i: x[i], state.agents.actor), probes))
+        for i in range(TINY.num_agents)
+    ]
+    emb = np.stack(acts).reshape(TINY.num_agents, -1).astype(np.float64)
+    z = (emb - emb.mean(0)) / np.sqrt(emb.var(0) + 1e-8)
+    d2 = ((z[:, None] - z[None]) ** 2).sum(-1)
+    scale = TINY.length_scale * np.sqrt(emb.shape[1])
+    want = np.linalg.det(np.exp(-d2 / (2 * scale**2)))
+    assert 0.05 < want < 0.95, want  # away from the ends, where any bug would still read 0 or 1
+    assert float(ev["diversity"]) == pytest.approx(want, rel=1e-3)
     with pytest.raises(ValueError, match="num_embed_states"):
         dt.DvDTD3Config(num_embed_states=500)

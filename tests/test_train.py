@@ -77,11 +77,20 @@ def test_robust_plr_does_not_train_on_new_levels():
     assert _leaves_equal(before.params, after.params)
     assert _leaves_equal(before.opt_state, after.opt_state)
     assert int(state.buffer.size) > 0  # ...but the levels were scored and curated
-    # Once the buffer is filled past min_fill, replay steps do train.
-    state, m = tr.train_chunk(state, 2)
-    m = jax.device_get(m)
-    trained = m["trained"] > 0
-    assert np.array_equal(trained, m["branch"] == REPLAY)
+    # Once the buffer is filled past min_fill, replay steps do train, and only they. The branch
+    # is drawn at random: run until a replay step has happened, so the check is never vacuous.
+    branch, trained = [], []
+    for _ in range(4):
+        params = jax.device_get(state.train_state.params)
+        state, m = tr.train_chunk(state, 2)
+        m = jax.device_get(m)
+        branch += m["branch"].tolist()
+        trained += (m["trained"] > 0).tolist()
+        if REPLAY in m["branch"]:
+            break
+    assert REPLAY in branch, branch
+    assert trained == [b == REPLAY for b in branch]
+    assert not _leaves_equal(params, jax.device_get(state.train_state.params))
 
 
 def test_plr_trains_on_new_levels():
@@ -98,10 +107,15 @@ def test_accel_edits_right_after_replay_and_edits_the_easiest():
     tr = UEDTrainer(SMALL)
     state = tr.init(jax.random.PRNGKey(2))
     state, m = tr.train_chunk(state, 2)
-    state, m = tr.train_chunk(state, 2)
-    branch = list(jax.device_get(m["branch"]))
-    state, m2 = tr.train_chunk(state, 2)
-    branch += list(jax.device_get(m2["branch"]))
+    branch = []
+    # The branch is drawn at random: beyond the four steps always checked, run on until a replay
+    # step with a step after it has happened, so the pairing below is checked at least once.
+    for i in range(6):
+        state, m = tr.train_chunk(state, 2)
+        branch += jax.device_get(m["branch"]).tolist()
+        if i >= 1 and REPLAY in branch[:-1]:
+            break
+    assert REPLAY in branch[:-1], branch
     for a, b in zip(branch, branch[1:]):
         if a == REPLAY:
             assert b == EDIT

@@ -214,3 +214,58 @@ def test_bad_configs_are_refused():
 
     with pytest.raises(ValueError, match="'flip' is unknown"):
         check_augmentation("flip", 0.5, 1.5)
+
+
+def _pendulum_by_hand(theta, theta_dot, u, masses, damping, steps):
+    """gymnasium's Pendulum-v1 (l = 1, g = 10, dt = 0.05, speed limit 8) plus pivot damping b,
+    in float64; ``masses[t]`` is the mass in force at step t. Returns the per-step rewards."""
+    rewards = []
+    for t in range(steps):
+        angle = (theta + np.pi) % (2 * np.pi) - np.pi
+        rewards.append(-(angle**2 + 0.1 * theta_dot**2 + 0.001 * u**2))
+        acc = 15.0 * np.sin(theta) + 3.0 / masses[t] * (u - damping[t] * theta_dot)
+        theta_dot = np.clip(theta_dot + 0.05 * acc, -8.0, 8.0)
+        theta = theta + 0.05 * theta_dot
+    return np.array(rewards)
+
+
+def test_grid_and_change_returns_are_the_pendulums_by_hand():
+    # The policy has no network: its action is tanh(0.4) whatever it sees (torque 2 tanh(0.4)),
+    # so each cell's return follows from the start states alone. The starts are the evaluator's:
+    # one key per cell, one per episode, its first half for the reset.
+    from openended.envs.pendulum import Pendulum, make_params
+    from openended.worldmodels.evaluate import evaluate_change, evaluate_grid
+
+    env, base = Pendulum(), make_params(max_steps=200)
+    apply_fn = lambda p, obs: (jnp.full((obs.shape[0], 1), p), jnp.zeros((obs.shape[0], 1)))  # noqa: E731
+    u, horizon, episodes = 2.0 * np.tanh(0.4), 12, 2
+    key = jax.random.key(5)
+
+    def starts(k, n):
+        out = []
+        for kk in jax.random.split(k, n):
+            _, st = env.reset(jax.random.split(kk)[0], base)
+            out.append((float(st.theta), float(st.theta_dot)))
+        return out
+
+    mass, damp = (0.5, 2.0), (0.0, 3.0)
+    got = evaluate_grid(key, env, base, mass, damp, episodes, horizon, jnp.float32(0.4), apply_fn)
+    cells = [(m, d) for m in mass for d in damp]  # row-major, mass outer
+    want = np.zeros(len(cells))
+    for i, (k, (m, d)) in enumerate(zip(jax.random.split(key, len(cells)), cells)):
+        rets = [
+            _pendulum_by_hand(th, thd, u, [m] * horizon, [0.05 * d] * horizon, horizon).sum()
+            for th, thd in starts(k, episodes)
+        ]
+        want[i] = np.mean(rets)
+    np.testing.assert_allclose(got, want.reshape(2, 2), rtol=1e-4)
+    assert len(np.unique(np.round(want, 3))) == 4  # each scale changes the return
+
+    # The change episodes: mass 1 for the first 5 steps, then 3 (damping 0.05 throughout).
+    heavy = base.replace(mass=3.0)
+    ep = evaluate_change(key, env, base, heavy, 5, horizon, episodes, jnp.float32(0.4), apply_fn)
+    masses = [1.0] * 5 + [3.0] * (horizon - 5)
+    for e, (th, thd) in enumerate(starts(key, episodes)):
+        hand = _pendulum_by_hand(th, thd, u, masses, [0.05] * horizon, horizon)
+        np.testing.assert_allclose(np.asarray(ep.rewards[e]), hand, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(ep.contexts), 1.0)  # no context: MOPO's ones
