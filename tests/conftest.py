@@ -1,4 +1,6 @@
-"""Test configuration: a persistent JAX compilation cache keeps the suite fast on 2 cores.
+"""Test configuration for a fast cold-cache suite on 2 cores: XLA flags that compile quickly, a
+JAX compilation cache folder per xdist worker, an opt-in compile profile per test, and the split
+of the suite into cost-balanced parts and worker units that ``make test`` runs.
 
 A run killed while JAX writes a cache entry can leave a truncated entry that a later run crashes
 on; if a run dies inside ``jax/_src/compilation_cache.py``, delete the cache folder below.
@@ -28,8 +30,8 @@ _CACHE = os.environ.get(
     "OPENENDED_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "openended-jax")
 )
 # Each xdist worker gets its own folder: JAX writes an entry in place and unlocked (unless a cache
-# size limit is set, whose eviction then scans every entry on each write: the suite ran half as
-# fast again with one), so two workers must never write one entry at once.
+# size limit is set, whose eviction then scans every entry on each write: the same tests took 1.5
+# times as long with one), so two workers must never write one entry at once.
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1" under xdist, else unset
 if _WORKER:
     _CACHE = os.path.join(_CACHE, _WORKER)
