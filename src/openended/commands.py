@@ -1,10 +1,12 @@
 """The one CLI shape every run command shares, over :mod:`openended.driver`.
 
 ``openended <command> --out DIR [--seed N] [--resume] [--no-progress] [--no-evaluate]
-[<budget flag>] [config flags]``: the config's fields are top-level flags and its nested
-groups keep their prefixes (``--ppo.lr``, ``--ued.replay-prob``, ``--model.hidden``). With
-``--resume`` the saved config is the default of every flag, so a flag given now that differs
-from the saved value is refused by the driver, naming it, unless it is the budget.
+[--log tensorboard|wandb ...] [<budget flag>] [config flags]``: the config's fields are
+top-level flags and its nested groups keep their prefixes (``--ppo.lr``,
+``--ued.replay-prob``, ``--model.hidden``). With ``--resume`` the saved config is the default of
+every flag, so a flag given now that differs from the saved value is refused by the driver,
+naming it, unless it is the budget. ``--log`` starts experiment trackers
+(:mod:`openended.tracking`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import dataclasses
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import tyro
 
@@ -57,6 +59,19 @@ def make_command(config_cls: type, default: Any, doc: str, out_default: Path | N
                 ),
             ],
             True,
+        ),
+        (
+            "log",
+            Annotated[
+                tuple[Literal["tensorboard", "wandb"], ...],
+                tyro.conf.arg(
+                    help="Experiment trackers that get every metrics line, the config and the "
+                    "pictures: tensorboard (event files in --out/tensorboard; pip install "
+                    "'openended[tensorboard]'), wandb (Weights & Biases, offline unless logged "
+                    "in; pip install 'openended[wandb]'). A resumed run keeps its trackers."
+                ),
+            ],
+            (),
         ),
     ]
     cls = dataclasses.make_dataclass("Command", fields)
@@ -114,7 +129,14 @@ def run_command(
         job = make_job(cmd.config)
         # messages name the command the user typed (demo runs are train runs, say)
         job.spec = dataclasses.replace(job.spec, command=prog.removeprefix("openended "))
-        res = driver.run(job, cmd.out, cmd.resume, progress=cmd.progress, evaluate=cmd.evaluate)
+        res = driver.run(
+            job,
+            cmd.out,
+            cmd.resume,
+            progress=cmd.progress,
+            evaluate=cmd.evaluate,
+            track=tuple(cmd.log),
+        )
     except (runs.RunDirError, ValueError, FloatingPointError) as e:
         return error_exit(prog, e)
     except KeyboardInterrupt:

@@ -46,7 +46,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
-from openended import runs
+from openended import runs, tracking
 from openended.runs import RunDirError
 
 S = TypeVar("S")
@@ -388,12 +388,15 @@ def run(
     max_seconds: float | None = None,
     on_chunk: Callable[[int, dict[str, Any]], None] | None = None,
     log: Callable[[str], None] | None = None,
+    track: tuple[str, ...] = (),
 ) -> RunResult:
     """Run ``job`` in ``out`` (or resume it) to its budget; see the module docstring.
 
     ``max_seconds`` pauses after the first chunk that ends past it (checkpointed, resumable).
     ``on_chunk(chunks, row)`` is called after each metrics line; returning True stops the run
-    after that chunk as Ctrl-C would (tests, external schedulers).
+    after that chunk as Ctrl-C would (tests, external schedulers). ``track`` names experiment
+    trackers (``"tensorboard"``, ``"wandb"``) that get every metrics line, the config and the
+    pictures (:mod:`openended.tracking`); a resumed run keeps those it was started with.
     """
     log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     run_dir = Path(out)
@@ -429,6 +432,7 @@ def run(
                     on_chunk,
                     log,
                     stop,
+                    track,
                 )
             except Interrupted:
                 return _stopped(job, run_dir, budget, "interrupted", log)
@@ -449,7 +453,7 @@ def _stopped(job: Job, run_dir: Path, budget: int, status: str, log: Callable) -
 
 
 def _run_locked(
-    job, run_dir, resume, given, budget, progress, evaluate, max_seconds, on_chunk, log, stop
+    job, run_dir, resume, given, budget, progress, evaluate, max_seconds, on_chunk, log, stop, track
 ) -> RunResult:
     import jax
     from tqdm.auto import tqdm
@@ -493,6 +497,11 @@ def _run_locked(
         )
         return RunResult(run_dir, "complete", done, budget, runs.read_json(run_dir / EVAL_FILE))
 
+    trackers = None
+    if track or (run_dir / tracking.STATE_FILE).exists():
+        at = done if resume else None
+        trackers = tracking.open_trackers(track, run_dir, spec.command, given, at, log)
+
     def save() -> None:
         tree, host = job.checkpoint(state)
         save_checkpoint(
@@ -523,7 +532,10 @@ def _run_locked(
             bar.update(new_done - done)
             done = new_done
             for row in rows:
-                metrics.append({"progress": done, **row, "time_s": elapsed, "chunk_s": dt})
+                line = {"progress": done, **row, "time_s": elapsed, "chunk_s": dt}
+                metrics.append(line)
+                if trackers is not None:
+                    trackers.log(done, line)
             row = rows[-1] if rows else {}
             if progress and (pf := job.postfix(row)):
                 bar.set_postfix(pf)
@@ -537,17 +549,23 @@ def _run_locked(
             if done < budget and (stop.requested or paused):
                 status = "interrupted" if stop.requested else "paused"
                 break
+        bar.close()
+        if status != "finished":
+            return _stopped(job, run_dir, budget, status, log)
+        result = None
+        if evaluate:
+            result = job.finish(run_dir, state)
+            result = {"primary_metric": spec.primary, budget_key(spec): done, **result}
+            runs.write_json(run_dir / EVAL_FILE, result)
+            job.after_eval(run_dir, state, result)
+            if trackers is not None:
+                trackers.log(done, {"eval": tracking.scalars(result)})
+                trackers.media(done, run_dir)
+        return RunResult(run_dir, "finished", done, budget, result)
     finally:
         bar.close()
-    if status != "finished":
-        return _stopped(job, run_dir, budget, status, log)
-    result = None
-    if evaluate:
-        result = job.finish(run_dir, state)
-        result = {"primary_metric": spec.primary, budget_key(spec): done, **result}
-        runs.write_json(run_dir / EVAL_FILE, result)
-        job.after_eval(run_dir, state, result)
-    return RunResult(run_dir, "finished", done, budget, result)
+        if trackers is not None:
+            trackers.close()
 
 
 def budget_key(spec: RunSpec) -> str:
