@@ -280,6 +280,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module, name, _ = COMMANDS[cmd]
     prog = f"openended {cmd}"
+    from openended.extras import missing
+
+    if (line := missing(cmd, argv[1:])) is not None:  # before any run directory is made
+        print(line, file=sys.stderr)
+        return 2
     try:
         fn = getattr(importlib.import_module(module), name)
         return fn(argv[1:])
@@ -289,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
             f"\n{prog}: interrupted; the run directory keeps its last checkpoint", file=sys.stderr
         )
         return 130
-    except ModuleNotFoundError as e:
+    except ImportError as e:
         print(f"{prog}: error: {e}; install the extra it needs (see README)", file=sys.stderr)
         return 2
     except (ValueError, FloatingPointError, OSError) as e:
@@ -299,7 +304,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:
         from openended.runs import RunDirError
 
-        if isinstance(e, RunDirError):
+        # gymnasium's DependencyNotInstalled (Box2D, MuJoCo) is no ImportError
+        if isinstance(e, RunDirError) or type(e).__name__ == "DependencyNotInstalled":
             print(f"{prog}: error: {e}", file=sys.stderr)
             return 2
         raise
