@@ -1,0 +1,57 @@
+"""The files around the package agree with it: LICENSE is the Apache-2.0 text pyproject names,
+CITATION.cff is well-formed Citation File Format 1.2.0 with the package's version and license,
+and the changelog has an entry for the current version."""
+
+from __future__ import annotations
+
+import datetime
+import re
+from pathlib import Path
+
+import pytest
+
+import openended
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _pyproject() -> dict:
+    tomllib = pytest.importorskip("tomllib")
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+
+
+def test_license_is_the_apache_2_text():
+    text = (ROOT / "LICENSE").read_text()
+    assert _pyproject()["license"] == "Apache-2.0"
+    assert text.split()[:4] == ["Apache", "License", "Version", "2.0,"]
+    # the nine sections of the terms, in order, and their end
+    heads = re.findall(r"^\s+(\d)\. (\w+)", text, flags=re.M)
+    assert [int(n) for n, _ in heads] == list(range(1, 10))
+    assert [w for _, w in heads][:2] == ["Definitions", "Grant"]
+    assert "END OF TERMS AND CONDITIONS" in text
+
+
+def test_citation_file_is_valid_cff():
+    yaml = pytest.importorskip("yaml")
+    doc = yaml.safe_load((ROOT / "CITATION.cff").read_text())
+    assert doc["cff-version"] == "1.2.0"
+    for key in ("message", "title", "authors"):  # the keys CFF 1.2.0 requires
+        assert doc[key], key
+    assert doc["type"] == "software"
+    assert doc["version"] == openended.__version__ == _pyproject()["version"]
+    assert doc["license"] == _pyproject()["license"]
+    datetime.date.fromisoformat(doc["date-released"])  # a quoted ISO date, as CFF wants
+    assert all(set(a) & {"name", "family-names"} for a in doc["authors"])
+    (thesis,) = doc["references"]
+    assert thesis["type"] == "thesis" and thesis["title"].startswith("Towards Truly Open-Ended")
+    assert {"type", "title", "authors"} <= set(thesis)  # required in a reference
+    assert thesis["institution"]["name"] and isinstance(thesis["year"], int)
+    allowed = {"cff-version", "message", "title", "type", "authors", "version", "date-released"}
+    allowed |= {"license", "abstract", "keywords", "references", "repository-code", "url"}
+    assert set(doc) <= allowed
+
+
+def test_changelog_starts_at_the_current_version():
+    text = (ROOT / "CHANGELOG.md").read_text()
+    versions = re.findall(r"^## (\d+\.\d+\.\d+)", text, flags=re.M)
+    assert versions and versions[0] == openended.__version__
