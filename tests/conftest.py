@@ -1,6 +1,7 @@
 """Test configuration for a fast cold-cache suite on 2 cores: XLA flags that compile quickly, a
-JAX compilation cache folder per xdist worker, an opt-in compile profile per test, and the split
-of the suite into cost-balanced parts and worker units that ``make test`` runs.
+JAX compilation cache folder per xdist worker, figures drawn without a layout engine, an opt-in
+compile profile per test, and the split of the suite into cost-balanced parts and worker units
+that ``make test`` runs.
 
 A run killed while JAX writes a cache entry can leave a truncated entry that a later run crashes
 on; if a run dies inside ``jax/_src/compilation_cache.py``, delete the cache folder below.
@@ -38,6 +39,15 @@ if _WORKER:
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+# Figures without matplotlib's constrained layout: the engine lays every text out several times
+# per draw, a third of a figure's time, and the suite draws a few hundred figures (the train,
+# demo, cascade and tune commands' tests took 75 s instead of 94 s, warm cache, 2026-12-23). No
+# test outside test_plots_report.py looks at where a label sits; that file draws with the
+# package's own layout. OPENENDED_TEST_PLOT_LAYOUT=constrained draws everything as users get it.
+from openended.evaluate import plots as _plots  # noqa: E402
+
+_plots.LAYOUT = os.environ.get("OPENENDED_TEST_PLOT_LAYOUT", "none")
 
 
 # -- where the time goes: OPENENDED_COMPILE_PROFILE=FILE appends one line per test phase with its

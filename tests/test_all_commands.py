@@ -177,7 +177,89 @@ def _check_train(run: Path) -> None:
     )
 
 
-EXTRA_CHECKS = {"tune": _check_tune, "train": _check_train}
+def _cascade_rows(run: Path) -> list[dict]:
+    return driver.without_timings(runs.MetricsLog(run).read())
+
+
+def _check_cascade_cut(cut: Path) -> None:
+    """A run under way can be reported on: one of two deployments, its row in the table."""
+    assert main(["report", str(cut)]) == 0
+    text = (cut / "report.md").read_text()
+    assert "1 of 2 deployments" in text and "(under way)" in text
+    assert "| 0 | random |" in text and "| 1 |" not in text
+
+
+def _check_cascade(full: Path) -> None:
+    """Zero-shot tests skipped, the report, the coverage maps, and the explorers frozen while
+    they collect: deployment 1's data is exactly what the explorers saved after deployment 0
+    produce."""
+    import jax
+    import jax.numpy as jnp
+
+    from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
+
+    flags = COMMANDS["cascade"][0]
+    size, envs = (int(flags[flags.index(f) + 1]) for f in ("--deployment-size", "--num-envs"))
+    r0, r1 = rows = _cascade_rows(full)
+    # zero-shot only after the last deployment (the same compiled programs): the exploration and
+    # the last test are unchanged
+    sparse = full.with_name("sparse")
+    assert main(_argv("cascade", sparse, [*flags, "--zero-shot-every", "2"])) == 0
+    s0, s1 = _cascade_rows(sparse)
+    zs = ("zero_shot_", "reward_head_loss", "task_return_imagined")
+    assert not any(k.startswith(zs) for k in s0) and s1 == r1
+    assert s0 == {k: v for k, v in r0.items() if not k.startswith(zs)}
+    assert runs.read_json(sparse / "eval.json")["per_deployment"]["zero_shot_success"] == [
+        None,
+        s1["zero_shot_success"],
+    ]
+    res = runs.read_json(full / "eval.json")
+    assert res["deployments"] == 2 and res["method"] == "cascade" and 0 < res["coverage"] <= 1
+    assert res["per_deployment"]["zero_shot_success"] == [r["zero_shot_success"] for r in rows]
+    # the report is rewritten at the end, from metrics.jsonl
+    text = (full / "report.md").read_text()
+    assert "2 of 2 deployments" in text and "(finished)" in text
+    assert f"| 1 | cascade | {2 * size} | {r1['coverage']:.3f} |" in text
+    assert (full / "plots" / "deployments.png").stat().st_size > 0
+    assert "deployments/1/coverage.png" in text
+    for name in ("world_model.msgpack", "coverage.npz", "coverage.png"):
+        assert (full / "deployments" / "1" / name).exists(), name
+    heat = np.load(full / "deployments" / "1" / "coverage.npz")
+    assert heat["visits"].shape == (2, *heat["walls"].shape) and heat["visits"].sum() > 0
+    assert not np.any(heat["visits"][:, heat["walls"]])  # nobody walks through walls
+    assert [r["deployment"] for r in rows] == [0, 1]
+    assert r0["policy"] == "random" and r1["policy"] == "cascade"
+    assert r1["transitions"] == 2 * size and r1["popdiv_per_explorer"][0] == 0.0
+    assert 0 <= r1["zero_shot_success"] <= 1 and np.isfinite(r1["reward_head_loss"])
+
+    cfg = driver.config_from_json(CascadeConfig, runs.read_json(full / "config.json")["config"])
+    job = CascadeJob(cfg)
+    job.run_dir = full
+    state0 = job.init()
+
+    def load(d):
+        manifest = runs.checkpoint_stem(full, d).with_suffix(".json")
+        return job.restore(state0, *runs.load_checkpoint(manifest, job.template(state0))[1:])
+
+    after0, final = load(1), load(2)
+    train = after0.train
+    redo = job.prog.collect(
+        train["wm"]["model"], train["explorers"]["actor"], job.prog.keys(cfg.seed, 1)[0],
+        jnp.bool_(False),
+        steps=job.steps_per_env, per_level=0,
+    )  # fmt: skip
+    for k in ("obs", "prev_action", "is_first"):
+        np.testing.assert_array_equal(np.asarray(redo[k]), final.data[k][envs : 2 * envs])
+    np.testing.assert_array_equal(final.data["obs"][:envs], after0.data["obs"][:envs])
+    # and the explorers did change between deployments (they were trained after collecting)
+    a0 = jax.tree.leaves(after0.train["explorers"]["actor"])[0]
+    a1 = jax.tree.leaves(final.train["explorers"]["actor"])[0]
+    assert not np.array_equal(np.asarray(a0), np.asarray(a1))
+
+
+EXTRA_CHECKS = {"tune": _check_tune, "train": _check_train, "cascade": _check_cascade}
+# checks on the run stopped partway, before it is resumed
+CUT_CHECKS = {"cascade": _check_cascade_cut}
 # what each command leaves beside config.json, metrics.jsonl, checkpoints/ and eval.json
 ARTEFACTS = {
     "train": ["report.md", "episode.gif", "plots/zero_shot.png", "plots/learning_curves.png"],
@@ -298,6 +380,8 @@ def test_command_runs_resumes_and_refuses(name, tmp_path, dataset, job_cache, mo
     stop_lines = [ln for ln in err.splitlines() if "interrupted at" in ln]
     assert len(stop_lines) == 1 and f"Resume with: openended {name} --out {cut} --resume" in err
     assert runs.latest_checkpoint(cut) is not None and not (cut / "eval.json").exists()
+    if name in CUT_CHECKS:
+        CUT_CHECKS[name](cut)
 
     # 4. refusals on resume: a changed non-budget flag, and a run held by another process
     assert main([*name.split(), "--out", str(cut), "--resume", *changed]) == 2

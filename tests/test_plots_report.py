@@ -14,6 +14,14 @@ from openended.evaluate import plots, stats
 from openended.ued import report
 
 REPS = 300
+
+
+@pytest.fixture(autouse=True)
+def _users_layout(monkeypatch):
+    """Draw with the package's layout engine, which tests/conftest.py turns off elsewhere."""
+    monkeypatch.setattr(plots, "LAYOUT", "constrained")
+
+
 LEVELS = {
     "SixteenRooms": (0.75, 0.61, 120.5, 0.92),
     "Labyrinth": (0.25, 0.20, 210.0, 0.85),

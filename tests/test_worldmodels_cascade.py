@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import json
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from openended import cli, runs
 from openended.worldmodels.cascade import (
     Disagreement,
     DisagreementConfig,
@@ -267,89 +264,6 @@ def test_lemma8_identical_policies_gain_strictly_less():
     assert chosen[0][0] != chosen[1][0] and gain == pytest.approx(best)
     with pytest.raises(ValueError, match="probability"):
         tabular_information_gain(trans, np.ones(4), pols[:1])
-
-
-def test_cascade_run_resumes_and_explorers_frozen_in_deployment(tmp_path):
-    from openended import commands, driver
-    from openended.worldmodels.cascade_run import CascadeConfig, CascadeJob
-
-    full, part = tmp_path / "full", tmp_path / "part"
-    argv = ["--deployments", "2", *TINY_FLAGS]
-    assert cli.main(["cascade", "--out", str(full), *argv]) == 0
-    # zero-shot only after the last deployment (the same compiled programs)
-    sparse = tmp_path / "sparse"
-    assert cli.main(["cascade", "--out", str(sparse), *argv, "--zero-shot-every", "2"]) == 0
-    # the same run stopped after its first deployment (as by Ctrl-C), then resumed by the CLI
-    cmd = commands.parse(
-        "openended cascade", CascadeConfig, CascadeConfig(), "", ["--out", str(part), *argv]
-    )
-    res = driver.run(CascadeJob(cmd.config), part, progress=False, on_chunk=lambda c, r: True)
-    assert res.status == "interrupted" and not (part / "eval.json").exists()
-    # a run under way can be reported on: one of two deployments, its row in the table
-    assert cli.main(["report", str(part)]) == 0
-    text = (part / "report.md").read_text()
-    assert "1 of 2 deployments" in text and "(under way)" in text
-    assert "| 0 | random |" in text and "| 1 |" not in text
-    assert cli.main(["cascade", "--out", str(part), "--resume", "--no-progress"]) == 0
-
-    def rows(d):
-        return driver.without_timings(runs.MetricsLog(d).read())
-
-    assert [r["deployment"] for r in rows(full)] == [0, 1]
-    # skipping deployment 0's zero-shot test leaves the exploration and the last test unchanged
-    s0, s1 = rows(sparse)
-    zs = ("zero_shot_", "reward_head_loss", "task_return_imagined")
-    assert not any(k.startswith(zs) for k in s0) and s1 == rows(full)[1]
-    assert s0 == {k: v for k, v in rows(full)[0].items() if not k.startswith(zs)}
-    assert json.loads((sparse / "eval.json").read_text())["per_deployment"][
-        "zero_shot_success"
-    ] == [None, s1["zero_shot_success"]]
-    assert rows(part) == rows(full)
-    res = json.loads((part / "eval.json").read_text())
-    assert res["deployments"] == 2 and res["method"] == "cascade" and 0 < res["coverage"] <= 1
-    text = (part / "report.md").read_text()  # rewritten at the end, from metrics.jsonl
-    assert "2 of 2 deployments" in text and "(finished)" in text
-    assert f"| 1 | cascade | 320 | {rows(part)[1]['coverage']:.3f} |" in text
-    assert (part / "plots" / "deployments.png").stat().st_size > 0
-    assert "deployments/1/coverage.png" in text
-    for name in ("world_model.msgpack", "coverage.npz", "coverage.png"):
-        assert (part / "deployments" / "1" / name).exists(), name
-    heat = np.load(part / "deployments" / "1" / "coverage.npz")
-    assert heat["visits"].shape == (2, *heat["walls"].shape) and heat["visits"].sum() > 0
-    assert not np.any(heat["visits"][:, heat["walls"]])  # nobody walks through walls
-    r0, r1 = rows(full)
-    assert r0["policy"] == "random" and r1["policy"] == "cascade"
-    assert r1["transitions"] == 320 and r1["popdiv_per_explorer"][0] == 0.0
-    assert 0 <= r1["zero_shot_success"] <= 1 and np.isfinite(r1["reward_head_loss"])
-    assert res["per_deployment"]["zero_shot_success"] == [
-        r0["zero_shot_success"],
-        r1["zero_shot_success"],
-    ]
-
-    # deployment 1's data is what the explorers saved after deployment 0 produce, untouched
-    cfg = driver.config_from_json(CascadeConfig, runs.read_json(full / "config.json")["config"])
-    job = CascadeJob(cfg)
-    job.run_dir = full
-    state0 = job.init()
-
-    def load(d):
-        manifest = runs.checkpoint_stem(full, d).with_suffix(".json")
-        return job.restore(state0, *runs.load_checkpoint(manifest, job.template(state0))[1:])
-
-    after0, final = load(1), load(2)
-    train = after0.train
-    redo = job.prog.collect(
-        train["wm"]["model"], train["explorers"]["actor"], job.prog.keys(cfg.seed, 1)[0],
-        jnp.bool_(False),
-        steps=job.steps_per_env, per_level=0,
-    )  # fmt: skip
-    for k in ("obs", "prev_action", "is_first"):
-        np.testing.assert_array_equal(np.asarray(redo[k]), final.data[k][4:8])
-    np.testing.assert_array_equal(final.data["obs"][:4], after0.data["obs"][:4])
-    # and the explorers did change between deployments (they were trained after collecting)
-    a0 = jax.tree.leaves(after0.train["explorers"]["actor"])[0]
-    a1 = jax.tree.leaves(final.train["explorers"]["actor"])[0]
-    assert not np.array_equal(np.asarray(a0), np.asarray(a1))
 
 
 def _reachable(walls: np.ndarray, start) -> np.ndarray:

@@ -12,13 +12,14 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from openended.atomic import atomic_write, atomic_write_text
+from openended.evaluate import plots
 from openended.runs import MetricsLog, read_json
 
 DPI = 110
 
 
 def _figure(w: float, h: float, n: int = 1) -> tuple[Figure, list[Any]]:
-    fig = Figure(figsize=(w, h * n), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(w, h * n), dpi=DPI, layout=plots.LAYOUT)
     FigureCanvasAgg(fig)
     axes = [fig.add_subplot(n, 1, i + 1) for i in range(n)]
     return fig, axes

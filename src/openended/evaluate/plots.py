@@ -37,6 +37,10 @@ __all__ = [
 ]
 
 DPI = 100
+# Matplotlib's layout engine for every figure the package draws. "constrained" keeps titles,
+# labels and legends apart; the test suite sets "none", which draws the same pixels' worth of
+# figure without the engine's repeated text layout (a third of a figure's drawing time).
+LAYOUT = "constrained"
 X_KEY = "env_steps"
 
 METRIC_LABELS = {
@@ -132,7 +136,7 @@ def smooth(y: np.ndarray, weight: float) -> np.ndarray:
 
 
 def new_figure(width: float, height: float) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=DPI, layout=LAYOUT)
     FigureCanvasAgg(fig)
     return fig
 
