@@ -589,3 +589,32 @@ def test_explored_value_at_a_bound_stays_inside_it(monkeypatch):
     _report(s, b, 5, 2.0)
     config, _ = s._get_new_config(a, b)
     assert config["lr"] == 0.1
+
+
+def test_the_ray_tune_example_runs(local_ray, tmp_path, monkeypatch, capsys):
+    """examples/pb2_ray_tune.py, the script of docs/ray_tune.md, at a tiny budget."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "pb2_ray_tune.py"
+    spec = importlib.util.spec_from_file_location("example_pb2_ray_tune", path)
+    mod = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, mod)
+    spec.loader.exec_module(mod)
+    # the actors cannot import the example by name: its trainable travels by value
+    ray.cloudpickle.register_pickle_by_value(mod)
+    made = []
+
+    def pb2(**kw):  # the example's scheduler, at the GP shapes the tests above compiled
+        made.append(PB2(**kw, max_data=32, gp_min_capacity=32))
+        return made[-1]
+
+    monkeypatch.setattr(mod, "PB2", pb2)
+    results = mod.main(["--iterations", "4", "--interval", "2", "--storage", str(tmp_path)])
+    assert not results.errors
+    assert [r.metrics["training_iteration"] for r in results] == [4] * 4
+    assert made[0]._num_perturbations > 0  # exploits happened
+    lrs = {lr for r in results for lr in r.metrics_dataframe["config/lr"]}
+    assert len(lrs) > 4 and all(1e-4 <= lr <= 1e-1 for lr in lrs)  # explored, in bounds
+    out = capsys.readouterr().out
+    assert "best: lr" in out and "lr schedule" in out
