@@ -11,6 +11,7 @@ from openended.rl.ppo import PPOConfig
 ALGOS = ("dr", "plr", "robust-plr", "accel", "paired", "minimax")
 TEACHER_ALGOS = ("paired", "minimax")
 ENVS = ("maze", "lava")
+"""The built-in jittable domains; :func:`openended.ued.domain.register_domain` adds more."""
 SCORES = ("pvl", "maxmc", "regret")
 GENERATORS = ("dr", "empty", "fixed")
 EDIT_CRITERIA = ("easy", "batch")
@@ -81,8 +82,9 @@ class TrainConfig:
     """One training run: an algorithm, an environment and a budget."""
 
     algo: Literal["dr", "plr", "robust-plr", "accel", "paired", "minimax"] = "accel"
-    env: Literal["maze", "lava"] = "maze"
-    """maze: the partially observable maze; lava: MiniHack-style lava grids (8 moves)."""
+    env: str = "maze"
+    """A registered domain (:mod:`openended.ued.domain`): maze, the partially observable maze;
+    lava, MiniHack-style lava grids (8 moves); or one added with ``register_domain``."""
     total_steps: int | None = None
     """Budget in environment steps, counting every rollout (training, exploratory, editing);
     10M when neither budget is given."""
@@ -148,13 +150,16 @@ class TrainConfig:
         algo = fields.get("algo", cls.algo)
         return replace_fields(apply_preset(cls(algo=algo), preset), **fields)
 
-    def validate(self) -> TrainConfig:
+    def validate(self, check_env: bool = True) -> TrainConfig:
+        """Every field's allowed values, or a ValueError naming the field, the value and what is
+        allowed. ``check_env=False`` leaves out what depends on the domain (a domain passed as an
+        instance is checked by the trainer)."""
+
         def bad(name: str, value: Any, allowed: str) -> ValueError:
             return ValueError(f"{name}={value!r} is invalid: allowed {allowed}")
 
         choices = [
             ("algo", self.algo, ALGOS),
-            ("env", self.env, ENVS),
             ("paired.placement", self.paired.placement, ("first", "last")),
             ("paired.antagonist", self.paired.antagonist, ("max", "mean")),
             ("network", self.network, NETWORKS),
@@ -225,20 +230,22 @@ class TrainConfig:
             )
         if self.algo not in ("dr", *TEACHER_ALGOS) and self.ued.buffer_size < self.num_envs:
             raise bad("ued.buffer_size", self.ued.buffer_size, f">= num_envs={self.num_envs}")
-        if self.env != "maze" and self.ued.generator == "fixed":
-            raise bad("ued.generator", "fixed", f"dr | empty on env {self.env!r}")
         if self.env != "maze" and self.algo in TEACHER_ALGOS:
             raise bad("algo", self.algo, f"dr | plr | robust-plr | accel on env {self.env!r}")
-        if self.env == "lava":
-            from openended.envs.lava import LAVA_SUITE as SUITE
+        if check_env:
+            from openended.ued.domain import domain_factory
 
-            ALIASES: dict[str, str] = {}
-        else:
-            from openended.envs.maze_suite import ALIASES, SUITE
-
-        unknown = [n for n in self.eval_suite if n not in SUITE and n not in ALIASES]
-        if unknown:
-            raise bad("eval_suite", unknown, f"names from {sorted(SUITE)}")
+            factory = domain_factory(self.env)
+            generators = getattr(factory, "generators", GENERATORS)
+            if self.ued.generator not in generators:
+                allowed = f"{' | '.join(generators)} on env {self.env!r}"
+                raise bad("ued.generator", self.ued.generator, allowed)
+            suite = getattr(factory, "heldout", None)
+            if suite is not None:
+                known = {*suite.levels, *suite.aliases}
+                unknown = [n for n in self.eval_suite if n not in known]
+                if unknown:
+                    raise bad("eval_suite", unknown, f"names from {sorted(suite.levels)}")
         if self.ppo.bptt_chunk and self.num_steps % self.ppo.bptt_chunk:
             raise bad(
                 "ppo.bptt_chunk",

@@ -1,10 +1,8 @@
-"""What a curriculum needs to know about an environment family, behind one small interface.
+"""The built-in jittable domains of chapter 4: mazes and lava grids (:mod:`openended.ued.domain`
+says what a domain is).
 
-A domain owns the environment and its parameters, the policy's encoder, the level generators,
-the ACCEL editor, the per-level complexity measures the buffer stores (always
-``shortest_path`` (-1 if unsolvable) and ``optimal_return``, plus the domain's obstacle
-counts), and zero-shot evaluation on its held-out suite. ``UEDTrainer`` is written against this
-interface, so DR, PLR, Robust PLR and ACCEL run unchanged on mazes and on lava grids.
+Both store ``shortest_path`` (-1 if unsolvable), ``optimal_return`` and their obstacle count
+per level, and evaluate zero-shot on their held-out suites through the generic evaluator.
 """
 
 from __future__ import annotations
@@ -14,25 +12,52 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from openended.envs import lava as lv
 from openended.envs import maze as mz
 from openended.envs.maze_gen import edit_level, sample_dr, sample_empty, sample_fixed
-from openended.ued.config import TrainConfig
+from openended.envs.maze_suite import ALIASES, DEFAULT_SUITE, SUITE
+from openended.ued.domain import Domain, HeldOutSuite
+
+# One environment object per family, so compiled evaluators are shared across trainers.
+MAZE_ENV = mz.Maze()
+LAVA_ENV = lv.Lava()
+
+MAZE_SUITE = HeldOutSuite(
+    env=MAZE_ENV,
+    params_for=lambda horizon: mz.MazeParams(max_steps=horizon),
+    levels=SUITE,
+    default=DEFAULT_SUITE,
+    aliases=ALIASES,
+    optimal_return=mz.optimal_return,
+)
+LAVA_SUITE = HeldOutSuite(
+    env=LAVA_ENV,
+    params_for=lambda horizon: lv.LavaParams(max_steps=horizon),
+    levels=lv.LAVA_SUITE,
+    optimal_return=lv.optimal_return,
+)
 
 
-class MazeDomain:
+class MazeDomain(Domain):
+    """The partially observable maze of side ``maze_size``; ``ued.generator`` picks DR (up to
+    ``ued.max_walls`` walls), empty rooms, or exactly ``max_walls`` walls drawn with
+    replacement."""
+
     name = "maze"
     encoder = "maze"
     num_actions = mz.NUM_ACTIONS
-    counts = ("walls",)
+    measure_names = ("walls", "shortest_path", "optimal_return")
+    generators = ("dr", "empty", "fixed")
+    heldout = MAZE_SUITE
 
-    def __init__(self, cfg: TrainConfig):
-        self.cfg = cfg
-        self.env = mz.Maze()
+    def __init__(self, cfg: Any):
+        super().__init__(cfg)
+        self.env = MAZE_ENV
         self.env_params = mz.MazeParams(max_steps=cfg.max_episode_steps)
 
-    def generate(self, key: jax.Array, n: int) -> mz.MazeLevel:
+    def sample(self, key: jax.Array, n: int) -> mz.MazeLevel:
         s, u = self.cfg.maze_size, self.cfg.ued
         if u.generator == "empty":
             gen = partial(sample_empty, height=s, width=s)
@@ -51,43 +76,43 @@ class MazeDomain:
             agent_dir=jnp.zeros((n,), jnp.int32),
         )
 
-    def edit(self, key: jax.Array, levels: mz.MazeLevel, num_edits: int) -> mz.MazeLevel:
+    def mutate(self, key: jax.Array, levels: mz.MazeLevel, num_edits: int) -> mz.MazeLevel:
         n = levels.agent_dir.shape[0]
         return jax.vmap(edit_level, (0, 0, None))(jax.random.split(key, n), levels, num_edits)
 
-    def complexity(self, levels: mz.MazeLevel) -> dict[str, jax.Array]:
-        t = self.cfg.max_episode_steps
-        return {
-            "walls": mz.num_walls(levels).astype(jnp.float32),
-            "shortest_path": jax.vmap(mz.shortest_path_length)(levels).astype(jnp.float32),
-            "optimal_return": jax.vmap(partial(mz.optimal_return, max_steps=t))(levels),
-        }
+    def measures(self, levels: mz.MazeLevel) -> dict[str, jax.Array]:
+        return maze_measures(levels, self.cfg.max_episode_steps)
 
-    def evaluate(self, net: Any, params: Any, key: jax.Array, names: Any, episodes: int):
-        from openended.ued.zeroshot import evaluate_suite
+    def render(self, level: mz.MazeLevel, tile: int = 16) -> np.ndarray:
+        from openended.envs.maze_render import render_level
 
-        return evaluate_suite(net, params, key, names, episodes)
-
-    def curve(self, net: Any, params: Any, key: jax.Array, names: Any, episodes: int):
-        from openended.ued.zeroshot import suite_solved_rates
-
-        return suite_solved_rates(net, params, key, names, episodes, "maze")
+        return render_level(level, tile)
 
 
-class LavaDomain:
+def maze_measures(levels: mz.MazeLevel, max_steps: int) -> dict[str, jax.Array]:
+    """Per-level walls, grid shortest path (-1 if unsolvable) and exact optimal return."""
+    return {
+        "walls": mz.num_walls(levels).astype(jnp.float32),
+        "shortest_path": jax.vmap(mz.shortest_path_length)(levels).astype(jnp.float32),
+        "optimal_return": jax.vmap(partial(mz.optimal_return, max_steps=max_steps))(levels),
+    }
+
+
+class LavaDomain(Domain):
     """Lava grids of side ``maze_size``; DR places up to ``ued.max_walls`` lava tiles."""
 
     name = "lava"
     encoder = "grid"
     num_actions = lv.NUM_ACTIONS
-    counts = ("lava",)
+    measure_names = ("lava", "shortest_path", "optimal_return")
+    heldout = LAVA_SUITE
 
-    def __init__(self, cfg: TrainConfig):
-        self.cfg = cfg
-        self.env = lv.Lava()
+    def __init__(self, cfg: Any):
+        super().__init__(cfg)
+        self.env = LAVA_ENV
         self.env_params = lv.check_params(cfg.max_episode_steps, 5)
 
-    def generate(self, key: jax.Array, n: int) -> lv.LavaLevel:
+    def sample(self, key: jax.Array, n: int) -> lv.LavaLevel:
         s, u = self.cfg.maze_size, self.cfg.ued
         max_lava = 0 if u.generator == "empty" else u.max_walls
         gen = partial(lv.sample_dr, height=s, width=s, max_lava=max_lava)
@@ -102,11 +127,11 @@ class LavaDomain:
             agent_pos=jnp.ones((n, 2), jnp.int32),
         )
 
-    def edit(self, key: jax.Array, levels: lv.LavaLevel, num_edits: int) -> lv.LavaLevel:
+    def mutate(self, key: jax.Array, levels: lv.LavaLevel, num_edits: int) -> lv.LavaLevel:
         n = levels.goal_pos.shape[0]
         return jax.vmap(lv.edit_level, (0, 0, None))(jax.random.split(key, n), levels, num_edits)
 
-    def complexity(self, levels: lv.LavaLevel) -> dict[str, jax.Array]:
+    def measures(self, levels: lv.LavaLevel) -> dict[str, jax.Array]:
         t = self.cfg.max_episode_steps
         return {
             "lava": lv.num_lava(levels).astype(jnp.float32),
@@ -114,19 +139,5 @@ class LavaDomain:
             "optimal_return": jax.vmap(partial(lv.optimal_return, max_steps=t))(levels),
         }
 
-    def evaluate(self, net: Any, params: Any, key: jax.Array, names: Any, episodes: int):
-        from openended.ued.zeroshot import evaluate_lava_suite
-
-        return evaluate_lava_suite(net, params, key, names, episodes)
-
-    def curve(self, net: Any, params: Any, key: jax.Array, names: Any, episodes: int):
-        from openended.ued.zeroshot import suite_solved_rates
-
-        return suite_solved_rates(net, params, key, names, episodes, "lava")
-
-
-DOMAINS = {"maze": MazeDomain, "lava": LavaDomain}
-
-
-def make_domain(cfg: TrainConfig) -> MazeDomain | LavaDomain:
-    return DOMAINS[cfg.env](cfg)
+    def render(self, level: lv.LavaLevel, tile: int = 16) -> np.ndarray:
+        return lv.render_level(level, tile)

@@ -13,16 +13,20 @@ import numpy as np
 
 from openended import driver, runs
 from openended.ued.config import TEACHER_ALGOS, TrainConfig, config_from_dict
+from openended.ued.domain import Domain
 from openended.ued.train import BRANCH_NAMES, UEDState, UEDTrainer
 
 
-def make_trainer(cfg: TrainConfig) -> Any:
-    """The trainer for ``cfg.algo``: the buffer curricula or a level-building teacher."""
+def make_trainer(cfg: TrainConfig, domain: Domain | None = None) -> Any:
+    """The trainer for ``cfg.algo``: the buffer curricula (on ``domain``, default the registered
+    ``cfg.env``) or a level-building teacher (mazes only)."""
     if cfg.algo in TEACHER_ALGOS:
         from openended.ued.paired import PAIREDTrainer
 
+        if domain is not None:
+            raise ValueError(f"algo={cfg.algo!r} builds mazes itself: it takes no domain")
         return PAIREDTrainer(cfg)
-    return UEDTrainer(cfg)
+    return UEDTrainer(cfg, domain)
 
 
 class NonFiniteLossError(driver.NonFiniteError):
@@ -96,13 +100,14 @@ def _check_finite(
 
 
 class TrainJob(driver.Job):
-    """``openended train``: a curriculum (or a teacher) on mazes or lava grids."""
+    """``openended train``: a curriculum (or a teacher) on a jittable domain (mazes, lava grids
+    or a user's ``domain``)."""
 
     spec = SPEC
 
-    def __init__(self, cfg: TrainConfig):
-        self.cfg = cfg.validate()
-        self.trainer = make_trainer(cfg)
+    def __init__(self, cfg: TrainConfig, domain: Domain | None = None):
+        self.cfg = cfg.validate(check_env=domain is None)
+        self.trainer = make_trainer(cfg, domain)
         self.spi = cfg.steps_per_iteration
         # A budget in PPO updates counts progress in updates: a chunk is log_every training
         # steps, of which some may take no gradient (filling the buffer, editing).
@@ -202,15 +207,19 @@ def train(
     progress: bool = True,
     evaluate: bool = True,
     stop_after_chunks: int | None = None,
+    domain: Domain | None = None,
 ) -> Path:
     """Train (or resume) a run in ``out``; evaluates and writes the report when it finishes.
 
-    ``stop_after_chunks`` stops early after that many chunks, as Ctrl-C would (tests).
+    ``domain`` trains on a domain instance instead of the registered ``cfg.env`` (resume it
+    with the same instance). ``stop_after_chunks`` stops early after that many chunks, as
+    Ctrl-C would (tests).
     """
     stop = None
     if stop_after_chunks is not None:
         stop = lambda chunks, row: chunks >= stop_after_chunks  # noqa: E731
-    return driver.run(TrainJob(cfg), out, resume, progress, evaluate, on_chunk=stop).run_dir
+    job = TrainJob(cfg, domain)
+    return driver.run(job, out, resume, progress, evaluate, on_chunk=stop).run_dir
 
 
 def restore_run(run_dir: str | Path) -> tuple[TrainConfig, UEDTrainer, UEDState]:
@@ -275,16 +284,14 @@ def eval_result(
 
 
 def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: UEDState) -> None:
-    """The buffer gallery (highest-scoring levels) and a GIF of the agent on a test maze."""
-    from openended.envs import maze as mz
-    from openended.envs.maze_render import render_episode, save_gif, save_level_gallery
-    from openended.envs.maze_suite import SUITE
-    from openended.ued.zeroshot import record_episode
+    """The buffer gallery (highest-scoring levels, where the domain renders levels) and, on
+    mazes and lava grids, a GIF of the agent on a held-out level."""
+    from openended.envs.maze_render import save_level_gallery
 
-    if cfg.env == "lava":
-        _write_lava_pictures(run_dir, cfg, trainer, state)
-        return
+    domain = trainer.domain
     if hasattr(state, "last_levels"):  # a teacher: its latest designs, by its return
+        from openended.envs import maze as mz
+
         last, scores = jax.device_get((state.last_levels, state.last_scores))
         top = np.argsort(-scores)[:16]
         levels = [mz.index_level(last, int(i)) for i in top]
@@ -292,53 +299,49 @@ def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: 
             f"teacher return {scores[i]:.3f}\nwalls {int(last.wall_map[i].sum())}" for i in top
         ]
         save_level_gallery(levels, titles, run_dir / "buffer_gallery.png", ncols=8)
-    elif (filled := np.nonzero(jax.device_get(state.buffer.filled))[0]).size:
+    elif domain.can_render() and np.any(jax.device_get(state.buffer.filled)):
         buf = jax.device_get(state.buffer)
-        top = filled[np.argsort(-buf.scores[filled])][:16]
-        levels = [mz.index_level(buf.levels, int(i)) for i in top]
-        titles = [
-            f"score {buf.scores[i]:.3f}\nwalls {int(buf.extras['walls'][i])} "
-            f"path {int(buf.extras['shortest_path'][i])}"
-            for i in top
-        ]
-        save_level_gallery(levels, titles, run_dir / "buffer_gallery.png", ncols=8)
-    name = "SixteenRooms" if "SixteenRooms" in SUITE else sorted(SUITE)[0]
-    entry = SUITE[name]
-    key = jax.random.PRNGKey(cfg.seed)
-    level = entry.sample(key)
-    states, info = record_episode(
-        trainer.net, state.train_state.params, level, entry.max_steps, key
-    )
-    save_gif(render_episode(states), run_dir / "episode.gif")
-    runs.write_json(run_dir / "episode.json", {"level": name, **info})
-
-
-def _write_lava_pictures(run_dir: Path, cfg: TrainConfig, trainer: Any, state: Any) -> None:
-    from openended.envs import lava
-    from openended.envs.maze_render import save_gif, save_level_gallery
-    from openended.ued.zeroshot import record_episode
-
-    buf = jax.device_get(state.buffer)
-    filled = np.nonzero(buf.filled)[0]
-    if filled.size:
+        filled = np.flatnonzero(buf.filled)
         top = filled[np.argsort(-buf.scores[filled])][:16]
         levels = [jax.tree.map(lambda x, i=int(i): x[i], buf.levels) for i in top]
+        shown = [*domain.counts, *(["shortest_path"] if "shortest_path" in buf.extras else [])]
+        names = {"shortest_path": "path"}
         titles = [
-            f"score {buf.scores[i]:.3f}\nlava {int(buf.extras['lava'][i])} "
-            f"path {int(buf.extras['shortest_path'][i])}"
+            f"score {buf.scores[i]:.3f}\n"
+            + " ".join(f"{names.get(k, k)} {int(buf.extras[k][i])}" for k in shown)
             for i in top
         ]
-        save_level_gallery(levels, titles, run_dir / "buffer_gallery.png", render=lava.render_level)
-    name = "LavaCrossingS9N2"
-    entry = lava.LAVA_SUITE[name]
+        save_level_gallery(
+            levels, titles, run_dir / "buffer_gallery.png", ncols=8, render=domain.render
+        )
+    if domain.name in ("maze", "lava"):
+        _write_episode_gif(run_dir, cfg, trainer, state)
+
+
+def _write_episode_gif(run_dir: Path, cfg: TrainConfig, trainer: Any, state: Any) -> None:
+    from openended.envs.maze_render import render_episode, save_gif
+    from openended.ued.zeroshot import record_episode
+
+    suite = trainer.domain.heldout
+    if trainer.domain.name == "lava":
+        name = "LavaCrossingS9N2"
+    else:
+        name = "SixteenRooms" if "SixteenRooms" in suite.levels else sorted(suite.levels)[0]
+    entry = suite.levels[name]
     key = jax.random.PRNGKey(cfg.seed)
     level = entry.sample(key)
     states, info = record_episode(
-        trainer.net, state.train_state.params, level, entry.max_steps, key, "lava"
+        trainer.net, state.train_state.params, level, entry.max_steps, key, suite
     )
-    frames = [
-        lava.render_level(level, agent_pos=np.asarray(p)) for p in jax.device_get(states.agent_pos)
-    ]
+    if trainer.domain.name == "lava":
+        from openended.envs import lava
+
+        frames = [
+            lava.render_level(level, agent_pos=np.asarray(p))
+            for p in jax.device_get(states.agent_pos)
+        ]
+    else:
+        frames = render_episode(states)
     save_gif(frames, run_dir / "episode.gif")
     runs.write_json(run_dir / "episode.json", {"level": name, **info})
 

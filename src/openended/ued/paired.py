@@ -41,7 +41,7 @@ from openended.rl.ppo import (
 )
 from openended.rl.sharding import shard_envs
 from openended.ued.config import TrainConfig
-from openended.ued.domains import MazeDomain
+from openended.ued.domain import make_domain
 from openended.ued.scores import (
     completed_return_stats,
     episode_returns,
@@ -82,7 +82,7 @@ class PAIREDTrainer:
         if cfg.algo not in ("paired", "minimax"):
             raise ValueError(f"PAIREDTrainer runs algo paired | minimax, got {cfg.algo!r}")
         self.paired = cfg.algo == "paired"
-        self.domain = MazeDomain(cfg)
+        self.domain = make_domain(cfg)  # maze: validate() keeps the teachers there
         self.env = AutoReplay(self.domain.env)
         self.env_params = self.domain.env_params
         self.net = ActorCritic(

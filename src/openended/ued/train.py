@@ -28,7 +28,6 @@ import numpy as np
 from flax import struct
 from flax.training.train_state import TrainState
 
-from openended.envs import maze as mz
 from openended.envs.wrappers import AutoReplay
 from openended.rl.networks import ActorCritic
 from openended.rl.ppo import (
@@ -43,6 +42,7 @@ from openended.rl.ppo import (
 from openended.rl.sharding import shard_envs
 from openended.ued import buffer as lb
 from openended.ued.config import TrainConfig
+from openended.ued.domain import OPTIMAL_RETURN, SHORTEST_PATH, Domain, make_domain
 from openended.ued.scores import episode_returns, max_mc, positive_value_loss, true_regret
 
 NEW, REPLAY, EDIT = 0, 1, 2
@@ -72,13 +72,10 @@ EDITOR_METRICS = ("editor/return", "editor/loss_total", "editor/loss_policy", "e
 
 
 def level_complexity(levels: Any, max_steps: int) -> dict[str, jax.Array]:
-    """Per-level walls, grid shortest path (-1 if unsolvable) and exact optimal return (mazes;
-    other domains have their own in :mod:`openended.ued.domains`)."""
-    return {
-        "walls": mz.num_walls(levels).astype(jnp.float32),
-        "shortest_path": jax.vmap(mz.shortest_path_length)(levels).astype(jnp.float32),
-        "optimal_return": jax.vmap(partial(mz.optimal_return, max_steps=max_steps))(levels),
-    }
+    """The maze measures (:func:`openended.ued.domains.maze_measures`), for PAIRED's designs."""
+    from openended.ued.domains import maze_measures
+
+    return maze_measures(levels, max_steps)
 
 
 def chunk_to_updates(
@@ -103,18 +100,46 @@ def chunk_to_updates(
     return jax.lax.scan(body, state, None, length=n)
 
 
+def check_domain(domain: Domain, cfg: TrainConfig) -> None:
+    """Refuse a domain that cannot run ``cfg``'s curriculum, naming what it lacks."""
+    if getattr(domain, "host_side", False):
+        raise ValueError(
+            f"domain {domain.name!r} is host-side (a Python simulator); the jitted trainer needs "
+            "a Domain whose env steps inside jit"
+        )
+    if cfg.ued.generator not in domain.generators:
+        raise ValueError(
+            f"ued.generator={cfg.ued.generator!r} is invalid: allowed "
+            f"{' | '.join(domain.generators)} on env {domain.name!r}"
+        )
+    if cfg.ued.score == "regret" and OPTIMAL_RETURN not in domain.measure_names:
+        raise ValueError(
+            f"ued.score='regret' is invalid on env {domain.name!r}: its measures have no "
+            f"{OPTIMAL_RETURN!r}; allowed pvl | maxmc"
+        )
+    if cfg.algo == "accel" and cfg.ued.editor == "random" and not domain.can_mutate():
+        raise ValueError(
+            f"algo='accel' with ued.editor='random' needs domain {domain.name!r} to define "
+            "mutate(key, levels, num_edits); allowed ued.editor='none' without it"
+        )
+    if cfg.algo == "accel" and cfg.ued.editor == "learned" and domain.name not in ("maze", "lava"):
+        raise ValueError(f"ued.editor='learned' is invalid on env {domain.name!r}: maze | lava")
+
+
 def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(jnp.where(mask, x, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
 
 
 class UEDTrainer:
-    """Holds the static parts (config, env, network); all state is in :class:`UEDState`."""
+    """Holds the static parts (config, domain, network); all state is in :class:`UEDState`.
 
-    def __init__(self, cfg: TrainConfig):
-        from openended.ued.domains import make_domain
+    ``domain`` (default: the registered ``cfg.env``) is any :class:`~openended.ued.domain.Domain`;
+    the curriculum needs only its generator, and ACCEL's random editor its ``mutate``."""
 
-        self.cfg = cfg.validate()
-        self.domain = make_domain(cfg)
+    def __init__(self, cfg: TrainConfig, domain: Domain | None = None):
+        self.cfg = cfg.validate(check_env=domain is None)
+        self.domain = make_domain(cfg) if domain is None else domain
+        check_domain(self.domain, cfg)
         self.env = AutoReplay(self.domain.env)
         self.env_params = self.domain.env_params
         self.net = ActorCritic(
@@ -154,7 +179,7 @@ class UEDTrainer:
     # -- levels -----------------------------------------------------------------------------
 
     def generate(self, key: jax.Array, n: int | None = None) -> Any:
-        return self.domain.generate(key, self.cfg.num_envs if n is None else n)
+        return self.domain.sample(key, self.cfg.num_envs if n is None else n)
 
     def _empty_levels(self, n: int) -> Any:
         return self.domain.empty_levels(n)
@@ -173,8 +198,7 @@ class UEDTrainer:
         ts = TrainState.create(apply_fn=self.net.apply, params=params, tx=self.tx)
         capacity = cfg.ued.buffer_size if self.uses_buffer else 1
         f32 = ((), jnp.float32)
-        extras = {"max_return": f32, "optimal_return": f32, "shortest_path": f32}
-        extras.update({k: f32 for k in self.domain.counts})
+        extras = {"max_return": f32, **{k: f32 for k in self.domain.measure_names}}
         buffer = lb.buffer_init(jax.tree.map(lambda x: x[0], example), capacity, extras)
         n = cfg.num_envs
         fields = dict(
@@ -234,7 +258,7 @@ class UEDTrainer:
         adv: jax.Array,
         mean_return: jax.Array,
         max_return: jax.Array,
-        optimal: jax.Array,
+        optimal: jax.Array | None,
     ) -> jax.Array:
         kind = self.cfg.ued.score
         if kind == "pvl":
@@ -264,12 +288,12 @@ class UEDTrainer:
         # and maze returns are >= 0, so 0 is the honest "best return seen so far".
         ret_max = jnp.maximum(ret_max, 0.0)
         if known is None:
-            cx = self.domain.complexity(levels)
+            cx = self.domain.measures(levels)
             max_return = ret_max
         else:
-            cx = {k: known[k] for k in ("shortest_path", "optimal_return", *self.domain.counts)}
+            cx = {k: known[k] for k in self.domain.measure_names}
             max_return = jnp.maximum(known["max_return"], ret_max)
-        scores = self._score(traj, adv, mean_return, max_return, cx["optimal_return"])
+        scores = self._score(traj, adv, mean_return, max_return, cx.get(OPTIMAL_RETURN))
         extras = {**cx, "max_return": max_return}
         done = traj.done
         metrics = {
@@ -277,14 +301,15 @@ class UEDTrainer:
             "train/solved_rate": jnp.sum(traj.solved & done) / jnp.maximum(jnp.sum(done), 1),
             "train/episodes": jnp.sum(done).astype(jnp.float32),
             "train/score": jnp.mean(scores),
-            "train/true_regret": jnp.mean(true_regret(cx["optimal_return"], mean_return)),
             **{f"complexity/train_{k}": jnp.mean(cx[k]) for k in self.domain.counts},
-            "complexity/train_shortest_path": _masked_mean(
-                cx["shortest_path"], cx["shortest_path"] >= 0
-            ),
-            "complexity/train_solvable": jnp.mean(cx["shortest_path"] >= 0),
             **losses,
         }
+        if OPTIMAL_RETURN in cx:
+            metrics["train/true_regret"] = jnp.mean(true_regret(cx[OPTIMAL_RETURN], mean_return))
+        if SHORTEST_PATH in cx:
+            path = cx[SHORTEST_PATH]
+            metrics["complexity/train_shortest_path"] = _masked_mean(path, path >= 0)
+            metrics["complexity/train_solvable"] = jnp.mean(path >= 0)
         ts_metrics = {"trained": jnp.asarray(train, jnp.float32)}
         return ts, scores, mean_return, extras, {**metrics, **ts_metrics}
 
@@ -370,7 +395,7 @@ class UEDTrainer:
         elif editor == "learned":
             children, e_traj = self.learned_edit(state.editor.params, parents, k_edit)
         else:
-            children = self.domain.edit(k_edit, parents, self.cfg.ued.num_edits)
+            children = self.domain.mutate(k_edit, parents, self.cfg.ued.num_edits)
         ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None, ppo)
         buffer, _ = lb.insert(
             state.buffer,
@@ -433,14 +458,14 @@ class UEDTrainer:
                     f"complexity/buffer_{k}": _masked_mean(buf.extras[k], buf.filled)
                     for k in self.domain.counts
                 },
-                "complexity/buffer_shortest_path": _masked_mean(
-                    buf.extras["shortest_path"], buf.filled & (buf.extras["shortest_path"] >= 0)
-                ),
                 "lr": jnp.asarray(
                     new_state.train_state.opt_state[1].hyperparams["learning_rate"], jnp.float32
                 ),
             }
         )
+        if SHORTEST_PATH in buf.extras:
+            path = buf.extras[SHORTEST_PATH]
+            m["complexity/buffer_shortest_path"] = _masked_mean(path, buf.filled & (path >= 0))
         new_state = new_state.replace(
             key=key,
             iteration=state.iteration + 1,

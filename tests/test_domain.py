@@ -1,0 +1,98 @@
+"""The public Domain protocol: the registry's refusals, a user's domain in one file
+(``examples/custom_domain.py``) trained with ACCEL end to end, and its level maths."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+from collections import deque
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from openended.ued.config import TrainConfig
+from openended.ued.domain import Domain, domain_names, register_domain
+from openended.ued.train import UEDTrainer
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "custom_domain.py"
+
+
+def _example():
+    spec = importlib.util.spec_from_file_location("custom_domain", EXAMPLE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _bfs(text: str) -> int:
+    """Fewest moves (+1, +2, -1) from cell 0 to the last cell, never on lava; -1 if none."""
+    n, dist, todo = len(text), {0: 0}, deque([0])
+    while todo:
+        i = todo.popleft()
+        for j in (i + 1, i + 2, i - 1):
+            j = min(max(j, 0), n - 1)
+            if text[j] != "L" and j not in dist:
+                dist[j] = dist[i] + 1
+                todo.append(j)
+    return dist.get(n - 1, -1)
+
+
+def test_registry_refuses_unknown_taken_and_incomplete_domains():
+    assert {"maze", "lava"} <= set(domain_names())
+    with pytest.raises(ValueError, match=r"env='nowhere' is invalid: allowed maze \| lava"):
+        TrainConfig(env="nowhere").validate()
+    with pytest.raises(ValueError, match="host-side 'carracing': openended train --env carracing"):
+        TrainConfig(env="carracing").validate()
+    with pytest.raises(ValueError, match="domain 'maze' is already registered"):
+        register_domain("maze", Domain)
+    with pytest.raises(ValueError, match="taken by a host-side domain"):
+        register_domain("bipedalwalker", Domain)
+
+    class NoEditor(Domain):  # a generator only: DR and PLR run, ACCEL's random editor cannot
+        name, num_actions = "noeditor", 3
+
+        def sample(self, key, n):
+            return jnp.zeros((n, 4), bool)
+
+    cfg = TrainConfig(algo="accel", env="noeditor", num_envs=4, num_steps=4)
+    with pytest.raises(ValueError, match="needs domain 'noeditor' to define mutate"):
+        UEDTrainer(cfg, domain=NoEditor(cfg))
+    regret = dataclasses.replace(cfg, algo="plr", ued=dataclasses.replace(cfg.ued, score="regret"))
+    with pytest.raises(ValueError, match="ued.score='regret' is invalid on env 'noeditor'"):
+        UEDTrainer(regret, domain=NoEditor(regret))
+
+
+def test_the_example_corridors_shortest_paths_match_a_bfs():
+    ex = _example()
+    texts = [*ex.HELD_OUT.values(), "." * ex.LENGTH, ".LL" + "." * (ex.LENGTH - 3)]
+    levels = jnp.array([[c == "L" for c in t] for t in texts])
+    got = np.asarray(jax.vmap(ex.shortest_path)(levels)).tolist()
+    assert got == [_bfs(t) for t in texts]
+    assert got[-2:] == [6, -1]  # an empty corridor: five jumps and a step; two lava: unsolvable
+    # The editor toggles cells: editing twice at the same cells restores the level.
+    dom = ex.LavaCorridor(ex.config())
+    key = jax.random.PRNGKey(3)
+    once = dom.mutate(key, levels, 2)
+    assert np.array_equal(np.asarray(dom.mutate(key, once, 2)), np.asarray(levels))
+    assert not np.asarray(once[:, [0, -1]]).any()  # start and goal are never lava
+
+
+def test_the_example_trains_accel_through_the_python_api(tmp_path):
+    from openended.ued.experiment import train
+
+    ex = _example()
+    cfg = dataclasses.replace(ex.config(total_updates=4), log_every=2, curve_every=2)
+    run = train(cfg, tmp_path / "run", progress=False)
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["grad_updates"] == 4
+    assert "complexity/buffer_lava" in rows[-1] and rows[-1]["buffer/size"] > 0
+    ev = json.loads((run / "eval.json").read_text())
+    assert set(ev["levels"]) == set(ex.HELD_OUT)
+    for name, text in ex.HELD_OUT.items():  # the suite's optimal return from the BFS
+        want = 1.0 - 0.9 * _bfs(text) / ex.HORIZON
+        assert ev["levels"][name]["optimal_return"] == pytest.approx(want, abs=1e-6)
+    assert (run / "buffer_gallery.png").stat().st_size > 500
