@@ -13,7 +13,7 @@ trials as actors, exploit as a checkpoint restore, asynchronous ready steps (``s
   ``hyperparam_mutations={"lr": tune.uniform(LO, HI)}`` (before 2026-12-17 it passed
   ``[LO, HI]``, which Ray's PBT reads as the two choices {LO, HI}; no result of it was recorded).
 - ``ray-std``: Ray's ``PB2`` with one change, its UCB adding kappa times the posterior standard
-  deviation instead of the variance (the GUIDE.md defect), to measure what that defect does.
+  deviation instead of the variance (the defect in docs/peers.md), to measure what that defect does.
 - ``ray-noise``: Ray's ``PB2`` with one change, a learned observation-noise variance
   (scikit-learn's ``WhiteKernel`` added to its kernel) where Ray fits a noise-free GP
   (``alpha=1e-10``), as ours does.

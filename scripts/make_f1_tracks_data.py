@@ -1,13 +1,16 @@
 """Write the package's compact copy of the Formula One centre lines.
 
-Source: ``shared/reference/f1_tracks.json`` (facebookresearch/dcd, envs/box2d/racetracks/
-formula1.py, commit 72991be: the CarRacing F1 benchmark of Jiang et al. 2021, "Replay-Guided
+Source: a JSON export of the centre lines in facebookresearch/dcd, envs/box2d/racetracks/
+formula1.py, commit 72991be (the CarRacing F1 benchmark of Jiang et al. 2021, "Replay-Guided
 Adversarial Environment Design", thesis ch. 4). Every ``STRIDE``-th point is kept, rounded to
 2 decimals: the env resamples centre lines at gymnasium's tile length (21/6 = 3.5 units) anyway,
 and the kept spacing (at most ~2.7 units) stays below it. The script prints the largest
 distance from a dropped original point to the kept polyline.
 
-    python scripts/make_f1_tracks_data.py ../shared/reference/f1_tracks.json
+    python scripts/make_f1_tracks_data.py F1_TRACKS.json
+
+``F1_TRACKS.json`` is ``{"source": ..., "tracks": [{"name": ..., "xy": [[x, y], ...], ...}]}``,
+one entry per track with its full centre line; the other keys of a track are copied as they are.
 """
 
 from __future__ import annotations
@@ -53,4 +56,6 @@ def main(src: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "/work/shared/reference/f1_tracks.json")
+    if len(sys.argv) != 2:
+        sys.exit("usage: python scripts/make_f1_tracks_data.py F1_TRACKS.json")
+    main(sys.argv[1])

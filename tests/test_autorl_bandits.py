@@ -23,7 +23,7 @@ def _marginals(p, seed=0):
 @pytest.mark.parametrize(
     "p",
     [
-        [0.9, 0.5, 0.3, 0.2, 0.1],  # GUIDE.md: the public versions give [0.65, 0.48, ...]
+        [0.9, 0.5, 0.3, 0.2, 0.1],  # public versions give [0.65, 0.48, ...] (docs/peers.md)
         [0.25, 0.25, 0.25, 0.25],
         [1.0, 0.6, 0.4, 0.0, 0.5, 0.5],
         [0.999, 0.001, 0.7, 0.3],

@@ -55,3 +55,29 @@ def test_changelog_starts_at_the_current_version():
     text = (ROOT / "CHANGELOG.md").read_text()
     versions = re.findall(r"^## (\d+\.\d+\.\d+)", text, flags=re.M)
     assert versions and versions[0] == openended.__version__
+
+
+# notes kept outside the repository, and absolute paths of the machines the project was built on
+OUTSIDE = (
+    "GUIDE" + ".md",
+    "DESIGN" + ".md",
+    "/" + "work/",
+    "shared/" + "reference",
+    "thesis" + ".txt",
+)
+
+
+def test_docs_and_sources_name_no_file_outside_the_repository():
+    files = [ROOT / "README.md", ROOT / "CHANGELOG.md", ROOT / "Makefile", ROOT / "pyproject.toml"]
+    files += sorted((ROOT / "docs").glob("*.md"))
+    for folder in ("src", "examples", "scripts", "benchmarks", "tests"):
+        files += sorted(p for p in (ROOT / folder).glob("**/*.py") if ".venv" not in p.parts)
+    found = [
+        f"{p.relative_to(ROOT)}:{i}: {word}"
+        for p in files
+        if p.exists()
+        for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1)
+        for word in OUTSIDE
+        if word in line
+    ]
+    assert not found, "\n".join(found)

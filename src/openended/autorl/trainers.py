@@ -2,7 +2,7 @@
 ``train(state, hparams, n_steps) -> (state, metrics)``, both jittable and vmappable.
 
 ``hparams`` is a dict of scalar arrays (one agent; the runner vmaps over agents). Each trainer
-is built from a static config (so ``init``'s ``config`` argument in DESIGN.md is bound at
+is built from a static config (so ``init`` takes no config argument: the config is bound at
 construction) and declares the hyperparameters it understands; a name it does not know is an
 error, a name it knows but is not given keeps the config's value. ``metrics["score"]`` is the
 number a scheduler ranks agents by. Every state has a ``key`` field: on exploit the runner
