@@ -29,8 +29,10 @@ demo: $(STAMP)
 # (tests/compile_profile.py summarises it and rewrites tests/durations.json).
 TEST_PARTS := 1/2 2/2
 
+# PYTHONDONTWRITEBYTECODE is emptied so that the first process's compiled bytecode (the package,
+# and the tests as pytest rewrites their asserts) serves the other five.
 test: $(STAMP)
-	@rc=0; for p in $(TEST_PARTS); do OPENENDED_TEST_PART=$$p $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=10 tests || rc=1; done; exit $$rc
+	@rc=0; for p in $(TEST_PARTS); do PYTHONDONTWRITEBYTECODE= OPENENDED_TEST_PART=$$p $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=10 tests || rc=1; done; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

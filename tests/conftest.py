@@ -25,8 +25,6 @@ _FAST_COMPILE = (
 if os.environ.get("OPENENDED_TEST_FAST_COMPILE", "1") != "0":
     os.environ["XLA_FLAGS"] = f"{_FAST_COMPILE} {os.environ.get('XLA_FLAGS', '')}".strip()
 
-import jax  # noqa: E402
-
 _CACHE = os.environ.get(
     "OPENENDED_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "openended-jax")
 )
@@ -36,18 +34,32 @@ _CACHE = os.environ.get(
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1" under xdist, else unset
 if _WORKER:
     _CACHE = os.path.join(_CACHE, _WORKER)
-jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
-# Figures without matplotlib's constrained layout: the engine lays every text out several times
-# per draw, a third of a figure's time, and the suite draws a few hundred figures (the train,
-# demo, cascade and tune commands' tests took 75 s instead of 94 s, warm cache, 2026-12-23). No
-# test outside test_plots_report.py looks at where a label sits; that file draws with the
-# package's own layout. OPENENDED_TEST_PLOT_LAYOUT=constrained draws everything as users get it.
-from openended.evaluate import plots as _plots  # noqa: E402
 
-_plots.LAYOUT = os.environ.get("OPENENDED_TEST_PLOT_LAYOUT", "none")
+def _runs_tests(config) -> bool:
+    """False in xdist's controller, which only hands tests out (and need not import JAX)."""
+    return hasattr(config, "workerinput") or not config.getoption("numprocesses", None)
+
+
+def pytest_configure(config):
+    if not _runs_tests(config):
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    # Figures without matplotlib's constrained layout: the engine lays every text out several
+    # times per draw, a third of a figure's time, and the suite draws a few hundred figures (the
+    # train, demo, cascade and tune commands' tests took 75 s instead of 94 s, warm cache,
+    # 2026-12-23). No test outside test_plots_report.py looks at where a label sits; that file
+    # draws with the package's own layout. OPENENDED_TEST_PLOT_LAYOUT=constrained draws
+    # everything as users get it.
+    from openended.evaluate import plots
+
+    plots.LAYOUT = os.environ.get("OPENENDED_TEST_PLOT_LAYOUT", "none")
+    if _PROFILE:
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
 
 
 # -- where the time goes: OPENENDED_COMPILE_PROFILE=FILE appends one line per test phase with its
@@ -72,8 +84,6 @@ if _PROFILE:
         if kind:
             _SPENT[kind] += duration
             _SPENT["compiles"] += kind == "compile"
-
-    jax.monitoring.register_event_duration_secs_listener(_on_duration)
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
@@ -122,6 +132,51 @@ def _part(spec: str) -> tuple[int, int]:
     return int(k), int(n)
 
 
+def _planned_units(cost: dict[str, float]) -> list[str]:
+    """Every unit known before collection: the test files, and for the files split by
+    parametrisation the ids in durations.json (an id not there is placed by `_place`)."""
+    from pathlib import Path
+
+    files = sorted(f"tests/{f.name}" for f in Path(__file__).parent.glob("test_*.py"))
+    units = [f for f in files if f not in SPLIT_BY_PARAM]
+    for path in SPLIT_BY_PARAM:
+        units += [u for u in cost if u.startswith(f"{path}[")]
+    return units
+
+
+def _deal(cost: dict[str, float], n: int) -> dict[str, int]:
+    """Each planned unit's part (0-based): heaviest first, to the part with the least so far."""
+    units = _planned_units(cost)
+    load = [0.0] * n
+    part = {}
+    for unit in sorted(units, key=lambda u: (-cost.get(u, DEFAULT_UNIT_S), units.index(u))):
+        part[unit] = min(range(n), key=lambda i: load[i])
+        load[part[unit]] += cost.get(unit, DEFAULT_UNIT_S)
+    return part
+
+
+def _place(unit: str, deal: dict[str, int], n: int) -> int:
+    import zlib
+
+    return deal[unit] if unit in deal else zlib.crc32(unit.encode()) % n
+
+
+def pytest_ignore_collect(collection_path, config):
+    """A part's workers do not import the test files dealt to other parts (each collection of
+    the whole suite imported every test module, a few seconds per worker)."""
+    spec = os.environ.get("OPENENDED_TEST_PART")
+    if not spec or collection_path.suffix != ".py":
+        return None
+    try:
+        rel = collection_path.relative_to(config.rootpath).as_posix()
+    except ValueError:
+        return None
+    if rel in SPLIT_BY_PARAM or not collection_path.name.startswith("test_"):
+        return None
+    k, n = _part(spec)
+    return True if _place(rel, _deal(_costs(), n), n) != k - 1 else None
+
+
 def pytest_collection_modifyitems(config, items):
     import pytest as _pytest
 
@@ -136,13 +191,8 @@ def pytest_collection_modifyitems(config, items):
     spec = os.environ.get("OPENENDED_TEST_PART")
     if spec:
         k, n = _part(spec)
-        load = [0.0] * n
-        mine = set()
-        for unit in sorted(order, key=lambda u: (-weight(u), order[u])):
-            j = min(range(n), key=lambda i: load[i])
-            load[j] += weight(unit)
-            if j == k - 1:
-                mine.add(unit)
+        deal = _deal(cost, n)
+        mine = {u for u in order if _place(u, deal, n) == k - 1}
         drop = [it for it in items if _unit(it.nodeid) not in mine]
         items[:] = [it for it in items if _unit(it.nodeid) in mine]
         config.hook.pytest_deselected(items=drop)

@@ -25,8 +25,6 @@ from statistics import NormalDist
 from typing import Any, TypedDict
 
 import numpy as np
-from rliable import library as rly
-from rliable import metrics
 
 from openended.checks import is_integer
 
@@ -155,6 +153,8 @@ def _interval(
         point = np.atleast_1d(np.asarray(func(*data) if isinstance(data, list) else func(data)))
         return point, np.stack([point, point])
     with _global_seed(seed, key):
+        from rliable import library as rly
+
         points, cis = rly.get_interval_estimates(
             {key: data},
             func,
@@ -168,8 +168,18 @@ def _interval(
     return point, ci
 
 
+def _aggregate_mean(x: np.ndarray) -> np.ndarray:
+    from rliable import metrics
+
+    return np.array([metrics.aggregate_mean(x)])
+
+
 def _aggregate_vector(x: np.ndarray) -> np.ndarray:
-    # One function for all four metrics so they share the same bootstrap resamples.
+    # One function for all four metrics so they share the same bootstrap resamples. rliable is
+    # imported where it is used: with its arch and scipy.stats imports it takes 2 s, which every
+    # command paid at start-up before it drew a figure.
+    from rliable import metrics
+
     return np.array(
         [
             metrics.aggregate_iqm(x),
@@ -303,7 +313,7 @@ def probability_of_improvement(
             point, ci = _interval(
                 key,
                 per_task,
-                lambda p: np.array([metrics.aggregate_mean(p)]),
+                _aggregate_mean,
                 task_bootstrap=True,
                 resample=method != CI_NONE,
                 reps=reps,
