@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 from flax.training.train_state import TrainState
 
-from openended.rl.gaussian import update
-from openended.rl.ppo import PPOConfig, make_optimizer
+from openended.rl.ppo import PPOConfig, flat_ppo_update, make_optimizer
 from openended.ued.carracing_train import (
     CarRacingConfig,
     beta_entropy,
@@ -66,7 +65,7 @@ def test_beta_ppo_learns_a_continuous_bandit():
             "advantage": r - v,
             "target": r,
         }
-        return update(k2, state, batch, cfg, loss_fn=beta_ppo_loss)[0]
+        return flat_ppo_update(k2, state, batch, cfg, beta_ppo_loss)[0]
 
     for k in jax.random.split(jax.random.PRNGKey(1), 80):
         state = step(state, k)

@@ -12,8 +12,8 @@ from flax.training.train_state import TrainState
 
 from openended import runs
 from openended.envs import walker as W
-from openended.rl.gaussian import GaussianActorCritic, act, update
-from openended.rl.ppo import PPOConfig, make_optimizer
+from openended.rl.gaussian import GaussianActorCritic, act, flat_gaussian_ppo_loss
+from openended.rl.ppo import PPOConfig, flat_ppo_update, make_optimizer
 from openended.runs import RunDirError
 
 pytestmark = pytest.mark.skipif(
@@ -43,7 +43,7 @@ def test_gaussian_ppo_learns_a_continuous_bandit():
             "advantage": r - v,
             "target": r,
         }
-        state, m = update(k3, state, batch, cfg)
+        state, m = flat_ppo_update(k3, state, batch, cfg, flat_gaussian_ppo_loss)
         return state, r.mean()
 
     rewards = []

@@ -11,8 +11,8 @@ One network, :class:`GaussianActorCritic`, serves two students:
 - The BipedalWalker student (:mod:`openended.ued.walker_train`; appendix B.3.3, after
   Kostrikov's PPO): ``hidden`` is one int, the width of two tanh layers, initial sigma 1. It
   is called on flat ``[B, obs]`` batches, ``apply(params, obs) -> (mean, log_std, value)``,
-  and trained by :func:`act` and :func:`update`, whose minibatches are random subsets of the
-  batch (no recurrence).
+  and trained by :func:`act` and :func:`openended.rl.ppo.flat_ppo_update` with
+  :func:`flat_gaussian_ppo_loss`, whose minibatches are random subsets of the batch.
 
 Policy and value have separate torsos; the log standard deviation is a state-independent
 learned vector. Actions are unsquashed samples; environments clip them to their bounds. The
@@ -28,7 +28,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax.training.train_state import TrainState
 
 from openended.rl.ppo import PPOConfig, clipped_objective
 
@@ -157,32 +156,3 @@ def flat_gaussian_ppo_loss(
         batch["target"],
         cfg,
     )
-
-
-def update(
-    key: jax.Array,
-    state: TrainState,
-    batch: dict[str, jax.Array],
-    cfg: PPOConfig,
-    loss_fn: Any = flat_gaussian_ppo_loss,
-) -> tuple[TrainState, dict[str, jax.Array]]:
-    """``epochs`` passes over the flat batch, each in ``minibatches`` random subsets.
-    ``loss_fn(params, apply_fn, minibatch, cfg) -> (loss, metrics)`` is the policy's PPO loss
-    (the Gaussian one by default; the CarRacing student passes its Beta policy's)."""
-    n = batch["obs"].shape[0]
-    if n % cfg.minibatches:
-        raise ValueError(f"ppo.minibatches={cfg.minibatches} must divide the batch size {n}")
-    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
-
-    def epoch(state: TrainState, k: jax.Array):
-        perm = jax.random.permutation(k, n).reshape(cfg.minibatches, -1)
-
-        def minibatch(state: TrainState, idx: jax.Array):
-            mb = jax.tree.map(lambda a: a[idx], batch)
-            (_, m), g = grad_fn(state.params, state.apply_fn, mb, cfg)
-            return state.apply_gradients(grads=g), m
-
-        return jax.lax.scan(minibatch, state, perm)
-
-    state, metrics = jax.lax.scan(epoch, state, jax.random.split(key, cfg.epochs))
-    return state, jax.tree.map(jnp.mean, metrics)

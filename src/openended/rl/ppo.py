@@ -340,3 +340,44 @@ def ppo_update(
     state, metrics = jax.lax.scan(epoch, state, jax.random.split(key, cfg.epochs))
     metrics = jax.tree.map(jnp.mean, metrics)
     return state, metrics
+
+
+def flat_batch(
+    obs: Any, action: Any, log_prob: Any, value: Any, advantage: Any, target: Any
+) -> dict[str, jax.Array]:
+    """A host rollout's time-major ``[T, N, ...]`` arrays as one flat ``[T * N, ...]`` batch
+    of :func:`flat_ppo_update`."""
+    cols = dict(
+        obs=obs, action=action, log_prob=log_prob, value=value, advantage=advantage, target=target
+    )
+    return {k: jnp.asarray(v).reshape(-1, *v.shape[2:]) for k, v in cols.items()}
+
+
+def flat_ppo_update(
+    key: jax.Array,
+    state: TrainState,
+    batch: dict[str, jax.Array],
+    cfg: PPOConfig,
+    loss_fn: Any,
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """PPO on a flat batch (no recurrence, any policy): ``epochs`` passes, each in
+    ``minibatches`` random subsets of the rows. ``loss_fn(params, apply_fn, minibatch, cfg) ->
+    (loss, metrics)`` is the policy's loss (:func:`openended.rl.gaussian.flat_gaussian_ppo_loss`,
+    :func:`openended.rl.beta.beta_ppo_loss`). The host-side UED students train with it."""
+    n = batch["obs"].shape[0]
+    if n % cfg.minibatches:
+        raise ValueError(f"ppo.minibatches={cfg.minibatches} must divide the batch size {n}")
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    def epoch(state: TrainState, k: jax.Array):
+        perm = jax.random.permutation(k, n).reshape(cfg.minibatches, -1)
+
+        def minibatch(state: TrainState, idx: jax.Array):
+            mb = jax.tree.map(lambda a: a[idx], batch)
+            (_, m), g = grad_fn(state.params, state.apply_fn, mb, cfg)
+            return state.apply_gradients(grads=g), m
+
+        return jax.lax.scan(minibatch, state, perm)
+
+    state, metrics = jax.lax.scan(epoch, state, jax.random.split(key, cfg.epochs))
+    return state, jax.tree.map(jnp.mean, metrics)

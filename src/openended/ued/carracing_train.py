@@ -50,22 +50,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax.training.train_state import TrainState
-from jax.scipy.special import betaln, digamma
 
 from openended import driver
 from openended.checks import check_integers
 from openended.envs import carracing_tracks as T
 from openended.envs.carracing import OBS_SHAPE, STOCK
+from openended.rl.beta import (  # noqa: F401 (CNN_LAYERS, beta_*: re-exported)
+    CNN_LAYERS,
+    BetaCNN,
+    act,
+    beta_entropy,
+    beta_log_prob,
+    beta_ppo_loss,
+)
 from openended.rl.gae import gae
-from openended.rl.gaussian import update
-from openended.rl.networks import PatchConv
-from openended.rl.ppo import PPOConfig, clipped_objective, make_optimizer
-from openended.ued import buffer as lb
+from openended.rl.normalise import RunningNorm
+from openended.rl.ppo import PPOConfig, flat_batch, flat_ppo_update, make_optimizer
+from openended.ued.curriculum import EDIT, NEW, REPLAY, Curriculum
+from openended.ued.domain import HostDomain
+from openended.ued.host_curator import HostCurator, HostCurriculumConfig
 from openended.ued.host_ued import (
     HostUEDJob,
     check_rollouts,
@@ -73,7 +80,6 @@ from openended.ued.host_ued import (
     restore_leaves,
 )
 from openended.ued.scores import positive_value_loss
-from openended.ued.walker_train import RunningNorm
 
 CARRACING_ALGOS = ("dr", "plr", "robust-plr", "accel")
 FIG_TRACKS = ("CarRacing", "Italy", "Singapore", "Germany")  # dcd's test_env_names (fig. 4.3)
@@ -83,7 +89,7 @@ ACTION_HIGH = np.array([1.0, 1.0, 1.0], np.float32)
 
 
 @dataclass(frozen=True)
-class CarRacingUEDConfig:
+class CarRacingUEDConfig(HostCurriculumConfig):
     """The curriculum's settings (``--ued.*``); defaults are dcd's ``cr_robust_plr.json``."""
 
     replay_prob: float = 0.5
@@ -193,95 +199,32 @@ def make_vector_env(cfg: CarRacingConfig) -> Any:
     )
 
 
-# -- the student: dcd's CNN with a Beta policy ----------------------------------------------
-
-
-CNN_LAYERS = ((8, 4, 2), (16, 3, 2), (32, 3, 2), (64, 3, 2), (128, 3, 1), (256, 3, 1))
-"""dcd's convolutions as (channels, kernel, stride), all VALID."""
-
-
-class BetaCNN(nn.Module):
-    """dcd's ``CarRacingNetwork`` (uncropped): ``obs [B, 96, 96, 12] uint8 -> (alpha, beta
-    [B, 3], value [B])``; convolutions Xavier-initialised with bias 0.1 as dcd does. They are
-    ``PatchConv`` (``nn.Conv``'s parameters and outputs): inside the PPO update's scans XLA's
-    CPU gradient of the native strided convolution is ~15x slower (``bench_conv_in_loop.py``)."""
-
-    hidden: int = 100
-
-    @nn.compact
-    def __call__(self, obs: jax.Array):
-        x = obs.astype(jnp.float32) / 128.0 - 1.0
-        conv = nn.initializers.xavier_uniform()
-        for i, (ch, k, s) in enumerate(CNN_LAYERS):
-            x = nn.relu(
-                PatchConv(
-                    ch,
-                    (k, k),
-                    (s, s),
-                    kernel_init=conv,
-                    bias_init=nn.initializers.constant(0.1),
-                    name=f"Conv_{i}",  # nn.Conv's names: checkpoints from before still load
-                )(x)
-            )
-        x = x.reshape(x.shape[0], -1)  # [B, 256]
-        h = nn.relu(nn.Dense(self.hidden)(x))
-        alpha = 1.0 + nn.softplus(nn.Dense(ACTION_DIM)(h))
-        beta = 1.0 + nn.softplus(nn.Dense(ACTION_DIM)(h))
-        value = nn.Dense(1)(nn.relu(nn.Dense(self.hidden)(x)))[:, 0]
-        return alpha, beta, value
-
-
-_EPS = 1e-6
-
-
-def beta_log_prob(alpha: jax.Array, beta: jax.Array, u: jax.Array) -> jax.Array:
-    u = jnp.clip(u, _EPS, 1 - _EPS)
-    lp = (alpha - 1) * jnp.log(u) + (beta - 1) * jnp.log1p(-u) - betaln(alpha, beta)
-    return lp.sum(-1)
-
-
-def beta_entropy(alpha: jax.Array, beta: jax.Array) -> jax.Array:
-    ent = (
-        betaln(alpha, beta)
-        - (alpha - 1) * digamma(alpha)
-        - (beta - 1) * digamma(beta)
-        + (alpha + beta - 2) * digamma(alpha + beta)
-    )
-    return ent.sum(-1)
-
-
-def act(
-    apply_fn: Any, params: Any, obs: jax.Array, key: jax.Array, deterministic: bool = False
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(action in [0, 1]^3, log prob, value); the Beta mean when ``deterministic``."""
-    alpha, beta, value = apply_fn(params, obs)
-    u = alpha / (alpha + beta) if deterministic else jax.random.beta(key, alpha, beta)
-    u = jnp.clip(u, _EPS, 1 - _EPS)
-    return u, beta_log_prob(alpha, beta, u), value
-
-
-def beta_ppo_loss(
-    params: Any, apply_fn: Any, batch: dict[str, jax.Array], cfg: PPOConfig
-) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """PPO's clipped objective (the shared one) for the Beta policy, on a flat minibatch."""
-    alpha, beta, value = apply_fn(params, batch["obs"])
-    return clipped_objective(
-        beta_log_prob(alpha, beta, batch["action"]),
-        beta_entropy(alpha, beta),
-        value,
-        batch["log_prob"],
-        batch["value"],
-        batch["advantage"],
-        batch["target"],
-        cfg,
-    )
-
-
 def to_env_action(u: np.ndarray) -> np.ndarray:
     return (u * (ACTION_HIGH - ACTION_LOW) + ACTION_LOW).astype(np.float32)
 
 
 # -- the curriculum and the learner ---------------------------------------------------------
+
+KIND_NAMES = {NEW: "fresh", REPLAY: "replay", EDIT: "edit"}
+KINDS_BY_NAME = {v: k for k, v in KIND_NAMES.items()}
+
+
+class CarRacingDomain(HostDomain):
+    """CarRacing tracks as a host-side domain: Bezier tracks of up to ``MAX_POINTS`` control
+    points as 25-float vectors (:meth:`BezierTrack.to_vector`), DR with ``num_points`` points,
+    and ACCEL's move / add / remove editor."""
+
+    name = "carracing"
+    vector_size = 1 + 2 * T.MAX_POINTS
+
+    def __init__(self, num_points: int = 12):
+        self.num_points = num_points
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return T.sample_dr(rng, self.num_points).to_vector()
+
+    def mutate(self, rng: np.random.Generator, level: np.ndarray, num_edits: int) -> np.ndarray:
+        return T.edit_track(rng, T.BezierTrack.from_vector(level), num_edits).to_vector()
 
 
 class CarRacingUED:
@@ -297,12 +240,17 @@ class CarRacingUED:
         )
         self.ret_norm = RunningNorm(1)  # running variance of the discounted return
         self.disc_return = np.zeros(cfg.num_envs)
-        self.buffer = lb.buffer_init(
-            jnp.zeros(1 + 2 * T.MAX_POINTS, jnp.float32), cfg.ued.buffer_size
+        self.curriculum = Curriculum.from_config(cfg.algo, cfg.ued)
+        self.curator = HostCurator(
+            CarRacingDomain(cfg.ued.num_points),
+            self.curriculum,
+            cfg.ued.buffer_size,
+            self.rng,
+            cfg.ued.num_edits,
         )
         self._act = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k))
         self._act_det = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k, deterministic=True))
-        self._update = jax.jit(lambda k, s, b: update(k, s, b, cfg.ppo, loss_fn=beta_ppo_loss))
+        self._update = jax.jit(lambda k, s, b: flat_ppo_update(k, s, b, cfg.ppo, beta_ppo_loss))
         self.envs = envs if envs is not None else make_vector_env(cfg)
         self.env_steps = 0
         self.updates = 0
@@ -313,42 +261,24 @@ class CarRacingUED:
 
     # -- curriculum ---------------------------------------------------------------------
 
-    def _fresh(self, n: int) -> np.ndarray:
-        return np.stack(
-            [T.sample_dr(self.rng, self.cfg.ued.num_points).to_vector() for _ in range(n)]
-        )
+    @property
+    def buffer(self) -> Any:
+        return self.curator.buffer
+
+    @buffer.setter
+    def buffer(self, value: Any) -> None:
+        self.curator.buffer = value
+
+    def _next_key(self) -> jax.Array:
+        self.key, k = jax.random.split(self.key)
+        return k
 
     def next_rollout(self) -> tuple[np.ndarray, np.ndarray, str]:
-        """(levels [N, 25], buffer slots or -1, kind) for the next rollout."""
-        cfg, n = self.cfg.ued, self.cfg.num_envs
-        if self.cfg.algo == "accel" and self.pending_edits is not None:
-            parents, self.pending_edits = self.pending_edits, None
-            kids = [
-                T.edit_track(self.rng, T.BezierTrack.from_vector(v), cfg.num_edits).to_vector()
-                for v in parents
-            ]
-            return np.stack(kids), -np.ones(n, int), "edit"
-        full = int(self.buffer.size) >= max(1, int(np.ceil(cfg.min_fill * cfg.buffer_size)))
-        if self.cfg.algo != "dr" and full and self.rng.uniform() < cfg.replay_prob:
-            self.key, k = jax.random.split(self.key)
-            self.buffer, idx, levels = lb.sample(
-                self.buffer, k, n, cfg.prioritization, cfg.temperature, cfg.staleness_coef
-            )
-            return np.asarray(levels), np.asarray(idx), "replay"
-        return self._fresh(n), -np.ones(n, int), "fresh"
-
-    def _curate(self, levels: np.ndarray, slots: np.ndarray, scores: np.ndarray) -> None:
-        if self.cfg.algo == "dr":
-            return
-        replayed = slots >= 0
-        if replayed.any():
-            self.buffer = lb.update(
-                self.buffer, jnp.asarray(slots[replayed]), jnp.asarray(scores[replayed])
-            )
-        if (~replayed).any():
-            self.buffer, _ = lb.insert(
-                self.buffer, jnp.asarray(levels[~replayed]), jnp.asarray(scores[~replayed])
-            )
+        """(levels [N, 25], buffer slots or -1, kind) for the next rollout (per-rollout
+        curation: under ACCEL a replay rollout is followed by one on its edited levels)."""
+        parents, self.pending_edits = self.pending_edits, None
+        levels, slots, kind = self.curator.propose(self.cfg.num_envs, self._next_key, parents)
+        return levels, slots, KIND_NAMES[kind]
 
     # -- one rollout and (maybe) an update ------------------------------------------------
 
@@ -356,7 +286,7 @@ class CarRacingUED:
         cfg = self.cfg
         n, t_max = cfg.num_envs, cfg.num_steps
         levels, slots, kind = self.next_rollout()
-        train = kind == "replay" or (kind == "fresh" and cfg.algo in ("dr", "plr"))
+        train = self.curriculum.trains(KINDS_BY_NAME[kind])
         t0 = time.perf_counter()
         obs, _ = self.envs.reset(
             seed=[int(s) for s in self.rng.integers(2**31, size=n)],
@@ -387,21 +317,14 @@ class CarRacingUED:
         _, _, last_v = jax.device_get(self._act(self.state.params, obs, k))
         adv, targets = gae(rew_buf, val_buf, done_buf, last_v, cfg.ppo.gamma, cfg.ppo.gae_lambda)
         scores = np.asarray(positive_value_loss(adv))
-        self._curate(levels, slots, scores)
-        if cfg.algo == "accel" and kind == "replay":
+        self.curator.curate(levels, slots, scores)
+        if self.curriculum.edits and kind == "replay":
             self.pending_edits = levels
         rollout_s = time.perf_counter() - t0
         row: dict[str, float] = {}
         if train:
-            flat = lambda x: jnp.asarray(x).reshape(t_max * n, *x.shape[2:])  # noqa: E731
-            batch = {
-                "obs": flat(obs_buf),
-                "action": flat(act_buf),
-                "log_prob": flat(logp_buf),
-                "value": flat(val_buf),
-                "advantage": flat(np.asarray(adv)),
-                "target": flat(np.asarray(targets)),
-            }
+            adv, targets = np.asarray(adv), np.asarray(targets)
+            batch = flat_batch(obs_buf, act_buf, logp_buf, val_buf, adv, targets)
             self.key, k = jax.random.split(self.key)
             self.state, losses = self._update(k, self.state, batch)
             row.update({k: float(v) for k, v in jax.device_get(losses).items()})

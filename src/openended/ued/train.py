@@ -24,7 +24,6 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 from flax.training.train_state import TrainState
 
@@ -42,11 +41,12 @@ from openended.rl.ppo import (
 from openended.rl.sharding import shard_envs
 from openended.ued import buffer as lb
 from openended.ued.config import TrainConfig
+from openended.ued.curriculum import EDIT as EDIT  # the kinds, re-exported for callers
+from openended.ued.curriculum import KINDS, NEW, REPLAY, Curriculum, offer, rescore
 from openended.ued.domain import OPTIMAL_RETURN, SHORTEST_PATH, Domain, make_domain
 from openended.ued.scores import episode_returns, max_mc, positive_value_loss, true_regret
 
-NEW, REPLAY, EDIT = 0, 1, 2
-BRANCH_NAMES = ("new", "replay", "edit")
+BRANCH_NAMES = KINDS
 
 
 @struct.dataclass
@@ -150,11 +150,11 @@ class UEDTrainer:
             cell=cfg.lstm_cell,
         )
         self.tx = make_optimizer(cfg.ppo)
-        algo = cfg.algo
-        self.uses_buffer = algo != "dr"
-        self.train_on_new = algo in ("dr", "plr")
-        self.edits = algo == "accel"
-        self.min_fill_size = max(1, int(np.ceil(cfg.ued.min_fill * cfg.ued.buffer_size)))
+        self.curriculum = Curriculum.from_config(cfg.algo, cfg.ued)
+        self.uses_buffer = self.curriculum.uses_buffer
+        self.train_on_new = self.curriculum.train_on_new
+        self.edits = self.curriculum.edits
+        self.min_fill_size = self.curriculum.min_fill
         self.learned_editor = self.edits and cfg.ued.editor == "learned"
         if self.learned_editor:
             import dataclasses
@@ -321,25 +321,15 @@ class UEDTrainer:
         )
         buffer = state.buffer
         if self.uses_buffer:
-            buffer, _ = lb.insert(
-                buffer, levels, scores, extras, refresh_duplicates=self.cfg.ued.refresh_duplicates
-            )
+            buffer = offer(buffer, levels, scores, extras, self.cfg.ued.refresh_duplicates)
         return state.replace(train_state=ts, buffer=buffer), m
 
     def _branch_replay(self, state: UEDState, key: jax.Array, ppo: PPOConfig):
-        u = self.cfg.ued
         k_sample, k_step = jax.random.split(key)
-        buffer, idx, levels = lb.sample(
-            state.buffer,
-            k_sample,
-            self.cfg.num_envs,
-            u.prioritization,
-            u.temperature,
-            u.staleness_coef,
-        )
+        buffer, idx, levels = self.curriculum.sample(state.buffer, k_sample, self.cfg.num_envs)
         known = jax.tree.map(lambda x: x[idx], buffer.extras)
         ts, scores, mean_return, extras, m = self._step_on(state, k_step, levels, True, known, ppo)
-        buffer = lb.update(buffer, idx, scores, {"max_return": extras["max_return"]})
+        buffer = rescore(buffer, idx, scores, {"max_return": extras["max_return"]})
         # "Easy" levels: high return and low estimated regret (thesis line 866, table B.4).
         state = state.replace(replay_levels=levels, replay_easy=mean_return - scores)
         return state.replace(train_state=ts, buffer=buffer), m
@@ -397,13 +387,7 @@ class UEDTrainer:
         else:
             children = self.domain.mutate(k_edit, parents, self.cfg.ued.num_edits)
         ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None, ppo)
-        buffer, _ = lb.insert(
-            state.buffer,
-            children,
-            scores,
-            extras,
-            refresh_duplicates=self.cfg.ued.refresh_duplicates,
-        )
+        buffer = offer(state.buffer, children, scores, extras, self.cfg.ued.refresh_duplicates)
         state = state.replace(train_state=ts, buffer=buffer)
         if editor == "learned":
             e_ts, e_metrics = self._update_editor(state, k_upd, e_traj, scores)
@@ -422,14 +406,12 @@ class UEDTrainer:
         return wrapped
 
     def choose_branch(self, state: UEDState, key: jax.Array) -> jax.Array:
-        if not self.uses_buffer:
-            return jnp.asarray(NEW, jnp.int32)
-        can_replay = state.buffer.size >= self.min_fill_size
-        replay = (jax.random.uniform(key) < self.cfg.ued.replay_prob) & can_replay
-        branch = jnp.where(replay, REPLAY, NEW)
-        if self.edits:
-            branch = jnp.where(state.last_branch == REPLAY, EDIT, branch)
-        return branch.astype(jnp.int32)
+        """The curriculum's replay decision (:meth:`Curriculum.next_kind`) as a traced int."""
+        return self.curriculum.next_kind(
+            state.last_branch == REPLAY,
+            self.curriculum.can_replay(state.buffer),
+            lambda: jax.random.uniform(key) < self.cfg.ued.replay_prob,
+        )
 
     def train_step(
         self, state: UEDState, ppo: PPOConfig | None = None

@@ -36,10 +36,13 @@ from openended import driver
 from openended.checks import check_integers
 from openended.envs import walker as W
 from openended.rl.gae import gae
-from openended.rl.gaussian import GaussianActorCritic, act, update
-from openended.rl.ppo import PPOConfig, make_optimizer
-from openended.ued import buffer as lb
+from openended.rl.gaussian import GaussianActorCritic, act, flat_gaussian_ppo_loss
+from openended.rl.normalise import RunningNorm
+from openended.rl.ppo import PPOConfig, flat_batch, flat_ppo_update, make_optimizer
 from openended.ued.alpgmm import ALPGMM, ALPGMMConfig
+from openended.ued.curriculum import Curriculum
+from openended.ued.domain import HostDomain
+from openended.ued.host_curator import HostCurator, HostCurriculumConfig
 from openended.ued.host_ued import (
     HostUEDJob,
     check_rollouts,
@@ -52,8 +55,8 @@ OBS_DIM, ACTION_DIM = 24, 4
 
 
 @dataclass(frozen=True)
-class WalkerUEDConfig:
-    """The curriculum's settings (``--ued.*``, as for the mazes)."""
+class WalkerUEDConfig(HostCurriculumConfig):
+    """The curriculum's settings (``--ued.*``, as for the mazes); rank prioritisation."""
 
     replay_prob: float = 0.9
     buffer_size: int = 1000
@@ -119,21 +122,21 @@ class WalkerConfig:
         return self
 
 
-class RunningNorm:
-    """Observation normalisation with running mean and variance (Kostrikov's PPO does this)."""
+class WalkerDomain(HostDomain):
+    """BipedalWalker terrains as a host-side domain: the 8-D design space as vectors
+    (:meth:`WalkerLevel.to_vector`), DR over it, ACCEL's easy start and its editor."""
 
-    def __init__(self, dim: int):
-        self.mean, self.var, self.count = np.zeros(dim), np.ones(dim), 1e-4
+    name = "bipedalwalker"
+    vector_size = len(W.FIELDS)
 
-    def update(self, x: np.ndarray) -> None:
-        m, v, n = x.mean(0), x.var(0), x.shape[0]
-        d, tot = m - self.mean, self.count + n
-        self.mean = self.mean + d * n / tot
-        self.var = (self.var * self.count + v * n + d**2 * self.count * n / tot) / tot
-        self.count = tot
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return W.sample_dr(rng).to_vector()
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        return np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -10, 10).astype(np.float32)
+    def sample_start(self, rng: np.random.Generator) -> np.ndarray:
+        return W.sample_easy(rng).to_vector()
+
+    def mutate(self, rng: np.random.Generator, level: np.ndarray, num_edits: int) -> np.ndarray:
+        return W.edit_level(rng, W.WalkerLevel.from_vector(level), num_edits).to_vector()
 
 
 @dataclass
@@ -160,7 +163,6 @@ class WalkerUED:
             apply_fn=self.net.apply, params=params, tx=make_optimizer(cfg.ppo)
         )
         self.norm = RunningNorm(OBS_DIM)
-        self.buffer = lb.buffer_init(jnp.zeros(len(W.FIELDS), jnp.float32), cfg.ued.buffer_size)
         self.teacher = (
             ALPGMM(
                 np.zeros(len(W.FIELDS)), W.MAXIMA, ALPGMMConfig(cfg.ued.alp_fit_rate, seed=cfg.seed)
@@ -168,9 +170,21 @@ class WalkerUED:
             if cfg.algo == "alp-gmm"
             else None
         )
+        domain = WalkerDomain()
+        fresh = {"accel": domain.sample_start, "alp-gmm": self._from_teacher}.get(cfg.algo)
+        self.curator = HostCurator(
+            domain,
+            Curriculum.from_config(cfg.algo, cfg.ued),
+            cfg.ued.buffer_size,
+            self.rng,
+            cfg.ued.num_edits,
+            fresh,
+        )
         self._act = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k))
         self._act_det = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k, deterministic=True))
-        self._update = jax.jit(lambda k, s, b: update(k, s, b, cfg.ppo))
+        self._update = jax.jit(
+            lambda k, s, b: flat_ppo_update(k, s, b, cfg.ppo, flat_gaussian_ppo_loss)
+        )
         self.envs = [W.make_env(W.WalkerLevel()) for _ in range(cfg.num_envs)]
         self.slots: list[_Slot] = []
         self.obs = np.zeros((cfg.num_envs, OBS_DIM))
@@ -182,26 +196,28 @@ class WalkerUED:
 
     # -- curriculum -------------------------------------------------------------------------
 
+    @property
+    def buffer(self) -> Any:
+        return self.curator.buffer
+
+    @buffer.setter
+    def buffer(self, value: Any) -> None:
+        self.curator.buffer = value
+
+    def _from_teacher(self, rng: np.random.Generator) -> np.ndarray:
+        return W.repair_level(self.teacher.sample(1)[0])
+
+    def _next_key(self) -> jax.Array:
+        self.key, k = jax.random.split(self.key)
+        return k
+
     def next_level(self, finished: _Slot | None) -> _Slot:
-        cfg, algo = self.cfg.ued, self.cfg.algo
-        if algo == "dr":
-            return _Slot(W.sample_dr(self.rng))
-        if algo == "alp-gmm":
-            x = self.teacher.sample(1)[0]
-            return _Slot(W.WalkerLevel.from_vector(W.repair_level(x)))
-        if algo == "accel" and finished is not None and finished.buffer_slot >= 0:
-            return _Slot(W.edit_level(self.rng, finished.level, cfg.num_edits))
-        size = int(self.buffer.size)
-        if size >= max(1, int(np.ceil(cfg.min_fill * cfg.buffer_size))) and (
-            self.rng.uniform() < cfg.replay_prob
-        ):
-            self.key, k = jax.random.split(self.key)
-            self.buffer, idx, level = lb.sample(
-                self.buffer, k, 1, "rank", cfg.temperature, cfg.staleness_coef
-            )
-            return _Slot(W.WalkerLevel.from_vector(np.asarray(level[0])), int(idx[0]))
-        gen = W.sample_easy if algo == "accel" else W.sample_dr
-        return _Slot(gen(self.rng))
+        """The curator's next level for an environment whose episode ``finished`` (per-episode
+        curation: a replayed level's episode is followed by its edit under ACCEL)."""
+        replayed = finished is not None and finished.buffer_slot >= 0
+        parents = finished.level.to_vector()[None] if replayed else None
+        levels, slots, _ = self.curator.propose(1, self._next_key, parents)
+        return _Slot(W.WalkerLevel.from_vector(levels[0]), int(slots[0]))
 
     def _start(self, i: int, slot: _Slot) -> None:
         env = self.envs[i]
@@ -216,14 +232,7 @@ class WalkerUED:
     def _finish(self, slot: _Slot) -> None:
         """Score a finished episode's level and curate it."""
         score = slot.pos_adv_sum / max(slot.pos_adv_count, 1)
-        vec = jnp.asarray(slot.level.to_vector(), jnp.float32)[None]
-        if self.cfg.algo in ("plr", "accel"):
-            if slot.buffer_slot >= 0:
-                self.buffer = lb.update(
-                    self.buffer, jnp.array([slot.buffer_slot]), jnp.array([score])
-                )
-            else:
-                self.buffer, _ = lb.insert(self.buffer, vec, jnp.array([score], jnp.float32))
+        self.curator.curate(slot.level.to_vector()[None], [slot.buffer_slot], [score])
         if self.teacher is not None:
             self.teacher.update(slot.level.to_vector()[None], np.array([slot.ret]))
         self.episodes.append(
@@ -288,15 +297,7 @@ class WalkerUED:
         for _, _, slot in ended:
             self._finish(slot)
         rollout_s = time.perf_counter() - t0
-        flat = lambda x: jnp.asarray(x).reshape(t_max * n, *x.shape[2:])  # noqa: E731
-        batch = {
-            "obs": flat(obs_buf),
-            "action": flat(act_buf),
-            "log_prob": flat(logp_buf),
-            "value": flat(val_buf),
-            "advantage": flat(adv_np),
-            "target": flat(np.asarray(targets)),
-        }
+        batch = flat_batch(obs_buf, act_buf, logp_buf, val_buf, adv_np, np.asarray(targets))
         self.key, k = jax.random.split(self.key)
         self.state, losses = self._update(k, self.state, batch)
         self.env_steps += t_max * n
