@@ -74,7 +74,7 @@ def test_gymnasium_dependency_error_is_one_line(monkeypatch, capsys):
     """gymnasium's own DependencyNotInstalled (not an ImportError) is one line too."""
     from gymnasium.error import DependencyNotInstalled
 
-    from openended.ued import walker_cli
+    from openended.ued import host_cli as walker_cli
 
     def raise_it(argv):
         raise DependencyNotInstalled('Box2D is not installed, run `pip install "gymnasium[box2d]"`')

@@ -26,12 +26,40 @@ def preset_default(args: list[str], preset: str = "thesis", algo: str = "accel")
     return apply_preset(TrainConfig(algo=known.algo), known.preset)
 
 
+def train_env(args: list[str]) -> str:
+    """The domain a ``train`` command line names: ``--env``, else (on ``--resume``) the saved
+    run's, else maze. Runs made by the old ``walker`` / ``carracing`` commands count as theirs."""
+    import argparse
+
+    from openended import runs
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--env")
+    pre.add_argument("--out", type=Path)
+    pre.add_argument("--resume", action="store_true")
+    known, _ = pre.parse_known_args(args)
+    if known.env is not None:
+        return known.env
+    path = known.out / "config.json" if known.out is not None else None
+    if known.resume and path is not None and path.is_file():
+        saved = runs.read_json(path)
+        old = {"walker": "bipedalwalker", "carracing": "carracing"}
+        return saved["config"].get("env") or old.get(saved.get("command", ""), "maze")
+    return "maze"
+
+
 def _train(args: list[str]) -> int:
     from openended.commands import error_exit, run_command
     from openended.ued.experiment import TrainJob
+    from openended.ued.host_cli import HOST_ENVS, train_host
 
+    env = train_env(args)
+    if env in HOST_ENVS:
+        return train_host(env, args)
     doc = (
-        "Train a curriculum on mazes or lava grids. Every config field is a flag; the defaults"
+        "Train a curriculum on a jittable domain (--env maze | lava | a registered one; "
+        "--env carracing | bipedalwalker run their own host loops: openended train --env "
+        "carracing --help). Every config field is a flag; the defaults"
         " are --preset's values for --algo (thesis: table B.7), and every other flag overrides"
         " them. Presets:\n" + preset_table()
     )
@@ -198,7 +226,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "train": (
         "openended.cli",
         "_train",
-        "UED on mazes or lava grids: dr | plr | robust-plr | accel | paired | minimax",
+        "UED: --env maze | lava | carracing | bipedalwalker | a registered domain; --algo ...",
     ),
     "eval": ("openended.cli", "_eval", "zero-shot evaluation of a train run on the held-out suite"),
     "report": ("openended.cli", "_report", "(re)write a train or cascade run's report and plots"),
@@ -209,14 +237,14 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     ),
     "demo": ("openended.cli", "_demo", "a short ACCEL maze run that trains, evaluates and reports"),
     "walker": (
-        "openended.ued.walker_cli",
+        "openended.ued.host_cli",
         "walker_main",
-        "UED on BipedalWalker terrains: dr | plr | accel | alp-gmm",
+        "alias of: train --env bipedalwalker (dr | plr | accel | alp-gmm)",
     ),
     "carracing": (
-        "openended.ued.carracing_cli",
+        "openended.ued.host_cli",
         "carracing_main",
-        "UED on CarRacing tracks (zero-shot on F1): dr | plr | robust-plr | accel",
+        "alias of: train --env carracing (dr | plr | robust-plr | accel; zero-shot on F1)",
     ),
     "tune": (
         "openended.autorl.cli",

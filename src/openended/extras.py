@@ -62,7 +62,13 @@ def _cascade(argv: list[str]) -> Needs:
     return [("dm_control", "mujoco"), ("mujoco", "mujoco")] if walker else []
 
 
+def _train(argv: list[str]) -> Needs:
+    env = _option(argv, "--env", "maze")
+    return _walker(argv) if env == "bipedalwalker" else UED if env == "carracing" else []
+
+
 NEEDS: dict[str, Callable[[list[str]], Needs]] = {
+    "train": _train,
     "walker": _walker,
     "carracing": lambda argv: UED,
     "rp1": _rp1,

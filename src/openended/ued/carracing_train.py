@@ -106,6 +106,8 @@ class CarRacingUEDConfig(HostCurriculumConfig):
 @dataclass(frozen=True)
 class CarRacingConfig:
     algo: Literal["dr", "plr", "robust-plr", "accel"] = "robust-plr"
+    env: Literal["carracing"] = "carracing"
+    """The domain (``openended train --env carracing``)."""
     total_steps: int = 5_000_000
     """Agent steps (each ``action_repeat`` frames), as dcd counts them."""
     seed: int = 0
@@ -142,6 +144,8 @@ class CarRacingConfig:
     )
 
     def validate(self) -> CarRacingConfig:
+        if self.env != "carracing":
+            raise ValueError(f"env={self.env!r} is invalid: allowed carracing")
         if self.algo not in CARRACING_ALGOS:
             raise ValueError(
                 f"algo={self.algo!r} is invalid: allowed {' | '.join(CARRACING_ALGOS)}"
@@ -424,7 +428,11 @@ class CarRacingJob(HostUEDJob):
     update; zero-shot curves on fig. 4.3's tracks every ``curve_every`` updates."""
 
     spec = driver.RunSpec(
-        "carracing", "total_steps", "agent steps", "aggregate.iqm.point", ("checkpoint_every",)
+        "train --env carracing",
+        "total_steps",
+        "agent steps",
+        "aggregate.iqm.point",
+        ("checkpoint_every",),
     )
     trainer_cls = CarRacingUED
 

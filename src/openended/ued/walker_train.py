@@ -71,6 +71,8 @@ class WalkerUEDConfig(HostCurriculumConfig):
 @dataclass(frozen=True)
 class WalkerConfig:
     algo: Literal["dr", "plr", "accel", "alp-gmm"] = "accel"
+    env: Literal["bipedalwalker"] = "bipedalwalker"
+    """The domain (``openended train --env bipedalwalker``)."""
     total_steps: int = 1_000_000
     seed: int = 0
     num_envs: int = 8
@@ -97,6 +99,8 @@ class WalkerConfig:
     )
 
     def validate(self) -> WalkerConfig:
+        if self.env != "bipedalwalker":
+            raise ValueError(f"env={self.env!r} is invalid: allowed bipedalwalker")
         if self.algo not in WALKER_ALGOS:
             raise ValueError(f"algo={self.algo!r} is invalid: allowed {' | '.join(WALKER_ALGOS)}")
         ued = self.ued
@@ -402,7 +406,11 @@ class WalkerJob(HostUEDJob):
     """
 
     spec = driver.RunSpec(
-        "walker", "total_steps", "env steps", "aggregate.iqm.point", ("checkpoint_every",)
+        "train --env bipedalwalker",
+        "total_steps",
+        "env steps",
+        "aggregate.iqm.point",
+        ("checkpoint_every",),
     )
     trainer_cls = WalkerUED
 
