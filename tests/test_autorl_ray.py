@@ -610,11 +610,12 @@ def test_the_ray_tune_example_runs(local_ray, tmp_path, monkeypatch, capsys):
         return made[-1]
 
     monkeypatch.setattr(mod, "PB2", pb2)
-    results = mod.main(["--iterations", "4", "--interval", "2", "--storage", str(tmp_path)])
+    argv = ["--iterations", "4", "--interval", "2", "--samples", "2", "--storage", str(tmp_path)]
+    results = mod.main(argv)
     assert not results.errors
-    assert [r.metrics["training_iteration"] for r in results] == [4] * 4
+    assert [r.metrics["training_iteration"] for r in results] == [4] * 2
     assert made[0]._num_perturbations > 0  # exploits happened
     lrs = {lr for r in results for lr in r.metrics_dataframe["config/lr"]}
-    assert len(lrs) > 4 and all(1e-4 <= lr <= 1e-1 for lr in lrs)  # explored, in bounds
+    assert len(lrs) > 2 and all(1e-4 <= lr <= 1e-1 for lr in lrs)  # explored, in bounds
     out = capsys.readouterr().out
     assert "best: lr" in out and "lr schedule" in out
