@@ -222,6 +222,8 @@ DomainFactory = Callable[[Any], Domain]
 _REGISTRY: dict[str, DomainFactory | str] = {
     "maze": "openended.ued.domains:MazeDomain",
     "lava": "openended.ued.domains:LavaDomain",
+    "minigrid-fourrooms": "openended.ued.minigrid_domain:FourRoomsDomain",
+    "minigrid-multiroom": "openended.ued.minigrid_domain:MultiRoomDomain",
 }
 HOST_DOMAINS: dict[str, str] = {
     "carracing": "openended.ued.carracing_train:CarRacingDomain",
