@@ -57,12 +57,12 @@ def small(cfg: OfflineRunConfig) -> OfflineRunConfig:
     r = dataclasses.replace
     return r(
         cfg,
-        ensemble=r(cfg.ensemble, num_members=2, num_elites=2, hidden=(16, 16), max_epochs=2),
+        ensemble=r(cfg.ensemble, num_members=2, num_elites=2, hidden=(16,), max_epochs=2),
         offline=r(
             cfg.offline,
             rollout_batch=16,
             updates_per_epoch=2,
-            sac=r(cfg.offline.sac, hidden=(16, 16), batch_size=32),
+            sac=r(cfg.offline.sac, hidden=(16,), batch_size=32),
         ),
         eval=r(
             cfg.eval,

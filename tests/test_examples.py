@@ -42,7 +42,7 @@ def test_pb2_on_your_own_trainer(capsys):
 
 
 def test_augwm_on_your_own_dataset(tmp_path, capsys):
-    argv = ["--small", "--epochs", "2", "--transitions", "400", "--out", str(tmp_path)]
+    argv = ["--small", "--epochs", "2", "--transitions", "200", "--out", str(tmp_path)]
     out = load("augwm_own_dataset").main(argv)
     assert (tmp_path / "my_data.npz").exists()
     for name in ("mopo", "augwm"):
