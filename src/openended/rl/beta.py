@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from jax.scipy.special import betaln, digamma
 
 from openended.rl.networks import PatchConv
-from openended.rl.ppo import PPOConfig, clipped_objective
+from openended.rl.ppo import PPOConfig, flat_objective
 
 ACTION_DIM = 3
 """The CNN's action dimensions (CarRacing: steer, gas, brake)."""
@@ -91,13 +91,5 @@ def beta_ppo_loss(
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """PPO's clipped objective (the shared one) for the Beta policy, on a flat minibatch."""
     alpha, beta, value = apply_fn(params, batch["obs"])
-    return clipped_objective(
-        beta_log_prob(alpha, beta, batch["action"]),
-        beta_entropy(alpha, beta),
-        value,
-        batch["log_prob"],
-        batch["value"],
-        batch["advantage"],
-        batch["target"],
-        cfg,
-    )
+    log_prob = beta_log_prob(alpha, beta, batch["action"])
+    return flat_objective(log_prob, beta_entropy(alpha, beta), value, batch, cfg)

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from openended.rl.ppo import PPOConfig, clipped_objective
+from openended.rl.ppo import PPOConfig, clipped_objective, flat_objective
 
 _ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
 
@@ -146,13 +146,5 @@ def flat_gaussian_ppo_loss(
     params: Any, apply_fn: Any, batch: dict[str, jax.Array], cfg: PPOConfig
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     mean, log_std, value = apply_fn(params, batch["obs"])
-    return clipped_objective(
-        gaussian_log_prob(mean, log_std, batch["action"]),
-        gaussian_entropy(log_std),
-        value,
-        batch["log_prob"],
-        batch["value"],
-        batch["advantage"],
-        batch["target"],
-        cfg,
-    )
+    log_prob = gaussian_log_prob(mean, log_std, batch["action"])
+    return flat_objective(log_prob, gaussian_entropy(log_std), value, batch, cfg)

@@ -342,6 +342,23 @@ def ppo_update(
     return state, metrics
 
 
+def flat_objective(
+    log_prob: jax.Array, entropy: jax.Array, value: jax.Array, batch: dict, cfg: PPOConfig
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """:func:`clipped_objective` with the old log probs, values, advantages and targets read
+    from a :func:`flat_batch` minibatch (what every flat policy's loss ends with)."""
+    return clipped_objective(
+        log_prob,
+        entropy,
+        value,
+        batch["log_prob"],
+        batch["value"],
+        batch["advantage"],
+        batch["target"],
+        cfg,
+    )
+
+
 def flat_batch(
     obs: Any, action: Any, log_prob: Any, value: Any, advantage: Any, target: Any
 ) -> dict[str, jax.Array]:

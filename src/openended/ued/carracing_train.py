@@ -53,7 +53,6 @@ from typing import Any, Literal
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax.training.train_state import TrainState
 
 from openended import driver
 from openended.checks import check_integers
@@ -69,16 +68,11 @@ from openended.rl.beta import (  # noqa: F401 (CNN_LAYERS, beta_*: re-exported)
 )
 from openended.rl.gae import gae
 from openended.rl.normalise import RunningNorm
-from openended.rl.ppo import PPOConfig, flat_batch, flat_ppo_update, make_optimizer
+from openended.rl.ppo import PPOConfig
 from openended.ued.curriculum import EDIT, NEW, REPLAY, Curriculum
 from openended.ued.domain import HostDomain
 from openended.ued.host_curator import HostCurator, HostCurriculumConfig
-from openended.ued.host_ued import (
-    HostUEDJob,
-    check_rollouts,
-    host_leaves,
-    restore_leaves,
-)
+from openended.ued.host_ued import HostLearner, HostUEDJob, check_host_config
 from openended.ued.scores import positive_value_loss
 
 CARRACING_ALGOS = ("dr", "plr", "robust-plr", "accel")
@@ -144,29 +138,13 @@ class CarRacingConfig:
     )
 
     def validate(self) -> CarRacingConfig:
-        if self.env != "carracing":
-            raise ValueError(f"env={self.env!r} is invalid: allowed carracing")
-        if self.algo not in CARRACING_ALGOS:
-            raise ValueError(
-                f"algo={self.algo!r} is invalid: allowed {' | '.join(CARRACING_ALGOS)}"
-            )
         ued = self.ued
-        check_integers(
-            (
-                ("total_steps", self.total_steps),
-                ("num_envs", self.num_envs),
-                ("num_steps", self.num_steps),
-                ("action_repeat", self.action_repeat),
-                ("frame_stack", self.frame_stack),
-                ("hidden", self.hidden),
-                ("eval_episodes", self.eval_episodes),
-                ("curve_episodes", self.curve_episodes),
-                ("checkpoint_every", self.checkpoint_every),
-                ("ued.buffer_size", ued.buffer_size),
-                ("ued.num_edits", ued.num_edits),
-            ),
-            1,
+        counts = (
+            ("action_repeat", self.action_repeat),
+            ("frame_stack", self.frame_stack),
+            ("curve_episodes", self.curve_episodes),
         )
+        check_host_config(self, "carracing", CARRACING_ALGOS, counts)
         check_integers(
             (("eval_max_frames", self.eval_max_frames), ("curve_every", self.curve_every)), 0
         )
@@ -181,7 +159,6 @@ class CarRacingConfig:
         unknown = [n for n in self.eval_tracks if n not in allowed]
         if unknown:
             raise ValueError(f"eval_tracks={unknown} is invalid: allowed {', '.join(allowed)}")
-        check_rollouts(self)
         return self
 
 
@@ -231,17 +208,11 @@ class CarRacingDomain(HostDomain):
         return T.edit_track(rng, T.BezierTrack.from_vector(level), num_edits).to_vector()
 
 
-class CarRacingUED:
+class CarRacingUED(HostLearner):
     def __init__(self, cfg: CarRacingConfig, envs: Any | None = None):
         self.cfg = cfg.validate()
-        self.rng = np.random.default_rng(cfg.seed)
-        self.key = jax.random.PRNGKey(cfg.seed)
-        self.net = BetaCNN(cfg.hidden)
-        self.key, k = jax.random.split(self.key)
-        params = self.net.init(k, jnp.zeros((1, *OBS_SHAPE), jnp.uint8))
-        self.state = TrainState.create(
-            apply_fn=self.net.apply, params=params, tx=make_optimizer(cfg.ppo)
-        )
+        obs = jnp.zeros((1, *OBS_SHAPE), jnp.uint8)
+        self._init_student(cfg, BetaCNN(cfg.hidden), obs, act, beta_ppo_loss)
         self.ret_norm = RunningNorm(1)  # running variance of the discounted return
         self.disc_return = np.zeros(cfg.num_envs)
         self.curriculum = Curriculum.from_config(cfg.algo, cfg.ued)
@@ -252,30 +223,13 @@ class CarRacingUED:
             self.rng,
             cfg.ued.num_edits,
         )
-        self._act = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k))
-        self._act_det = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k, deterministic=True))
-        self._update = jax.jit(lambda k, s, b: flat_ppo_update(k, s, b, cfg.ppo, beta_ppo_loss))
         self.envs = envs if envs is not None else make_vector_env(cfg)
-        self.env_steps = 0
-        self.updates = 0
         self.pending_edits: np.ndarray | None = None  # ACCEL: levels to edit and try next
 
     def close(self) -> None:
         self.envs.close()
 
     # -- curriculum ---------------------------------------------------------------------
-
-    @property
-    def buffer(self) -> Any:
-        return self.curator.buffer
-
-    @buffer.setter
-    def buffer(self, value: Any) -> None:
-        self.curator.buffer = value
-
-    def _next_key(self) -> jax.Array:
-        self.key, k = jax.random.split(self.key)
-        return k
 
     def next_rollout(self) -> tuple[np.ndarray, np.ndarray, str]:
         """(levels [N, 25], buffer slots or -1, kind) for the next rollout (per-rollout
@@ -302,8 +256,7 @@ class CarRacingUED:
         done_buf = np.zeros((t_max, n), bool)
         ep_returns, ep_laps = [], []
         for t in range(t_max):
-            self.key, k = jax.random.split(self.key)
-            u, logp, v = jax.device_get(self._act(self.state.params, obs, k))
+            u, logp, v = self._policy(obs)
             obs_buf[t], act_buf[t], logp_buf[t], val_buf[t] = obs, u, logp, v
             obs, r, term, _, info = self.envs.step(to_env_action(u))
             self.disc_return = self.disc_return * cfg.ppo.gamma + r
@@ -317,8 +270,7 @@ class CarRacingUED:
                 self.disc_return[term] = 0.0
                 obs_new, _ = self.envs.reset(options={"reset_mask": term})
                 obs[term] = obs_new[term]
-        self.key, k = jax.random.split(self.key)
-        _, _, last_v = jax.device_get(self._act(self.state.params, obs, k))
+        _, _, last_v = self._policy(obs)
         adv, targets = gae(rew_buf, val_buf, done_buf, last_v, cfg.ppo.gamma, cfg.ppo.gae_lambda)
         scores = np.asarray(positive_value_loss(adv))
         self.curator.curate(levels, slots, scores)
@@ -328,10 +280,7 @@ class CarRacingUED:
         row: dict[str, float] = {}
         if train:
             adv, targets = np.asarray(adv), np.asarray(targets)
-            batch = flat_batch(obs_buf, act_buf, logp_buf, val_buf, adv, targets)
-            self.key, k = jax.random.split(self.key)
-            self.state, losses = self._update(k, self.state, batch)
-            row.update({k: float(v) for k, v in jax.device_get(losses).items()})
+            row.update(self._train(obs_buf, act_buf, logp_buf, val_buf, adv, targets))
         self.env_steps += t_max * n
         self.updates += 1
         if ep_returns:
@@ -399,28 +348,19 @@ class CarRacingUED:
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "leaves": host_leaves((self.state, self.buffer)),
-            "key": np.asarray(self.key),
-            "rng": self.rng.bit_generator.state,
+            **self._base_state_dict(),
             "ret_norm": (self.ret_norm.mean, self.ret_norm.var, self.ret_norm.count),
             "disc_return": self.disc_return,
             "pending_edits": self.pending_edits,
-            "env_steps": self.env_steps,
-            "updates": self.updates,
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         """Exact restore of the student, buffer, normaliser and random streams; rollouts start
         afresh at each update, so no Box2D state is lost."""
-        template = (self.state, self.buffer)
-        self.state, self.buffer = restore_leaves(template, d["leaves"], "carracing")
-        self.key = jnp.asarray(d["key"])
-        self.rng.bit_generator.state = d["rng"]
+        self._load_base_state(d, "carracing")
         self.ret_norm.mean, self.ret_norm.var, self.ret_norm.count = d["ret_norm"]
         self.disc_return = np.asarray(d["disc_return"])
         self.pending_edits = d["pending_edits"]
-        self.env_steps = int(d["env_steps"])
-        self.updates = int(d["updates"])
 
 
 class CarRacingJob(HostUEDJob):

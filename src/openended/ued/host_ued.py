@@ -14,14 +14,41 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax.training.train_state import TrainState
 
 from openended import driver
+from openended.checks import check_integers
+from openended.rl.ppo import flat_batch, flat_ppo_update, make_optimizer
+from openended.ued.buffer import PRIORITIZATIONS
 
 
-def check_rollouts(cfg: Any) -> None:
-    """The curriculum's probabilities and temperature (``cfg.ued``) and the PPO batch of one
-    rollout (``num_envs x num_steps``, split into ``ppo.minibatches``), then ``cfg.ppo``."""
+def check_host_config(
+    cfg: Any, env: str, algos: tuple[str, ...], counts: tuple[tuple[str, Any], ...] = ()
+) -> None:
+    """A host loop's config: its ``env`` and ``algo``, the counts every host loop has plus
+    ``counts`` (each an integer >= 1), the curriculum's probabilities, temperature and
+    prioritisation (``cfg.ued``), the PPO batch of one rollout (``num_envs x num_steps``,
+    split into ``ppo.minibatches``), then ``cfg.ppo``; a ValueError names the first bad one."""
+    if cfg.env != env:
+        raise ValueError(f"env={cfg.env!r} is invalid: allowed {env}")
+    if cfg.algo not in algos:
+        raise ValueError(f"algo={cfg.algo!r} is invalid: allowed {' | '.join(algos)}")
     ued = cfg.ued
+    shared = ("total_steps", "num_envs", "num_steps", "hidden", "eval_episodes", "checkpoint_every")
+    check_integers(
+        (
+            *((name, getattr(cfg, name)) for name in shared),
+            ("ued.buffer_size", ued.buffer_size),
+            ("ued.num_edits", ued.num_edits),
+            *counts,
+        ),
+        1,
+    )
+    if ued.prioritization not in PRIORITIZATIONS:
+        raise ValueError(
+            f"ued.prioritization={ued.prioritization!r} is invalid: allowed "
+            f"{' | '.join(PRIORITIZATIONS)}"
+        )
     for name in ("replay_prob", "min_fill", "staleness_coef"):
         if not 0.0 <= getattr(ued, name) <= 1.0:
             raise ValueError(f"ued.{name}={getattr(ued, name)!r} is invalid: allowed [0, 1]")
@@ -33,6 +60,69 @@ def check_rollouts(cfg: Any) -> None:
             f"= {cfg.num_envs * cfg.num_steps}"
         )
     cfg.ppo.validate()
+
+
+class HostLearner:
+    """The student side every host loop shares: the numpy and JAX random streams (seeded by
+    ``cfg.seed``), a flat-batch PPO student with its jitted policy and update, the curator's
+    buffer, the env-step and update counters, and their checkpoint. A loop calls
+    :meth:`_init_student` first, then builds its curator (``self.curator``) and simulators."""
+
+    curator: Any
+
+    def _init_student(
+        self, cfg: Any, net: Any, example_obs: jax.Array, act_fn: Any, loss_fn: Any
+    ) -> None:
+        self.rng = np.random.default_rng(cfg.seed)
+        self.key = jax.random.PRNGKey(cfg.seed)
+        self.net = net
+        self.key, k = jax.random.split(self.key)
+        params = net.init(k, example_obs)
+        tx = make_optimizer(cfg.ppo)
+        self.state = TrainState.create(apply_fn=net.apply, params=params, tx=tx)
+        self._act = jax.jit(lambda p, o, k: act_fn(net.apply, p, o, k))
+        self._act_det = jax.jit(lambda p, o, k: act_fn(net.apply, p, o, k, deterministic=True))
+        self._update = jax.jit(lambda k, s, b: flat_ppo_update(k, s, b, cfg.ppo, loss_fn))
+        self.env_steps = 0
+        self.updates = 0
+
+    @property
+    def buffer(self) -> Any:
+        return self.curator.buffer
+
+    @buffer.setter
+    def buffer(self, value: Any) -> None:
+        self.curator.buffer = value
+
+    def _next_key(self) -> jax.Array:
+        self.key, k = jax.random.split(self.key)
+        return k
+
+    def _policy(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(action, log prob, value) of the current policy, sampled with a fresh key."""
+        return jax.device_get(self._act(self.state.params, obs, self._next_key()))
+
+    def _train(self, *rollout: Any) -> dict[str, float]:
+        """One PPO update on a rollout's ``[T, N]`` (obs, action, log prob, value, advantage,
+        target); returns its losses."""
+        self.state, losses = self._update(self._next_key(), self.state, flat_batch(*rollout))
+        return {k: float(v) for k, v in jax.device_get(losses).items()}
+
+    def _base_state_dict(self) -> dict[str, Any]:
+        return {
+            "leaves": host_leaves((self.state, self.buffer)),
+            "key": np.asarray(self.key),
+            "rng": self.rng.bit_generator.state,
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+        }
+
+    def _load_base_state(self, d: dict[str, Any], name: str) -> None:
+        self.state, self.buffer = restore_leaves((self.state, self.buffer), d["leaves"], name)
+        self.key = jnp.asarray(d["key"])
+        self.rng.bit_generator.state = d["rng"]
+        self.env_steps = int(d["env_steps"])
+        self.updates = int(d["updates"])
 
 
 def host_leaves(tree: Any) -> list[np.ndarray]:

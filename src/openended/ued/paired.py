@@ -37,9 +37,7 @@ from openended.rl.ppo import (
     ppo_update,
     reset_carry,
     rollout,
-    rollout_on_levels,
 )
-from openended.rl.sharding import shard_envs
 from openended.ued.config import TrainConfig
 from openended.ued.domain import make_domain
 from openended.ued.scores import (
@@ -48,7 +46,7 @@ from openended.ued.scores import (
     paired_regret,
     true_regret,
 )
-from openended.ued.train import chunk_to_updates, level_complexity
+from openended.ued.train import chunk_to_updates, level_complexity, play_levels
 
 
 @struct.dataclass
@@ -180,18 +178,7 @@ class PAIREDTrainer:
         return design_to_level(carry.env_state), traj
 
     def _play(self, params: Any, levels: mz.MazeLevel, key: jax.Array):
-        if self.cfg.shard_envs:
-            levels = shard_envs(levels)
-        return rollout_on_levels(
-            key,
-            params,
-            self.net,
-            self.env,
-            self.env_params,
-            levels,
-            self.cfg.num_steps,
-            self.cfg.ppo,
-        )
+        return play_levels(self, params, levels, key, self.cfg.ppo)
 
     def _update(self, ts: TrainState, key: jax.Array, batch: tuple, ppo_cfg):
         return ppo_update(key, ts, *batch, ppo_cfg)

@@ -100,6 +100,16 @@ def chunk_to_updates(
     return jax.lax.scan(body, state, None, length=n)
 
 
+def play_levels(owner: Any, params: Any, levels: Any, key: jax.Array, ppo: PPOConfig) -> tuple:
+    """One rollout of ``owner``'s student (its ``cfg``, ``net``, ``env``, ``env_params``) on
+    ``levels``, with GAE; data parallel over the local devices when ``cfg.shard_envs`` (a no-op
+    on one). The buffer trainers and PAIRED's students play through it."""
+    if owner.cfg.shard_envs:
+        levels = shard_envs(levels)
+    env, n = owner.env, owner.cfg.num_steps
+    return rollout_on_levels(key, params, owner.net, env, owner.env_params, levels, n, ppo)
+
+
 def check_domain(domain: Domain, cfg: TrainConfig) -> None:
     """Refuse a domain that cannot run ``cfg``'s curriculum, naming what it lacks."""
     if getattr(domain, "host_side", False):
@@ -228,18 +238,7 @@ class UEDTrainer:
     # -- one step ---------------------------------------------------------------------------
 
     def _rollout(self, params: Any, levels: Any, key: jax.Array, ppo: PPOConfig | None = None):
-        if self.cfg.shard_envs:  # data parallel over local devices (a no-op on one)
-            levels = shard_envs(levels)
-        return rollout_on_levels(
-            key,
-            params,
-            self.net,
-            self.env,
-            self.env_params,
-            levels,
-            self.cfg.num_steps,
-            self.cfg.ppo if ppo is None else ppo,
-        )
+        return play_levels(self, params, levels, key, self.cfg.ppo if ppo is None else ppo)
 
     def _update(
         self, state: UEDState, key: jax.Array, batch: tuple, ppo: PPOConfig

@@ -30,25 +30,18 @@ from typing import Any, Literal
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax.training.train_state import TrainState
 
 from openended import driver
-from openended.checks import check_integers
 from openended.envs import walker as W
 from openended.rl.gae import gae
 from openended.rl.gaussian import GaussianActorCritic, act, flat_gaussian_ppo_loss
 from openended.rl.normalise import RunningNorm
-from openended.rl.ppo import PPOConfig, flat_batch, flat_ppo_update, make_optimizer
+from openended.rl.ppo import PPOConfig
 from openended.ued.alpgmm import ALPGMM, ALPGMMConfig
 from openended.ued.curriculum import Curriculum
 from openended.ued.domain import HostDomain
 from openended.ued.host_curator import HostCurator, HostCurriculumConfig
-from openended.ued.host_ued import (
-    HostUEDJob,
-    check_rollouts,
-    host_leaves,
-    restore_leaves,
-)
+from openended.ued.host_ued import HostLearner, HostUEDJob, check_host_config
 
 WALKER_ALGOS = ("dr", "plr", "accel", "alp-gmm")
 OBS_DIM, ACTION_DIM = 24, 4
@@ -99,30 +92,14 @@ class WalkerConfig:
     )
 
     def validate(self) -> WalkerConfig:
-        if self.env != "bipedalwalker":
-            raise ValueError(f"env={self.env!r} is invalid: allowed bipedalwalker")
-        if self.algo not in WALKER_ALGOS:
-            raise ValueError(f"algo={self.algo!r} is invalid: allowed {' | '.join(WALKER_ALGOS)}")
-        ued = self.ued
-        check_integers(
-            (
-                ("total_steps", self.total_steps),
-                ("num_envs", self.num_envs),
-                ("num_steps", self.num_steps),
-                ("max_episode_steps", self.max_episode_steps),
-                ("hidden", self.hidden),
-                ("eval_episodes", self.eval_episodes),
-                ("checkpoint_every", self.checkpoint_every),
-                ("ued.buffer_size", ued.buffer_size),
-                ("ued.num_edits", ued.num_edits),
-                ("ued.alp_fit_rate", ued.alp_fit_rate),
-            ),
-            1,
+        counts = (
+            ("max_episode_steps", self.max_episode_steps),
+            ("ued.alp_fit_rate", self.ued.alp_fit_rate),
         )
+        check_host_config(self, "bipedalwalker", WALKER_ALGOS, counts)
         unknown = [n for n in self.eval_levels if n not in W.TEST_SUITE]
         if unknown:
             raise ValueError(f"eval_levels={unknown} is invalid: allowed {sorted(W.TEST_SUITE)}")
-        check_rollouts(self)
         return self
 
 
@@ -155,17 +132,11 @@ class _Slot:
     pos_adv_count: int = 0
 
 
-class WalkerUED:
+class WalkerUED(HostLearner):
     def __init__(self, cfg: WalkerConfig):
         self.cfg = cfg.validate()
-        self.rng = np.random.default_rng(cfg.seed)
-        self.key = jax.random.PRNGKey(cfg.seed)
-        self.net = GaussianActorCritic(ACTION_DIM, cfg.hidden)
-        self.key, k = jax.random.split(self.key)
-        params = self.net.init(k, jnp.zeros((1, OBS_DIM)))
-        self.state = TrainState.create(
-            apply_fn=self.net.apply, params=params, tx=make_optimizer(cfg.ppo)
-        )
+        net = GaussianActorCritic(ACTION_DIM, cfg.hidden)
+        self._init_student(cfg, net, jnp.zeros((1, OBS_DIM)), act, flat_gaussian_ppo_loss)
         self.norm = RunningNorm(OBS_DIM)
         self.teacher = (
             ALPGMM(
@@ -184,36 +155,17 @@ class WalkerUED:
             cfg.ued.num_edits,
             fresh,
         )
-        self._act = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k))
-        self._act_det = jax.jit(lambda p, o, k: act(self.net.apply, p, o, k, deterministic=True))
-        self._update = jax.jit(
-            lambda k, s, b: flat_ppo_update(k, s, b, cfg.ppo, flat_gaussian_ppo_loss)
-        )
         self.envs = [W.make_env(W.WalkerLevel()) for _ in range(cfg.num_envs)]
         self.slots: list[_Slot] = []
         self.obs = np.zeros((cfg.num_envs, OBS_DIM))
         for i in range(cfg.num_envs):
             self._start(i, self.next_level(None))
-        self.env_steps = 0
-        self.updates = 0
         self.episodes: list[dict[str, Any]] = []  # finished episodes not yet logged
 
     # -- curriculum -------------------------------------------------------------------------
 
-    @property
-    def buffer(self) -> Any:
-        return self.curator.buffer
-
-    @buffer.setter
-    def buffer(self, value: Any) -> None:
-        self.curator.buffer = value
-
     def _from_teacher(self, rng: np.random.Generator) -> np.ndarray:
         return W.repair_level(self.teacher.sample(1)[0])
-
-    def _next_key(self) -> jax.Array:
-        self.key, k = jax.random.split(self.key)
-        return k
 
     def next_level(self, finished: _Slot | None) -> _Slot:
         """The curator's next level for an environment whose episode ``finished`` (per-episode
@@ -265,8 +217,7 @@ class WalkerUED:
         for t in range(t_max):
             self.norm.update(self.obs)
             o = self.norm(self.obs)
-            self.key, k = jax.random.split(self.key)
-            a, logp, v = jax.device_get(self._act(self.state.params, o, k))
+            a, logp, v = self._policy(o)
             obs_buf[t], act_buf[t], logp_buf[t], val_buf[t] = o, a, logp, v
             owner.append(list(self.slots))
             for i, env in enumerate(self.envs):
@@ -282,8 +233,7 @@ class WalkerUED:
                     self._start(i, self.next_level(slot))
                 else:
                     self.obs[i] = obs
-        self.key, k = jax.random.split(self.key)
-        _, _, last_v = jax.device_get(self._act(self.state.params, self.norm(self.obs), k))
+        _, _, last_v = self._policy(self.norm(self.obs))
         adv, targets = gae(
             jnp.asarray(rew_buf),
             jnp.asarray(val_buf),
@@ -301,13 +251,10 @@ class WalkerUED:
         for _, _, slot in ended:
             self._finish(slot)
         rollout_s = time.perf_counter() - t0
-        batch = flat_batch(obs_buf, act_buf, logp_buf, val_buf, adv_np, np.asarray(targets))
-        self.key, k = jax.random.split(self.key)
-        self.state, losses = self._update(k, self.state, batch)
+        # _train blocks until the update ran, so the timing is real
+        row = self._train(obs_buf, act_buf, logp_buf, val_buf, adv_np, np.asarray(targets))
         self.env_steps += t_max * n
         self.updates += 1
-        losses = jax.device_get(losses)  # blocks until the update ran, so the timing is real
-        row: dict[str, float] = {k: float(v) for k, v in losses.items()}
         row.update({"rollout_s": rollout_s, "steps_per_s": t_max * n / (time.perf_counter() - t0)})
         return row
 
@@ -316,30 +263,21 @@ class WalkerUED:
     def state_dict(self) -> dict[str, Any]:
         """Everything the curriculum and the student carry, as host values (see resume notes)."""
         return {
-            "leaves": host_leaves((self.state, self.buffer)),
-            "key": np.asarray(self.key),
-            "rng": self.rng.bit_generator.state,
+            **self._base_state_dict(),
             "norm": (self.norm.mean, self.norm.var, self.norm.count),
             "teacher": None if self.teacher is None else self.teacher.state_dict(),
             "slots": [(s.level.to_vector(), s.buffer_slot) for s in self.slots],
-            "env_steps": self.env_steps,
-            "updates": self.updates,
         }
 
     def load_state_dict(self, d: dict[str, Any]) -> None:
         """Restore :meth:`state_dict`. Box2D worlds cannot be saved, so each environment restarts
         the level it was playing (from its start, as a fresh episode)."""
-        template = (self.state, self.buffer)
-        self.state, self.buffer = restore_leaves(template, d["leaves"], "walker")
-        self.key = jnp.asarray(d["key"])
-        self.rng.bit_generator.state = d["rng"]
+        self._load_base_state(d, "walker")
         self.norm.mean, self.norm.var, self.norm.count = d["norm"]
         if (d["teacher"] is None) != (self.teacher is None):
             raise ValueError("checkpoint does not match this walker config (ALP-GMM teacher)")
         if self.teacher is not None:
             self.teacher.load_state_dict(d["teacher"])
-        self.env_steps = int(d["env_steps"])
-        self.updates = int(d["updates"])
         self.episodes = []
         for i, (vec, slot) in enumerate(d["slots"]):
             self._start(i, _Slot(W.WalkerLevel.from_vector(np.asarray(vec)), int(slot)))

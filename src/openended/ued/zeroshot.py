@@ -117,28 +117,16 @@ def evaluate_heldout(
 
 
 def evaluate_suite(
-    net: Any,
-    net_params: Any,
-    key: jax.Array,
-    names: list[str] | tuple[str, ...] | None = None,
-    episodes: int = 10,
+    net: Any, net_params: Any, key: jax.Array, names: Any = None, episodes: int = 10
 ) -> dict[str, dict[str, float]]:
     """:func:`evaluate_heldout` on the maze suite (default: ``DEFAULT_SUITE``)."""
     return evaluate_heldout(_suite("maze"), net, net_params, key, names, episodes)
 
 
 def evaluate_lava_suite(
-    net: Any,
-    net_params: Any,
-    key: jax.Array,
-    names: list[str] | tuple[str, ...] | None = None,
-    episodes: int = 10,
+    net: Any, net_params: Any, key: jax.Array, names: Any = None, episodes: int = 10
 ) -> dict[str, dict[str, float]]:
     """:func:`evaluate_heldout` on :data:`openended.envs.lava.LAVA_SUITE`."""
-    from openended.envs import lava
-
-    for name in names or ():
-        lava.get_lava_suite_entry(name)
     return evaluate_heldout(_suite("lava"), net, net_params, key, names, episodes)
 
 
