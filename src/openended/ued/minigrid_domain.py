@@ -4,9 +4,11 @@ The environment is :class:`openended.envs.minigrid.MiniGrid`, our exact JAX port
 ``MiniGrid-FourRooms-v0`` and ``MiniGrid-MultiRoom-N4-S5-v1`` (checked against ``minigrid``
 3.3.0 in ``tests/test_minigrid.py``), at the official episode lengths (100 and 80 steps; the
 run's ``max_episode_steps`` is not used). The generator (DR) draws the official layouts'
-distribution (``sample_fourrooms`` / ``sample_multiroom``); ACCEL's editor flips inner wall
-cells and moves the goal; the held-out suite is :data:`HELDOUT_LEVELS` official layouts drawn
-with the fixed seed of :func:`openended.envs.minigrid.heldout_levels`, the same on every machine.
+distribution (``sample_fourrooms`` / ``sample_multiroom``), or with ``ued.generator="empty"``
+(ACCEL's preset) the same grids with every inner wall and door removed; ACCEL's editor flips
+inner wall cells and moves the goal; the held-out suite is :data:`HELDOUT_LEVELS` official
+layouts drawn with the fixed seed of :func:`openended.envs.minigrid.heldout_levels`, the same on
+every machine.
 
 Registered as ``minigrid-fourrooms`` and ``minigrid-multiroom``: ``openended train --env
 minigrid-fourrooms --algo accel``.
@@ -61,6 +63,18 @@ def edit_level(key: jax.Array, level: mg.MiniGridLevel, num_edits: int) -> mg.Mi
     return out
 
 
+def empty_rooms(levels: mg.MiniGridLevel) -> mg.MiniGridLevel:
+    """``levels`` with every inner wall and door removed (ACCEL's "empty" start): the official
+    grid size, agent and goal, inside the outer wall only."""
+    inner = jnp.zeros(levels.wall_map.shape, bool).at[..., 1:-1, 1:-1].set(True)
+    return levels.replace(
+        wall_map=levels.wall_map & ~inner,
+        door_pos=jnp.full_like(levels.door_pos, -1),
+        door_mask=jnp.zeros_like(levels.door_mask),
+        door_open=jnp.zeros_like(levels.door_open),
+    )
+
+
 def num_walls(levels: mg.MiniGridLevel) -> jax.Array:
     """Wall cells inside the outer wall, per level."""
     return levels.wall_map[..., 1:-1, 1:-1].sum((-1, -2))
@@ -83,7 +97,7 @@ class _MiniGridDomain(Domain):
     encoder = "maze"  # the egocentric 7x7 view and the direction, as in the maze
     num_actions = mg.NUM_ACTIONS
     measure_names = ("walls", SHORTEST_PATH)
-    generators = ("dr",)
+    generators = ("dr", "empty")
     minigrid: ClassVar[str] = ""
     title: ClassVar[str] = ""
 
@@ -93,7 +107,8 @@ class _MiniGridDomain(Domain):
         self.env_params = mg.check_params(max_steps=mg.DOMAINS[self.minigrid].max_steps)
 
     def sample(self, key: jax.Array, n: int) -> mg.MiniGridLevel:
-        return jax.vmap(mg.DOMAINS[self.minigrid].sample)(jax.random.split(key, n))
+        levels = jax.vmap(mg.DOMAINS[self.minigrid].sample)(jax.random.split(key, n))
+        return empty_rooms(levels) if self.cfg.ued.generator == "empty" else levels
 
     def mutate(self, key: jax.Array, levels: mg.MiniGridLevel, num_edits: int) -> mg.MiniGridLevel:
         n = levels.agent_dir.shape[0]
