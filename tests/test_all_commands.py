@@ -71,7 +71,7 @@ COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
         ["--algo", "plr"],
         "algo: saved 'accel', given 'plr'",
     ),
-    "walker": (
+    "train --env bipedalwalker": (
         [
             *["--algo", "plr", "--total-steps", "64", "--num-envs", "2", "--num-steps", "16"],
             *["--max-episode-steps", "20", "--hidden", "8", "--eval-episodes", "1"],
@@ -80,6 +80,16 @@ COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
         ],
         ["--ued.replay-prob", "0.5"],
         "ued.replay_prob: saved 0.9, given 0.5",
+    ),
+    "train --env carracing": (
+        [
+            *["--algo", "robust-plr", "--total-steps", "16", "--num-envs", "2", "--num-steps", "4"],
+            *["--ppo.minibatches", "2", "--ppo.epochs", "1", "--ued.buffer-size", "4"],
+            *["--eval-tracks", "CarRacing", "--eval-episodes", "1", "--eval-max-frames", "8"],
+            *["--checkpoint-every", "1"],
+        ],
+        ["--ued.temperature", "0.5"],
+        "ued.temperature: saved 1.0, given 0.5",
     ),
     "tune": (
         [
@@ -140,7 +150,7 @@ COMMANDS["cascade"] = (
     ["--lam", "0.5"],
     "lam: saved 0.1, given 0.5",
 )
-NOT_IDENTICAL = {"walker"}
+NOT_IDENTICAL = {"train --env bipedalwalker"}
 
 
 def _check_tune(run: Path) -> None:
@@ -267,7 +277,8 @@ ARTEFACTS = {
         *["report.md", "buffer_gallery.png", "episode.gif", "plots/training_curves.png"],
         *["plots/complexity.png", "plots/zero_shot.png"],
     ],
-    "walker": ["plots/training.png"],
+    "train --env bipedalwalker": ["plots/training.png"],
+    "train --env carracing": ["plots/training.png", "plots/episode.gif"],
     "tune": ["report.md", "plots/population.png", "plots/schedules.png"],
     "dvd": ["plots/trajectories.png", "plots/curves.png"],
     "dvd-td3": ["plots/trajectories.png"],

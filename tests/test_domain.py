@@ -96,3 +96,15 @@ def test_the_example_trains_accel_through_the_python_api(tmp_path):
         want = 1.0 - 0.9 * _bfs(text) / ex.HORIZON
         assert ev["levels"][name]["optimal_return"] == pytest.approx(want, abs=1e-6)
     assert (run / "buffer_gallery.png").stat().st_size > 500
+
+
+@pytest.mark.parametrize("old, env", [("walker", "bipedalwalker"), ("carracing", "carracing")])
+def test_the_old_host_commands_print_the_new_form(old, env, capsys):
+    from openended.cli import main
+
+    with pytest.raises(SystemExit) as done:
+        main([old, "--algo", "dr", "--help"])
+    assert done.value.code == 0
+    assert f"openended {old} is an alias of: openended train --env {env} --algo dr" in (
+        capsys.readouterr().err
+    )

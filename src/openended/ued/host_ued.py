@@ -9,6 +9,7 @@ and its PPO update.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, ClassVar
 
 import jax
@@ -62,6 +63,16 @@ def check_host_config(
     cfg.ppo.validate()
 
 
+@functools.cache
+def _student_fns(net: Any, ppo: Any, act_fn: Any, loss_fn: Any) -> tuple[Any, Any, Any]:
+    """The jitted policy (sampled, deterministic) and PPO update of a student, shared by every
+    trainer of the same network and PPO settings (a resumed or repeated run compiles nothing)."""
+    act = jax.jit(lambda p, o, k: act_fn(net.apply, p, o, k))
+    act_det = jax.jit(lambda p, o, k: act_fn(net.apply, p, o, k, deterministic=True))
+    update = jax.jit(lambda k, s, b: flat_ppo_update(k, s, b, ppo, loss_fn))
+    return act, act_det, update
+
+
 class HostLearner:
     """The student side every host loop shares: the numpy and JAX random streams (seeded by
     ``cfg.seed``), a flat-batch PPO student with its jitted policy and update, the curator's
@@ -80,9 +91,7 @@ class HostLearner:
         params = net.init(k, example_obs)
         tx = make_optimizer(cfg.ppo)
         self.state = TrainState.create(apply_fn=net.apply, params=params, tx=tx)
-        self._act = jax.jit(lambda p, o, k: act_fn(net.apply, p, o, k))
-        self._act_det = jax.jit(lambda p, o, k: act_fn(net.apply, p, o, k, deterministic=True))
-        self._update = jax.jit(lambda k, s, b: flat_ppo_update(k, s, b, cfg.ppo, loss_fn))
+        self._act, self._act_det, self._update = _student_fns(net, cfg.ppo, act_fn, loss_fn)
         self.env_steps = 0
         self.updates = 0
 
