@@ -11,7 +11,7 @@ probabilistic ensemble on them, a MOPO policy inside it, and an AugWM policy (DA
 thesis eq. 6.12) inside the same ensemble, and evaluates both zero-shot on a grid of masses and
 dampings the data never saw, and on an episode whose dynamics change half way. Run it::
 
-    python examples/augwm_own_dataset.py                    # a few minutes on a CPU
+    python examples/augwm_own_dataset.py                    # 6 min on a busy 2-core CPU
     python examples/augwm_own_dataset.py --dataset my.npz   # your own file instead
     python examples/augwm_own_dataset.py --epochs 2 --small # a quick look (tests use this)
 

@@ -15,7 +15,7 @@ their new hyperparameters with a time-varying GP bandit.
 Here the trainer is SGD with momentum on a noisy least-squares problem, tuning the learning
 rate and the momentum. Run it::
 
-    python examples/pb2_own_trainer.py              # 20 rounds, under a minute on a CPU
+    python examples/pb2_own_trainer.py              # 20 rounds, about a minute on 2 cores
     python examples/pb2_own_trainer.py --method pbt # the same with PBT's random perturbations
 """
 

@@ -7,8 +7,8 @@ trainable saves its state in a checkpoint every step: an exploit restores anothe
 checkpoint into it, with the new hyperparameters in ``config``. Needs ``ray[tune]``
 (``pip install 'openended[ray]'``). Run it::
 
-    python examples/pb2_ray_tune.py                  # 50 iterations, about two minutes on 2 CPUs
-    python examples/pb2_ray_tune.py --iterations 10  # shorter
+    python examples/pb2_ray_tune.py                  # 50 iterations
+    python examples/pb2_ray_tune.py --iterations 10  # 49 s on a busy 2-core CPU
 """
 
 from __future__ import annotations
