@@ -7,7 +7,7 @@ trainable saves its state in a checkpoint every step: an exploit restores anothe
 checkpoint into it, with the new hyperparameters in ``config``. Needs ``ray[tune]``
 (``pip install 'openended[ray]'``). Run it::
 
-    python examples/pb2_ray_tune.py                  # 50 iterations
+    python examples/pb2_ray_tune.py                  # 50 iterations, 3 min 47 s (busy 2 cores)
     python examples/pb2_ray_tune.py --iterations 10  # 49 s on a busy 2-core CPU
 """
 
