@@ -16,6 +16,10 @@ prints the aggregate.
 
     .venv/bin/python benchmarks/bench_maze_equal_updates.py --total-updates 500 --seeds 0 1 2
 
+``--env minigrid-fourrooms`` (or any registered jittable domain) runs the same comparison there,
+under ``benchmarks/results/<env>_equal_updates`` and ``runs/<env>_equal_updates`` by default;
+the primary metric is then the solved rate on that domain's held-out layouts.
+
 ``--algos accel-dr`` runs a one-change variant (ACCEL editing DR levels, not empty rooms) into
 the same comparison, to test whether ACCEL's place at this budget comes from its levels.
 """
@@ -46,8 +50,9 @@ def run_dir(root: Path, algo: str, seed: int, updates: int) -> Path:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--root", type=Path, default=Path("benchmarks/results/maze_equal_updates"))
-    ap.add_argument("--work", type=Path, default=Path("runs/maze_equal_updates"))
+    ap.add_argument("--env", default="maze", help="a registered jittable domain")
+    ap.add_argument("--root", type=Path, default=None, help="default: results/<env>_equal_updates")
+    ap.add_argument("--work", type=Path, default=None, help="default: runs/<env>_equal_updates")
     ap.add_argument("--total-updates", type=int, default=500)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--algos", nargs="+", default=list(ALGOS), choices=[*ALGOS, *VARIANTS])
@@ -58,6 +63,8 @@ def main() -> int:
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--report-only", action="store_true", help="compare the complete runs only")
     args = ap.parse_args()
+    args.root = args.root or Path(f"benchmarks/results/{args.env}_equal_updates")
+    args.work = args.work or Path(f"runs/{args.env}_equal_updates")
 
     groups: dict[str, list[Path]] = {a: [] for a in args.algos}
     for seed in args.seeds:  # seed-major: a partial sitting covers every algorithm
@@ -77,6 +84,7 @@ def main() -> int:
             cfg = TrainConfig.from_preset(
                 args.preset,
                 algo=base,
+                env=args.env,
                 **change,
                 seed=seed,
                 total_updates=args.total_updates,
