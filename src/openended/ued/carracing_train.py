@@ -385,11 +385,8 @@ class CarRacingJob(HostUEDJob):
                 row[f"zeroshot/{name}/lap_fraction"] = r["lap_fraction"]
         return tr, row
 
-    def postfix(self, row):
-        return {
-            "sps": f"{row['steps_per_s']:.1f}",
-            "ret": f"{row.get('train/return', float('nan')):.0f}",
-        }
+    postfix_digits = (1, 0)
+    score_name = "lap fraction"
 
     def finish(self, run_dir: Path, tr: CarRacingUED) -> dict[str, Any]:
         from openended.evaluate.stats import summarize_run_eval
@@ -402,10 +399,6 @@ class CarRacingJob(HostUEDJob):
         write_episode_gif(tr, STOCK, run_dir / "plots" / "episode.gif", gif_frames)
         tr.close()
         return result
-
-    def summary(self, result) -> str:
-        iqm = result["aggregate"]["iqm"]
-        return f"lap fraction IQM {iqm['point']:.3f} [{iqm['ci'][0]:.3f}, {iqm['ci'][1]:.3f}]"
 
 
 def write_carracing_plots(run_dir: Path, tr: CarRacingUED, levels: dict[str, dict]) -> None:

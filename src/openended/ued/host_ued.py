@@ -157,6 +157,10 @@ class HostUEDJob(driver.Job):
 
     trainer_cls: ClassVar[type]
     watch = ("loss/",)
+    postfix_digits: ClassVar[tuple[int, int]] = (0, 1)
+    """Decimals of the progress bar's steps per second and return."""
+    score_name: ClassVar[str] = "solved rate"
+    """What ``eval.json``'s aggregate is (the summary line names it)."""
 
     def __init__(self, cfg: Any):
         self.cfg = cfg.validate()
@@ -175,6 +179,18 @@ class HostUEDJob(driver.Job):
 
     def checkpoint(self, tr: Any) -> tuple[None, dict[str, Any]]:
         return None, tr.state_dict()
+
+    def postfix(self, row: dict[str, Any]) -> dict[str, str]:
+        sps, ret = self.postfix_digits
+        return {
+            "sps": f"{row['steps_per_s']:.{sps}f}",
+            "ret": f"{row.get('train/return', float('nan')):.{ret}f}",
+        }
+
+    def summary(self, result: dict[str, Any]) -> str:
+        iqm = result["aggregate"]["iqm"]
+        point, (low, high) = iqm["point"], iqm["ci"]
+        return f"{self.score_name} IQM {point:.3f} [{low:.3f}, {high:.3f}]"
 
     def restore(self, tr: Any, tree: Any, host: Any) -> Any:
         try:

@@ -365,11 +365,7 @@ class WalkerJob(HostUEDJob):
         row["buffer/size"] = int(tr.buffer.size)
         return tr, row
 
-    def postfix(self, row):
-        return {
-            "sps": f"{row['steps_per_s']:.0f}",
-            "ret": f"{row.get('train/return', float('nan')):.1f}",
-        }
+    postfix_digits = (0, 1)
 
     def finish(self, run_dir: Path, tr: WalkerUED) -> dict[str, Any]:
         from openended.evaluate.stats import summarize_run_eval
@@ -378,10 +374,6 @@ class WalkerJob(HostUEDJob):
         result["aggregate"] = summarize_run_eval(result["levels"])
         write_walker_plots(run_dir, tr)
         return result
-
-    def summary(self, result) -> str:
-        iqm = result["aggregate"]["iqm"]
-        return f"solved rate IQM {iqm['point']:.3f} [{iqm['ci'][0]:.3f}, {iqm['ci'][1]:.3f}]"
 
 
 def train_walker(
