@@ -108,3 +108,36 @@ def test_the_old_host_commands_print_the_new_form(old, env, capsys):
     assert f"openended {old} is an alias of: openended train --env {env} --algo dr" in (
         capsys.readouterr().err
     )
+
+
+def test_a_run_budgeted_in_updates_whose_buffer_cannot_fill_stops_with_a_message(
+    tmp_path, monkeypatch
+):
+    """Robust PLR trains on replays only; empty corridors are one level, which the buffer holds
+    once, so it never reaches min_fill and no update ever happens: the run must stop, not loop."""
+    from openended.ued import experiment
+
+    real, calls = experiment.TrainJob.advance, []
+
+    def advance(self, state, limit):  # a regression fails here instead of hanging the suite
+        calls.append(1)
+        assert len(calls) <= 3 * experiment.STALL_CHUNKS, "the stalled run did not stop"
+        return real(self, state, limit)
+
+    monkeypatch.setattr(experiment.TrainJob, "advance", advance)
+    ex = _example()
+    cfg = dataclasses.replace(
+        ex.config(total_updates=2), algo="robust-plr", log_every=1, curve_every=0
+    )
+    cfg = dataclasses.replace(cfg, ued=dataclasses.replace(cfg.ued, generator="empty"))
+    n = experiment.STALL_CHUNKS
+    with pytest.raises(
+        experiment.StalledCurriculumError,
+        match=f"no PPO update and no new buffer level in {n} chunks of 1 training steps "
+        r"\(buffer 1 of 256 levels, replays start at ued.min_fill=0.1\)",
+    ):
+        experiment.train(cfg, tmp_path / "run", progress=False)
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    # the first chunk put the one level in the buffer; the next n made no progress
+    assert len(calls) == n + 1 and len(rows) == n
+    assert all(r["grad_updates"] == 0 and r["buffer/size"] == 1 for r in rows)

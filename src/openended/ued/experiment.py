@@ -33,6 +33,16 @@ class NonFiniteLossError(driver.NonFiniteError):
     """A loss became NaN or infinite: the run stops before the bad state is checkpointed."""
 
 
+class StalledCurriculumError(ValueError):
+    """A run budgeted in PPO updates makes neither updates nor buffer entries: it would loop
+    forever (a generator whose levels the buffer already holds never fills it to min_fill)."""
+
+
+# Chunks in a row without a PPO update or a new buffer entry before a run budgeted in updates
+# stops: filling the buffer always adds levels unless every one is a duplicate.
+STALL_CHUNKS = 10
+
+
 SPEC = driver.RunSpec(
     command="train",
     budget="total_steps",
@@ -81,6 +91,12 @@ def _summarize(m: dict[str, np.ndarray], iteration: int, cfg: TrainConfig) -> di
     return row
 
 
+def _buffer_fill(state: Any) -> int | None:
+    """How many buffer slots hold a level (None for a trainer without a buffer)."""
+    buffer = getattr(state, "buffer", None)
+    return None if buffer is None else int(np.sum(jax.device_get(buffer.filled)))
+
+
 def _check_finite(
     m: dict[str, np.ndarray], first_iteration: int, first_update: int, steps_per_iteration: int
 ) -> None:
@@ -117,6 +133,7 @@ class TrainJob(driver.Job):
         self.chunk = cfg.log_every if self.by_updates else cfg.log_every * self.spi
         self.checkpoint_every = cfg.checkpoint_every
         self.watch = ("loss/", "editor/loss")
+        self._stalled = 0  # chunks in a row without progress (STALL_CHUNKS)
 
     @property
     def budget(self) -> int:  # env steps: whole training steps, the last one may pass it
@@ -144,7 +161,9 @@ class TrainJob(driver.Job):
         if self.by_updates:
             n = self.cfg.log_every
             target = jnp.asarray(updates_before + limit, jnp.int32)
+            filled_before = _buffer_fill(state)
             state, m = self.trainer.train_chunk_to(state, n, target)
+            self._check_stall(state, updates_before, filled_before)
         else:
             n = max(1, limit // self.spi)
             state, m = self.trainer.train_chunk(state, n)
@@ -158,6 +177,21 @@ class TrainJob(driver.Job):
         if k and (updates // k > updates_before // k or self.progress(state) >= self.budget):
             row.update(self.curve(state))
         return state, [*rows, row]
+
+    def _check_stall(self, state: Any, updates_before: int, filled_before: int | None) -> None:
+        stalled = int(state.grad_updates) == updates_before
+        stalled &= filled_before is not None and _buffer_fill(state) == filled_before
+        self._stalled = self._stalled + 1 if stalled else 0
+        if self._stalled >= STALL_CHUNKS:
+            u = self.cfg.ued
+            raise StalledCurriculumError(
+                f"no PPO update and no new buffer level in {STALL_CHUNKS} chunks of "
+                f"{self.cfg.log_every} training steps (buffer {filled_before} of "
+                f"{u.buffer_size} levels, replays start at ued.min_fill={u.min_fill}): the "
+                "generator's levels are all already in the buffer. Lower --ued.min-fill, use a "
+                "generator with more distinct levels, or budget the run in env steps "
+                "(--total-steps)"
+            )
 
     def curve(self, state: UEDState) -> dict[str, Any]:
         """One point of the learning curves: zero-shot solved rate per eval-suite level."""
@@ -368,4 +402,5 @@ __all__ = [
     "restore_run",
     "finish_run",
     "NonFiniteLossError",
+    "StalledCurriculumError",
 ]
