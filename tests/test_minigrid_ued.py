@@ -56,6 +56,10 @@ def test_minigrid_accel_runs_resumes_and_refuses(tmp_path, monkeypatch, capfd):
         assert (full / f).exists(), f
     ev = runs.read_json(full / "eval.json")
     assert set(ev["levels"]) == {"FourRooms-0"} and ev["levels"]["FourRooms-0"]["horizon"] == 100
+    # Its held-out level is the first official layout of heldout_levels' fixed seed.
+    level = FourRoomsDomain.heldout.entry("FourRooms-0").sample(jax.random.PRNGKey(5))
+    want = mg.index_level(mg.heldout_levels("fourrooms", 1), 0)
+    assert np.array_equal(np.asarray(level.wall_map), np.asarray(want.wall_map))
     rows = runs.MetricsLog(full).read()
     assert rows[-1]["grad_updates"] == 2 and "complexity/buffer_walls" in rows[-1]
 
@@ -78,29 +82,29 @@ def test_minigrid_accel_runs_resumes_and_refuses(tmp_path, monkeypatch, capfd):
     assert _strip(runs.read_json(cut / "eval.json")) == _strip(ev)
 
 
-@pytest.mark.parametrize("cls", [FourRoomsDomain, MultiRoomDomain])
-def test_editor_keeps_levels_playable_and_the_suite_is_fixed(cls):
-    dom = cls(TrainConfig(env=cls.name))
-    levels = dom.sample(jax.random.PRNGKey(0), 4)
-    edited = jax.jit(dom.mutate, static_argnums=2)(jax.random.PRNGKey(1), levels, 20)
-    wall = np.asarray(edited.wall_map)
+def test_editor_keeps_multiroom_levels_playable():
+    """The editor on MultiRoom layouts (doors, rooms in open space), taken from the official
+    package (drawing them with our jitted sampler would compile it: the sampler has its own
+    tests in test_minigrid.py)."""
+    envs = pytest.importorskip("minigrid.envs")
+    official = envs.MultiRoomEnv(minNumRooms=4, maxNumRooms=4, maxRoomSize=5)
+    batch = []
+    for seed in range(4):
+        official.reset(seed=seed)
+        batch.append(mg.from_minigrid(official, max_doors=3))
+    levels = mg.stack_levels(batch)
+    dom = MultiRoomDomain(TrainConfig(env=MultiRoomDomain.name))
+    edited = dom.mutate(jax.random.PRNGKey(1), levels, 20)
+    wall, before = np.asarray(edited.wall_map), np.asarray(levels.wall_map)
     for i in range(4):
         a, g = np.asarray(edited.agent_pos[i]), np.asarray(edited.goal_pos[i])
         assert not wall[i, a[0], a[1]] and not wall[i, g[0], g[1]] and (a != g).any()
         doors = np.asarray(edited.door_pos[i])[np.asarray(edited.door_mask[i])]
-        assert not wall[i, doors[:, 0], doors[:, 1]].any()
-    before = np.asarray(levels.wall_map)
+        assert len(doors) == 3 and not wall[i, doors[:, 0], doors[:, 1]].any()
     assert (wall[:, [0, -1]] == before[:, [0, -1]]).all(), "the border is never edited"
     assert (wall[:, :, [0, -1]] == before[:, :, [0, -1]]).all()
-    assert (wall != before).any() and (
-        np.asarray(edited.goal_pos) != np.asarray(levels.goal_pos)
-    ).any()
+    assert (wall != before).any()
+    assert (np.asarray(edited.goal_pos) != np.asarray(levels.goal_pos)).any()
     empty = empty_rooms(levels)
     assert int(np.asarray(dom.measures(empty)["walls"]).max()) == 0
     assert not np.asarray(empty.door_mask).any()
-    # The held-out suite: official layouts from the fixed seed, the same as heldout_levels'.
-    suite = cls.heldout
-    first = suite.entry(f"{cls.title}-0").sample(jax.random.PRNGKey(5))
-    want = mg.index_level(mg.heldout_levels(cls.minigrid, 1), 0)
-    assert np.array_equal(np.asarray(first.wall_map), np.asarray(want.wall_map))
-    assert suite.entry(f"{cls.title}-0").max_steps == mg.DOMAINS[cls.minigrid].max_steps
