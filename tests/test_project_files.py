@@ -81,3 +81,58 @@ def test_docs_and_sources_name_no_file_outside_the_repository():
         if word in line
     ]
     assert not found, "\n".join(found)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """Module -> the package modules it imports, anywhere in the file (in functions too)."""
+    import ast
+
+    src = ROOT / "src"
+    mods = {}
+    for p in src.rglob("*.py"):
+        parts = list(p.relative_to(src).with_suffix("").parts)
+        mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+
+    def resolve(name: str) -> str | None:
+        while name and name not in mods:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for m, p in mods.items():
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+            else:
+                continue
+            graph[m] |= {r for r in map(resolve, names) if r and r != m}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of more than one module."""
+    reach = {m: set() for m in graph}
+    for m in graph:
+        todo = list(graph[m])
+        while todo:
+            n = todo.pop()
+            if n not in reach[m]:
+                reach[m].add(n)
+                todo.extend(graph[n])
+    comps = {frozenset(n for n in reach[m] if m in reach[n]) | {m} for m in graph if m in reach[m]}
+    return [set(c) for c in comps]
+
+
+# ued/domain.py evaluates through ued/zeroshot.py, which imports the domain protocol back
+# (both imports of the cycle are inside functions); left to the curriculum work of issue 37
+KNOWN_CYCLES = [{"openended.ued.domain", "openended.ued.domains", "openended.ued.zeroshot"}]
+
+
+def test_no_import_cycle_in_src():
+    graph = _import_graph()
+    assert "openended.worldmodels.cascade_program" in graph["openended.worldmodels.cascade_walker"]
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [{"a", "b", "c"}]
+    new = [sorted(c) for c in _cycles(graph) if not any(c <= k for k in KNOWN_CYCLES)]
+    assert not new, f"import cycles in src/: {new}"

@@ -482,3 +482,62 @@ def test_continuous_cascade_gradient_of_an_explorer_ignores_later_explorers(cont
     np.testing.assert_allclose(leaves(g2, 0), leaves(g, 0), rtol=1e-5, atol=1e-8)
     np.testing.assert_allclose(leaves(g2, 1), leaves(g, 1), rtol=1e-5, atol=1e-8)
     assert np.abs(leaves(g0, 2) - leaves(g, 2)).max() > 1e-6
+
+
+# -- the grids are the registered curriculum domains; coverage is the jitted one ---------------
+
+
+def test_grids_are_the_registered_domains_and_draw_one_level_per_key():
+    from openended.ued.domain import domain_factory
+    from openended.worldmodels.cascade_run import ENVS, GRIDS, make_domain
+
+    assert set(GRIDS) | {"walker"} == set(ENVS)
+    registered = {"maze": "maze", "fourrooms": "minigrid-fourrooms"}
+    key = jax.random.key(5)
+    for name, reg in registered.items():
+        dom = make_domain(name)
+        assert isinstance(dom, domain_factory(reg)) and dom.name == reg
+        # every env of a deployment draws its own level: sample(key, n) is sample_level's vmap
+        batch = jax.jit(dom.sample, static_argnums=1)(key, 3)
+        one = jax.jit(jax.vmap(dom.sample_level))(jax.random.split(key, 3))
+        for a, b in zip(jax.tree.leaves(batch), jax.tree.leaves(one), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="'walker' is no grid"):
+        make_domain("walker")
+
+
+def test_coverage_counts_are_the_python_sets_of_visited_cells():
+    """The maze counts its free cells (unreachable ones included), one episode per row and the
+    union of a level's rows, and each explorer's visits on level 0."""
+    from openended.worldmodels.cascade_run import CascadeConfig, program
+
+    cfg = CascadeConfig(
+        env="maze", method="pp2e", population=2, num_envs=2, deployment_size=32, seq_len=8,
+        eval_levels=2, coverage_episodes=3, max_steps=8, rssm=TINY,
+    ).resolved()  # fmt: skip
+    prog = program(cfg)
+    levels = jax.tree.map(np.asarray, prog.eval_levels)
+    n_lv, eps, t = 2, 3, 9
+    rng = np.random.default_rng(0)
+    pos = rng.integers(0, levels.wall_map.shape[1], (n_lv * eps, t, 2)).astype(np.int32)
+    is_first = np.zeros((n_lv * eps, t), bool)
+    is_first[:, 0] = True
+    is_first[::2, 6] = True  # a second episode: its cells are not the first episode's
+    n = jax.device_get(prog.coverage_counts(pos, is_first, eps=eps))
+    free = ~levels.wall_map
+    for lv in range(n_lv):
+        assert n["cells"][lv] == free[lv].sum()
+        union = set()
+        for e in range(eps):
+            r = lv * eps + e
+            steps = pos[r][np.cumsum(is_first[r]) == 1]
+            mine = {tuple(p) for p in steps if free[lv][tuple(p)]}
+            assert n["episode"][lv, e] == len(mine)
+            union |= mine
+        assert n["union"][lv] == len(union)
+    for b in range(2):
+        want = np.zeros(free.shape[1:], np.int32)
+        for e in range(b, eps, 2):
+            steps = pos[e][np.cumsum(is_first[e]) == 1]
+            np.add.at(want, (steps[:, 0], steps[:, 1]), 1)
+        np.testing.assert_array_equal(n["visits"][b], want)

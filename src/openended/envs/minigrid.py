@@ -680,7 +680,10 @@ class Coverage:
 
 
 def coverage(
-    level: MiniGridLevel, positions: jax.Array, valid: jax.Array | None = None
+    level: MiniGridLevel,
+    positions: jax.Array,
+    valid: jax.Array | None = None,
+    cells: jax.Array | None = None,
 ) -> Coverage:
     """The agent cells visited over any number of episodes on one level.
 
@@ -688,7 +691,9 @@ def coverage(
     ``state.agent_pos`` with the start included; ``valid`` (``bool[...]``, default all True) masks
     out padding. Figure 6.2's state coverage is ``fraction``: the share of the cells the agent can
     stand on (the reachable free cells, open or closed doors included) that were visited. Jittable;
-    vmap it over a batch of levels.
+    vmap it over a batch of levels. ``cells`` (``bool[H, W]``) replaces the reachable cells as the
+    cells counted (``Coverage.reachable``), for a level that is no MiniGrid level (a maze's free
+    cells: then only ``level.wall_map``'s shape is read).
     """
     h, w = level.wall_map.shape
     pos = jnp.asarray(positions, jnp.int32).reshape(-1, 2)
@@ -701,7 +706,7 @@ def coverage(
     inside = (pos[:, 0] >= 0) & (pos[:, 0] < h) & (pos[:, 1] >= 0) & (pos[:, 1] < w)
     flat = jnp.where(ok & inside, pos[:, 0] * w + pos[:, 1], h * w)  # h * w: dropped
     counts = jnp.zeros(h * w + 1, jnp.int32).at[flat].add(1)[:-1].reshape(h, w)
-    reachable = reachable_cells(level)
+    reachable = reachable_cells(level) if cells is None else jnp.asarray(cells, bool)
     visited = counts > 0
     fraction = jnp.sum(visited & reachable) / jnp.maximum(jnp.sum(reachable), 1)
     return Coverage(

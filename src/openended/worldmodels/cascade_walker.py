@@ -1,7 +1,8 @@
 """CASCADE's "Exploring Behaviors" (thesis 6.2.3, figure 6.4) on DeepMind Control's walker.
 
-The same deployment loop as the grids (:mod:`openended.worldmodels.cascade_run`), with what a
-continuous-control body changes:
+The same deployment loop (:mod:`openended.worldmodels.cascade_run`) and learners
+(:class:`openended.worldmodels.cascade_program.CascadeProgram`) as the grids
+(:mod:`openended.worldmodels.cascade_grid`), with what a continuous-control body changes:
 
 - **Actions** are 6 torques in [-1, 1]: the RSSM and the ensemble read them as vectors, and
   the explorers are tanh-Gaussian actor-critics that backpropagate through the imagined
@@ -35,7 +36,7 @@ import numpy as np
 
 from openended.envs import dmc
 from openended.rl.sac import sac_act
-from openended.worldmodels.cascade_run import CascadeConfig, CascadeProgram
+from openended.worldmodels.cascade_program import CascadeConfig, CascadeProgram
 from openended.worldmodels.rssm import feat, initial_state
 
 EVAL_SEED = 2**20
@@ -43,11 +44,11 @@ EVAL_SEED = 2**20
 
 
 class WalkerProgram(CascadeProgram):
-    """The walker's collection, data layout and zero-shot test around the shared learners."""
+    """The walker's collection, data layout and zero-shot test around the shared learners. Its
+    state space has no cells: no coverage (the base's), data returns per task instead."""
 
     def __init__(self, cfg: CascadeConfig):
-        self.domain = None
-        self._build(cfg, dmc.OBS_DIM, dmc.ACT_DIM, continuous=True)
+        super().__init__(cfg, dmc.OBS_DIM, dmc.ACT_DIM, continuous=True)
         self.tasks = dmc.TASKS
         self.act_step = jax.jit(self._act_impl)
         self.fit_task = jax.jit(self._fit_task_impl, static_argnames=("n_reward", "n_task"))
@@ -128,9 +129,6 @@ class WalkerProgram(CascadeProgram):
         if missing:
             raise ValueError(f"--initial-data {path}: lacks {', '.join(sorted(missing))}")
         return {k: data[k].astype(v.dtype) for k, v in empty.items()}, str(meta.get("kind"))
-
-    def coverage(self, model, actors, key, random):
-        return {}, None  # a state space without cells: the walker reports data returns instead
 
     def data_metrics(self, new: dict[str, np.ndarray]) -> dict[str, Any]:
         """Episodes, and each task's mean normalised return over the complete episodes."""
