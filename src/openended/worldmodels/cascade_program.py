@@ -65,7 +65,7 @@ class CascadeConfig:
 
     method: Literal["cascade", "p2e", "pp2e", "random"] = "cascade"
     env: str = "fourrooms"
-    """The environment (:data:`ENVS`): fourrooms, multiroom (MiniGrid), maze or walker."""
+    """The environment: fourrooms, multiroom (MiniGrid), maze (the UED maze) or walker."""
     deployments: int | None = None
     """The budget: reward-free deployments, the first one random; default table D.3's for the
     domain (MiniGrid 5; the walker 3: its initial dataset and 2 more)."""
