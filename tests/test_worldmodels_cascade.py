@@ -516,6 +516,8 @@ def test_coverage_counts_are_the_python_sets_of_visited_cells():
         eval_levels=2, coverage_episodes=3, max_steps=8, rssm=TINY,
     ).resolved()  # fmt: skip
     prog = program(cfg)
+    with pytest.raises(ValueError, match="'maze' has no datasets"):
+        prog.initial_dataset("medium.npz")  # the program base's: only the walker has datasets
     levels = jax.tree.map(np.asarray, prog.eval_levels)
     n_lv, eps, t = 2, 3, 9
     rng = np.random.default_rng(0)
