@@ -6,13 +6,16 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bench clean peers
 
-# pip byte-compiles what it installs one file at a time (about 45 of its 85 s here); compileall
-# does the same work on every core.
+# pip byte-compiles every file it installs, one at a time (about 45 of its 85 s here), most of
+# which no command imports; Python compiles what is imported the first time it is imported.
+# PYTHONDONTWRITEBYTECODE (set on some machines) would make every process compile its imports
+# again, so the targets below let Python write the bytecode.
+export PYTHONDONTWRITEBYTECODE :=
+
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q --no-compile -e '.[dev]'
-	$(PY) -m compileall -q -j 0 $(VENV)/lib > /dev/null
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -29,10 +32,8 @@ demo: $(STAMP)
 # (tests/compile_profile.py summarises it and rewrites tests/durations.json).
 TEST_PARTS := 1/2 2/2
 
-# PYTHONDONTWRITEBYTECODE is emptied so that the first process's compiled bytecode (the package,
-# and the tests as pytest rewrites their asserts) serves the other five.
 test: $(STAMP)
-	@rc=0; for p in $(TEST_PARTS); do PYTHONDONTWRITEBYTECODE= OPENENDED_TEST_PART=$$p $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=10 tests || rc=1; done; exit $$rc
+	@rc=0; for p in $(TEST_PARTS); do OPENENDED_TEST_PART=$$p $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=10 tests || rc=1; done; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
