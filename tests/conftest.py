@@ -7,6 +7,7 @@ A run killed while JAX writes a cache entry can leave a truncated entry that a l
 on; if a run dies inside ``jax/_src/compilation_cache.py``, delete the cache folder below.
 """
 
+import functools
 import os
 
 # Compile fast, run slower: on a cold cache about four fifths of the suite's time is XLA compiling
@@ -117,6 +118,7 @@ def _unit(nodeid: str) -> str:
     return path
 
 
+@functools.cache
 def _costs() -> dict[str, float]:
     import json as _json
     from pathlib import Path
@@ -144,12 +146,16 @@ def _planned_units(cost: dict[str, float]) -> list[str]:
     return units
 
 
-def _deal(cost: dict[str, float], n: int) -> dict[str, int]:
-    """Each planned unit's part (0-based): heaviest first, to the part with the least so far."""
+@functools.cache
+def _deal(n: int) -> dict[str, int]:
+    """Each planned unit's part (0-based): heaviest first, to the part with the least so far.
+    Computed once per process: every collected file asks (`pytest_ignore_collect`)."""
+    cost = _costs()
     units = _planned_units(cost)
+    order = {u: i for i, u in enumerate(units)}
     load = [0.0] * n
     part = {}
-    for unit in sorted(units, key=lambda u: (-cost.get(u, DEFAULT_UNIT_S), units.index(u))):
+    for unit in sorted(units, key=lambda u: (-cost.get(u, DEFAULT_UNIT_S), order[u])):
         part[unit] = min(range(n), key=lambda i: load[i])
         load[part[unit]] += cost.get(unit, DEFAULT_UNIT_S)
     return part
@@ -174,7 +180,7 @@ def pytest_ignore_collect(collection_path, config):
     if rel in SPLIT_BY_PARAM or not collection_path.name.startswith("test_"):
         return None
     k, n = _part(spec)
-    return True if _place(rel, _deal(_costs(), n), n) != k - 1 else None
+    return True if _place(rel, _deal(n), n) != k - 1 else None
 
 
 def pytest_collection_modifyitems(config, items):
@@ -191,7 +197,7 @@ def pytest_collection_modifyitems(config, items):
     spec = os.environ.get("OPENENDED_TEST_PART")
     if spec:
         k, n = _part(spec)
-        deal = _deal(cost, n)
+        deal = _deal(n)
         mine = {u for u in order if _place(u, deal, n) == k - 1}
         drop = [it for it in items if _unit(it.nodeid) not in mine]
         items[:] = [it for it in items if _unit(it.nodeid) in mine]
