@@ -86,12 +86,40 @@ if _PROFILE:
             _SPENT[kind] += duration
             _SPENT["compiles"] += kind == "compile"
 
+    def _cpu_seconds() -> float:
+        """User plus system CPU seconds of this worker and its descendants: those that have
+        ended and been waited for (the CLI subprocesses) and those alive now (Ray's raylet and
+        workers, which outlive a test), each with its own ended children. A test's CPU time is
+        the growth of this sum; on a machine shared with other jobs it is what a change to a
+        test saves, where the wall time also counts the waiting."""
+        import resource
+
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        ended = resource.getrusage(resource.RUSAGE_CHILDREN)
+        total = own.ru_utime + own.ru_stime + ended.ru_utime + ended.ru_stime
+        try:
+            import psutil
+        except ImportError:
+            return total
+        for proc in psutil.Process().children(recursive=True):
+            try:
+                t = proc.cpu_times()
+            except psutil.Error:
+                continue
+            total += t.user + t.system + t.children_user + t.children_system
+        return total
+
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
-        before, t0 = dict(_SPENT), time.perf_counter()
+        before, t0, c0 = dict(_SPENT), time.perf_counter(), _cpu_seconds()
         yield
         row = {k: round(_SPENT[k] - before[k], 3) for k in _SPENT}
-        row.update(test=item.nodeid, wall=round(time.perf_counter() - t0, 3), worker=_WORKER)
+        row.update(
+            test=item.nodeid,
+            wall=round(time.perf_counter() - t0, 3),
+            cpu=round(_cpu_seconds() - c0, 3),
+            worker=_WORKER,
+        )
         with open(_PROFILE, "a") as f:
             f.write(json.dumps(row) + "\n")
 
