@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from openended.ued.config import TrainConfig
-from openended.ued.domain import Domain, domain_names, register_domain
+from openended.ued.domain import Domain, HostDomain, domain_names, register_domain
 from openended.ued.train import UEDTrainer
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "custom_domain.py"
@@ -64,6 +64,26 @@ def test_registry_refuses_unknown_taken_and_incomplete_domains():
     regret = dataclasses.replace(cfg, algo="plr", ued=dataclasses.replace(cfg.ued, score="regret"))
     with pytest.raises(ValueError, match="ued.score='regret' is invalid on env 'noeditor'"):
         UEDTrainer(regret, domain=NoEditor(regret))
+
+
+def test_provides_names_the_optional_members_a_domain_defines():
+    class NoEditor(Domain):
+        def sample(self, key, n):
+            return jnp.zeros((n, 4), bool)
+
+    class Drawn(HostDomain):  # a host domain with a picture but no editor or episodes
+        def render(self, level, tile=8):
+            return np.zeros((tile, tile, 3), np.uint8)
+
+    assert not NoEditor.provides("mutate") and not NoEditor(None).provides("render")
+    corridor = _example().LavaCorridor
+    assert corridor.provides("mutate") and corridor.provides("render")
+    assert Drawn.provides("render")
+    assert not Drawn.provides("mutate") and not Drawn().provides("episode_frames")
+    with pytest.raises(ValueError, match=r"member='sample' is invalid: allowed mutate \| render"):
+        NoEditor.provides("sample")
+    with pytest.raises(ValueError, match=r"allowed mutate \| render \| episode_frames"):
+        Drawn.provides("evaluate")
 
 
 def test_the_example_corridors_shortest_paths_match_a_bfs():

@@ -94,7 +94,7 @@ class _Walk:
 
 def test_adapter_contract_and_refusals():
     dom = jaxued_domain(_Walk(), lambda k: jax.random.randint(k, (), 1, 4))
-    assert dom.num_actions == 2 and dom.env_params == 5 and not dom.can_mutate()
+    assert dom.num_actions == 2 and dom.env_params == 5 and not dom.provides("mutate")
     levels = dom.sample(jax.random.PRNGKey(0), 6)
     assert levels.shape == (6,)
     _, s = dom.env.reset_to_level(None, jnp.int32(1), dom.env_params)

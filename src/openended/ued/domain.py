@@ -28,12 +28,18 @@ A domain has two kinds of members:
   it: no evaluation, no learning curves); ``render(level, tile)``, an RGB picture of a level
   (without it: no buffer gallery).
 
+A domain declares an optional member by defining it and nothing else: the library asks
+``domain.provides("mutate")`` (likewise ``"render"``), which is True where the class overrides
+the base's refusal: a run that needs a missing member (ACCEL's editor) is refused before
+it starts, and one that only draws with it (the gallery) goes without.
+
 A domain whose environment is a Python simulator (Box2D: CarRacing, BipedalWalker) cannot run
 inside a jitted step: it subclasses :class:`HostDomain` instead, whose levels are numpy vectors
 and whose generator and editor take a numpy ``Generator``; the host curator
 (:mod:`openended.ued.host_curator`) runs the same curriculum over it. Its optional ``render``
 (a level's picture: the buffer gallery) and ``episode_frames`` (the student on a held-out level:
-the episode GIF) are drawn by the same code as the jitted domains' (:mod:`openended.ued.pictures`).
+the episode GIF) are drawn by the same code as the jitted domains' (:mod:`openended.ued.pictures`);
+``provides`` answers for them the same way.
 """
 
 from __future__ import annotations
@@ -60,7 +66,25 @@ OPTIMAL_RETURN = "optimal_return"
 """The measure holding a level's exact optimal return (needed by ``ued.score="regret"``)."""
 
 
-class Domain:
+class _OptionalMembers:
+    """``provides(member)``, shared by both bases: a domain declares an optional member by
+    defining it; the library asks ``provides`` instead of calling it and catching the refusal."""
+
+    optional: ClassVar[tuple[str, ...]] = ()
+    """The members a subclass may leave out (each base's refusal stands in for them)."""
+
+    @classmethod
+    def provides(cls, member: str) -> bool:
+        """Whether the domain defines the optional ``member`` rather than inheriting the base
+        class's refusal (a domain that decides per instance overrides this)."""
+        if member not in cls.optional:
+            raise ValueError(f"member={member!r} is invalid: allowed {' | '.join(cls.optional)}")
+        # The base whose refusal it is: the first class, from the root, that defines it.
+        base = next(b for b in reversed(cls.__mro__) if member in vars(b))
+        return getattr(cls, member) is not getattr(base, member)
+
+
+class Domain(_OptionalMembers):
     """Base class of a jittable domain; subclasses set the required members (see the module
     docstring) and override the optional ones they have. The constructor takes the run's
     :class:`~openended.ued.config.TrainConfig`, so a domain can read ``maze_size``,
@@ -78,6 +102,7 @@ class Domain:
     heldout: ClassVar[HeldOutSuite | None] = None
     env: Any = None
     env_params: Any = None
+    optional: ClassVar[tuple[str, ...]] = ("mutate", "render")
 
     def __init__(self, cfg: Any):
         self.cfg = cfg
@@ -111,14 +136,6 @@ class Domain:
         shapes = jax.eval_shape(lambda k: self.sample(k, n), jax.random.PRNGKey(0))
         return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-    @classmethod
-    def can_mutate(cls) -> bool:
-        return cls.mutate is not Domain.mutate
-
-    @classmethod
-    def can_render(cls) -> bool:
-        return cls.render is not Domain.render
-
     @property
     def counts(self) -> tuple[str, ...]:
         """The measures other than shortest path and optimal return (obstacle counts, ...)."""
@@ -140,7 +157,7 @@ class Domain:
         return self.heldout
 
 
-class HostDomain:
+class HostDomain(_OptionalMembers):
     """A family of levels whose environment runs on the host (a Python simulator such as
     Box2D), so it cannot step inside a jitted function. Levels are numpy vectors of
     ``vector_size`` floats (what the shared level buffer stores); the generator and the editor
@@ -150,6 +167,7 @@ class HostDomain:
     name: ClassVar[str] = "host"
     host_side: ClassVar[bool] = True
     vector_size: ClassVar[int] = 0
+    optional: ClassVar[tuple[str, ...]] = ("mutate", "render", "episode_frames")
 
     def sample(self, rng: np.random.Generator) -> np.ndarray:
         """One level from the generator, as its vector."""
@@ -180,12 +198,6 @@ class HostDomain:
         """``(frames, fps)``: the student (``policy(obs) -> action``) playing the held-out
         ``level`` for up to ``max_frames`` simulator frames (without it: no episode GIF)."""
         raise NotImplementedError(f"host domain {self.name!r} records no episodes")
-
-    @classmethod
-    def provides(cls, member: str) -> bool:
-        """Whether the domain defines the optional ``member`` (``mutate``, ``render``,
-        ``episode_frames``) rather than inheriting the base class's refusal."""
-        return getattr(cls, member) is not getattr(HostDomain, member)
 
 
 # -- the registry -----------------------------------------------------------------------------

@@ -356,7 +356,7 @@ def write_pictures(run_dir: Path, cfg: TrainConfig, trainer: UEDTrainer, state: 
             f"teacher return {scores[i]:.3f}\nwalls {int(last.wall_map[i].sum())}" for i in top
         ]
         save_level_gallery(levels, titles, run_dir / "buffer_gallery.png", ncols=8)
-    elif domain.can_render():
+    elif domain.provides("render"):
         from openended.ued.pictures import save_buffer_gallery
 
         gallery = run_dir / "buffer_gallery.png"

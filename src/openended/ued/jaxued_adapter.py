@@ -88,8 +88,10 @@ class JaxUEDDomain(Domain):
         keys = jax.random.split(key, n)
         return jax.vmap(lambda k, lv: self.mutate_level(k, lv, num_edits))(keys, levels)
 
-    def can_mutate(self) -> bool:  # type: ignore[override]  # per instance, not per class
-        return self.mutate_level is not None
+    def provides(self, member: str) -> bool:  # type: ignore[override]  # per instance
+        if member == "mutate":
+            return self.mutate_level is not None
+        return super().provides(member)
 
     def empty_levels(self, n: int) -> Any:
         # A placeholder batch of real levels: a JaxUED environment need not accept all zeros.

@@ -127,7 +127,7 @@ def check_domain(domain: Domain, cfg: TrainConfig) -> None:
             f"ued.score='regret' is invalid on env {domain.name!r}: its measures have no "
             f"{OPTIMAL_RETURN!r}; allowed pvl | maxmc"
         )
-    if cfg.algo == "accel" and cfg.ued.editor == "random" and not domain.can_mutate():
+    if cfg.algo == "accel" and cfg.ued.editor == "random" and not domain.provides("mutate"):
         raise ValueError(
             f"algo='accel' with ued.editor='random' needs domain {domain.name!r} to define "
             "mutate(key, levels, num_edits); allowed ued.editor='none' without it"
