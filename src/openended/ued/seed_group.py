@@ -468,21 +468,17 @@ def train_seeds(
     out: str | Path,
     resume: bool = False,
     progress: bool = True,
-    evaluate: bool = True,
-    stop_after_chunks: int | None = None,
     domain: Domain | None = None,
     max_seconds: float | None = None,
 ) -> Path:
     """Train (or resume) ``seeds`` of ``cfg`` in one program into ``out`` (``out/seed-<N>/``
-    per seed, ``out/summary/``); see the module docstring. ``stop_after_chunks`` stops early,
-    as Ctrl-C would (tests); ``max_seconds`` pauses, checkpointed, after the first chunk that
-    ends past it (a long group spread over sittings: call again with ``resume=True``)."""
-    stop = None
-    if stop_after_chunks is not None:
-        stop = lambda chunks, row: chunks >= stop_after_chunks  # noqa: E731
+    per seed, ``out/summary/``), evaluating each seed when the budget is reached; see the
+    module docstring. ``max_seconds`` pauses, checkpointed, after the first chunk that ends past
+    it (a long group spread over sittings: call again with ``resume=True``). For the driver's
+    other options (``evaluate``, ``on_chunk``), run a :class:`SeedGroupJob` with
+    :func:`openended.driver.run`."""
     job = SeedGroupJob(dataclasses.replace(cfg, seeds=tuple(seeds)), domain)
-    res = driver.run(job, out, resume, progress, evaluate, max_seconds=max_seconds, on_chunk=stop)
-    return res.run_dir
+    return driver.run(job, out, resume, progress, max_seconds=max_seconds).run_dir
 
 
 __all__ = [
