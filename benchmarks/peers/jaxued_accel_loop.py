@@ -17,11 +17,12 @@ the robust setting only replay steps take a PPO update). Prints one ``BENCH_JSON
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import sys
 import time
+
+from jaxued_example import load_example, quiet_wandb
 
 
 def main() -> int:
@@ -36,22 +37,7 @@ def main() -> int:
     os.environ["WANDB_MODE"] = "disabled"
     os.environ.setdefault("WANDB_SILENT", "true")
 
-    spec = importlib.util.spec_from_file_location("jaxued_maze_plr", args.example)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up there
-    # The example parses its defaults at the bottom under __main__; reuse its parser by running
-    # that block with our argv, but stop before it calls main.
-    src = open(args.example).read()
-    sys.argv = [args.example]  # its parser reads sys.argv: give it none of ours
-    head, sep, _ = src.partition("    # wandb.login()")
-    if not sep:
-        raise SystemExit(f"{args.example}: unexpected layout (no '# wandb.login()' line)")
-    code = compile(head.replace('if __name__=="__main__":', "if True:"), args.example, "exec")
-    exec(code, mod.__dict__)
-    if "config" not in mod.__dict__:
-        # the guard may be spelled differently; fall back to calling its parser by hand
-        raise SystemExit(f"{args.example}: could not build its config from its argparse block")
-    config = dict(mod.config)
+    mod, config = load_example(args.example, "jaxued_maze_plr")
     config.update(
         use_accel=True,
         num_updates=args.steps,
@@ -90,10 +76,7 @@ def main() -> int:
 
     mod.train_state_to_log_dict = log_dict
     mod.wandb.init = init
-    # Nothing is uploaded, so skip building wandb media (video encoding is host work that the
-    # training loop itself does not need); the jitted rendering inside the step still runs.
-    mod.wandb.Image = lambda *a, **k: None
-    mod.wandb.Video = lambda *a, **k: None
+    quiet_wandb(mod)
     t0 = time.perf_counter()
     mod.main(config, project="bench")
     rollout = config["num_train_envs"] * config["num_steps"]

@@ -68,7 +68,10 @@ class MazeObs:
 
 
 class Maze:
-    """Stateless maze environment; every method is jittable and vmappable."""
+    """Stateless maze environment; every method is jittable and vmappable.
+
+    Actions 0-2 turn left, turn right and move forward; any other action only takes a step, so
+    a student with MiniGrid's 7 actions (JaxUED's and minimax's maze) plays it unchanged."""
 
     num_actions: int = NUM_ACTIONS
 

@@ -19,6 +19,7 @@ EDITORS = ("random", "learned", "none")
 PRIORITIZATIONS = ("rank", "proportional")
 NETWORKS = ("lstm", "mlp")
 LSTM_CELLS = ("hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized")
+MAZE_ACTIONS = (3, 7)  # ours (turn left, turn right, forward); MiniGrid's full set
 DEFAULT_TOTAL_STEPS = 10_000_000
 
 
@@ -105,6 +106,10 @@ class TrainConfig:
     maze_size: int = 13
     """Side of the level's interior (mazes and lava grids alike)."""
     max_episode_steps: int = 250
+    maze_actions: int = 3
+    """The maze student's actions: 3 (turn left, turn right, forward) or 7, MiniGrid's set as
+    JaxUED, minimax and dcd give it (pickup, drop, toggle and done as well, which do nothing in
+    a maze but take a step: a uniform policy moves forward 1/7 of the time, not 1/3)."""
     network: Literal["lstm", "mlp"] = "lstm"
     hidden_size: int = 256
     lstm_cell: Literal["hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized"] = "hoisted"
@@ -215,6 +220,10 @@ class TrainConfig:
         for name, value, low in ints:
             if not isinstance(value, int) or value < low:
                 raise bad(name, value, f"an integer >= {low}")
+        if self.maze_actions not in MAZE_ACTIONS:
+            raise bad("maze_actions", self.maze_actions, " | ".join(map(str, MAZE_ACTIONS)))
+        if self.env != "maze" and self.maze_actions != MAZE_ACTIONS[0]:
+            raise bad("maze_actions", self.maze_actions, f"3 on env {self.env!r} (mazes only)")
         max_walls = self.maze_size**2 - 2
         if not 0 <= self.ued.max_walls <= max_walls:
             raise bad(
@@ -307,7 +316,10 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
 #   lists no separate PLR column, so PLR takes Robust PLR's values. DR places U{0..60} walls.
 # - jaxued: the defaults of JaxUED's examples/maze_plr.py (and maze_dr.py): GAE 0.98, entropy
 #   1e-3, MaxMC, staleness 0.3, lr annealed per update over 30k updates, 25 walls drawn with
-#   replacement, ACCEL edits the whole replayed batch with 5 edits.
+#   replacement, ACCEL edits the whole replayed batch with 5 edits, MiniGrid's 7 actions (its
+#   maze's action space: 4 of them do nothing). Its PLR and ACCEL are robust (no gradient on new
+#   or edited levels: exploratory_grad_updates defaults to off), so its maze_plr.py is our
+#   robust-plr.
 # - minimax: facebookresearch/minimax src/minimax/config/configs/maze/{dr,plr,accel}.json: DR at
 #   lr 1e-4 and discount 0.995; PLR/ACCEL at lr 3e-4, discount 0.999, entropy 0, MaxMC (both
 #   robust: no gradient on new levels); 60 walls drawn with replacement (ACCEL: 0, empty rooms,
@@ -366,6 +378,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "ued__replay_prob": 0.8,
             "ued__generator": "fixed",
             "ued__max_walls": 25,
+            "maze_actions": 7,
         },
         "dr": {},
         "plr": {},

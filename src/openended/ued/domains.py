@@ -56,6 +56,9 @@ class MazeDomain(Domain):
         super().__init__(cfg)
         self.env = MAZE_ENV
         self.env_params = mz.MazeParams(max_steps=cfg.max_episode_steps)
+        # The environment moves on actions 0-2 only, so MiniGrid's other four are no-ops that
+        # take a step; only the student's action space grows.
+        self.num_actions = getattr(cfg, "maze_actions", mz.NUM_ACTIONS)
 
     def sample(self, key: jax.Array, n: int) -> mz.MazeLevel:
         s, u = self.cfg.maze_size, self.cfg.ued

@@ -84,7 +84,7 @@ class PAIREDTrainer:
         self.env = AutoReplay(self.domain.env)
         self.env_params = self.domain.env_params
         self.net = ActorCritic(
-            num_actions=mz.NUM_ACTIONS,
+            num_actions=cfg.maze_actions,
             encoder="maze",
             recurrent=cfg.network == "lstm",
             hidden_size=cfg.hidden_size,
