@@ -273,6 +273,39 @@ def test_grid_and_change_returns_are_the_pendulums_by_hand():
     np.testing.assert_array_equal(np.asarray(ep.contexts), 1.0)  # no context: MOPO's ones
 
 
+def test_grid_and_change_evaluations_compile_once_across_calls():
+    # A loop evaluates every round with new keys and new parameters of the same shapes; the
+    # policy function runs in Python only while a program is traced, so its call count says
+    # whether the second call compiled again.
+    from openended.envs.pendulum import Pendulum, make_params
+    from openended.worldmodels.evaluate import evaluate_change, evaluate_grid
+
+    env, base = Pendulum(), make_params(max_steps=200)
+    traced = []
+
+    def apply_fn(p, obs):
+        traced.append(1)
+        return jnp.full((obs.shape[0], 1), p), jnp.zeros((obs.shape[0], 1))
+
+    grids = []
+    for i, u in enumerate((0.4, -0.7)):
+        grids.append(
+            evaluate_grid(
+                jax.random.key(i), env, base, (0.5, 2.0), (1.0,), 2, 8, jnp.float32(u), apply_fn
+            )
+        )
+        if i == 0:
+            first = len(traced)
+    assert first > 0 and len(traced) == first  # traced (and compiled) on the first call only
+    assert not np.allclose(grids[0], grids[1])  # the second call did use its own arguments
+    heavy = base.replace(mass=3.0)
+    for i, at in enumerate((3, 5)):
+        evaluate_change(jax.random.key(i), env, base, heavy, at, 8, 2, jnp.float32(0.4), apply_fn)
+        if i == 0:
+            first = len(traced)
+    assert len(traced) == first
+
+
 # -- learning checks: MOPO, AugWM and RP1's policy optimisation on the known system -------------
 # Learning on the pendulum takes minutes (docs/benchmarks.md), so these run where beating a
 # random policy is a few seconds' work yet can fail: the known system above, whose ensemble the

@@ -11,6 +11,7 @@ the linear model. The dynamics may switch from ``before`` to ``after`` at step `
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import jax
@@ -108,6 +109,39 @@ def grid_scales(mass_scales, damping_scales) -> tuple[np.ndarray, np.ndarray]:
     return m.ravel(), d.ravel()
 
 
+# One compiled program per (env, policy function, context rule, sizes), reused by every call: a
+# jitted closure built inside each call would be traced and compiled again on every call (each
+# round of a loop that evaluates as it trains). Environments, policy functions and context
+# configs are static (hashable); keys, dynamics, parameters and the model are arguments.
+_STATIC = ("env", "episodes", "horizon", "apply_fn", "context")
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _grid_returns(
+    key, env, base, masses, dampings, episodes, horizon, actor_params, apply_fn, model, context
+):
+    def cell(k, m, d):
+        p = base.replace(mass=m, damping=d)
+        ep = jax.vmap(
+            lambda kk: run_episode(
+                kk, env, p, p, horizon, horizon, actor_params, apply_fn, model, context
+            )
+        )(jax.random.split(k, episodes))
+        return ep.rewards.sum(-1).mean()
+
+    return jax.vmap(cell)(jax.random.split(key, masses.shape[0]), masses, dampings)
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _change_episodes(
+    key, env, before, after, change_at, episodes, horizon, actor_params, apply_fn, model, context
+):
+    f = lambda k: run_episode(
+        k, env, before, after, change_at, horizon, actor_params, apply_fn, model, context
+    )
+    return jax.vmap(f)(jax.random.split(key, episodes))
+
+
 def evaluate_grid(
     key: jax.Array,
     env: Any,
@@ -125,18 +159,9 @@ def evaluate_grid(
     ms, ds = grid_scales(mass_scales, damping_scales)
     ms = jnp.asarray(ms * float(base.mass), jnp.float32)
     ds = jnp.asarray(ds * float(base.damping), jnp.float32)
-
-    def cell(k, m, d):
-        p = base.replace(mass=m, damping=d)
-        keys = jax.random.split(k, episodes)
-        ep = jax.vmap(
-            lambda kk: run_episode(
-                kk, env, p, p, horizon, horizon, actor_params, apply_fn, model, context
-            )
-        )(keys)
-        return ep.rewards.sum(-1).mean()
-
-    returns = jax.jit(jax.vmap(cell))(jax.random.split(key, len(ms)), ms, ds)
+    returns = _grid_returns(
+        key, env, base, ms, ds, episodes, horizon, actor_params, apply_fn, model, context
+    )
     return np.asarray(returns).reshape(len(mass_scales), len(damping_scales))
 
 
@@ -154,7 +179,16 @@ def evaluate_change(
     context: ContextConfig | None = None,
 ) -> Episode:
     """Episodes whose dynamics switch at ``change_at``; returns stacked ``[episodes, ...]``."""
-    f = lambda k: run_episode(
-        k, env, before, after, change_at, horizon, actor_params, apply_fn, model, context
+    return _change_episodes(
+        key,
+        env,
+        before,
+        after,
+        jnp.int32(change_at),
+        episodes,
+        horizon,
+        actor_params,
+        apply_fn,
+        model,
+        context,
     )
-    return jax.jit(jax.vmap(f))(jax.random.split(key, episodes))
