@@ -37,6 +37,7 @@ __all__ = [
     "Estimate",
     "aggregate_scores",
     "probability_of_improvement",
+    "iqm_difference",
     "per_task_ci",
     "summarize_run_eval",
     "binomial_ci",
@@ -321,6 +322,31 @@ def probability_of_improvement(
             )
         out[(x, y)] = _estimate(point[0], ci[0, 0], ci[1, 0], method, runs, tasks)
     return out
+
+
+def _iqm_difference(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    from rliable import metrics
+
+    return np.array([metrics.aggregate_iqm(x) - metrics.aggregate_iqm(y)])
+
+
+def iqm_difference(
+    x: np.ndarray, y: np.ndarray, reps: int = 2000, seed: int = 0, key: str = "x - y"
+) -> Estimate:
+    """IQM of ``x`` minus IQM of ``y`` (``[num_runs, num_tasks]`` each, the same tasks), with a
+    95% CI from resampling each one's runs independently within tasks (rliable's stratified
+    independent bootstrap, as :func:`probability_of_improvement` does). An equivalence test
+    reads it: the two are equivalent within a margin m when the whole CI lies in [-m, m]."""
+    _check_reps(reps)
+    data = _validate_scores({"x": x, "y": y})
+    sx, sy = data["x"], data["y"]
+    runs = min(sx.shape[0], sy.shape[0])
+    if runs < 2:
+        raise ValueError(f"num_runs={runs} is invalid for a CI of a difference: allowed >= 2")
+    point, ci = _interval(
+        key, [sx, sy], _iqm_difference, task_bootstrap=False, resample=True, reps=reps, seed=seed
+    )
+    return _estimate(point[0], ci[0, 0], ci[1, 0], CI_RUNS, runs, sx.shape[1])
 
 
 def per_task_ci(
