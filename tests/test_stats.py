@@ -268,3 +268,26 @@ def test_bad_pairs_and_reps_raise() -> None:
         stats.aggregate_scores(data, reps=0)
     with pytest.raises(ValueError, match="3 task_names for 12 tasks"):
         stats.per_task_ci(data, reps=REPS, task_names=["p", "q", "r"])
+
+
+def test_iqm_difference_against_scipy_and_shift() -> None:
+    x, y = _scores(3, 8, seed=1, high=0.7), _scores(4, 8, seed=2, high=0.7)
+    d = stats.iqm_difference(x, y, reps=REPS)
+    want = scipy.stats.trim_mean(x.ravel(), 0.25) - scipy.stats.trim_mean(y.ravel(), 0.25)
+    assert d["point"] == pytest.approx(want, abs=1e-12)
+    assert d["ci"][0] <= d["point"] <= d["ci"][1]
+    assert d["num_runs"] == 3 and d["num_tasks"] == 8 and d["ci_method"] == stats.CI_RUNS
+    # The IQM moves with a constant shift; with the same seed the resamples are the same, so
+    # the whole CI moves by the shift.
+    same = stats.iqm_difference(x, x.copy(), reps=REPS)
+    assert same["point"] == 0.0 and same["ci"][0] < 0 < same["ci"][1]
+    s = stats.iqm_difference(x + 0.3, x, reps=REPS)
+    assert s["point"] == pytest.approx(0.3)
+    assert s["ci"] == pytest.approx([c + 0.3 for c in same["ci"]])
+
+
+def test_iqm_difference_needs_two_runs() -> None:
+    with pytest.raises(ValueError, match="num_runs=1 is invalid"):
+        stats.iqm_difference(_scores(1, 8), _scores(3, 8))
+    with pytest.raises(ValueError, match="same tasks"):
+        stats.iqm_difference(_scores(3, 8), _scores(3, 7))
