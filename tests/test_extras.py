@@ -24,6 +24,8 @@ CASES = [
     (["rp1", "--task=hopper"], "gymnasium", "mujoco"),
     (["cascade", "--env", "walker"], "dm_control", "mujoco"),
     (["cascade", "--env", "walker"], "mujoco", "mujoco"),
+    (["recipe", "--preset", "benchmark"], "mujoco", "mujoco"),
+    (["recipe", "--task", "halfcheetah"], "gymnasium", "mujoco"),
 ]
 
 
@@ -54,6 +56,7 @@ def test_commands_that_need_nothing_pass_and_help_is_never_blocked(monkeypatch):
     assert extras.missing("rp1", ["--task", "pendulum"]) is None
     assert extras.missing("cascade", ["--env", "fourrooms"]) is None
     assert extras.missing("tune", []) is None
+    assert extras.missing("recipe", []) is None  # the tiny preset is the JAX Pendulum
     monkeypatch.setitem(sys.modules, "Box2D", None)
     assert extras.missing("walker", ["--help"]) is None
 

@@ -56,7 +56,7 @@ def spied_run(tmp_path_factory):
     cfg = dataclasses.replace(TINY, curriculum="accel", tune="pb2", population=2)
     job = RecipeJob(cfg)
     explored, intervals, told = [], [], []
-    explore, interval, step = job.prog.explore, job.prog.interval, Scheduler.step
+    explore, interval, step = job.prog.real.explore, job.prog.interval, Scheduler.step
 
     def spy_explore(key, scales, steps):
         out = explore(key, scales, steps)
@@ -72,7 +72,7 @@ def spied_run(tmp_path_factory):
         told.append(np.asarray(scores, np.float64).copy())
         return step(self, state, key, scores)
 
-    job.prog.explore, job.prog.interval = spy_explore, spy_interval
+    job.prog.real.explore, job.prog.interval = spy_explore, spy_interval
     mp = pytest.MonkeyPatch()
     mp.setattr(Scheduler, "step", spy_step)
     try:
@@ -168,12 +168,19 @@ def test_bad_flags_are_refused_by_name():
         ({"tune": "pb2"}, "--tune pb2 needs --population >= 2"),
         ({"worlds": "dreams"}, "--worlds 'dreams' is unknown; allowed: per-episode, augwm, none"),
         ({"collect_steps": 21}, "--collect-steps 21 must be a multiple of --explorers 2"),
+        ({"task": "mars"}, "--task 'mars' is unknown; allowed: pendulum, halfcheetah"),
     ]:
         with pytest.raises(ValueError, match=text.replace("(", r"\(").replace(")", r"\)")):
             dataclasses.replace(TINY, **kw).validate()
     with pytest.raises(ValueError, match="--preset 'huge' is unknown; allowed: tiny, benchmark"):
         preset_config("huge")
-    assert preset_config("benchmark").eval.mass_scales == (0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75)
+    bench = preset_config("benchmark")
+    assert bench.task == "halfcheetah" and bench.eval.horizon == 1000
+    assert (
+        bench.eval.mass_scales
+        == bench.eval.damping_scales
+        == (0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75)
+    )
     preset_config("benchmark").validate()
     with pytest.raises(ValueError, match="--ued.prioritization 'top' is unknown"):
         dataclasses.replace(TINY, ued=RecipeUED(prioritization="top")).validate()

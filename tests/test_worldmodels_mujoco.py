@@ -180,3 +180,42 @@ def test_hopper_runs_without_termination_as_rp1_appendix_d1_says():
         steps += 1
     assert term and steps < 300
     assert obs[0] <= 0.7 or abs(obs[1]) >= 0.2 or np.abs(obs[1:]).max() >= 100
+
+
+def test_batched_grid_evaluation_equals_the_cell_by_cell_one():
+    """Every cell stepped together (one policy call per step for the grid, as the recipe's
+    zero-shot test runs) gives the same episodes as one cell at a time: same seeds, same
+    Algorithm 12 context (k = 2 here, so the estimate acts within the 6 steps), same returns;
+    and a second call with new parameters reuses its compiled step. Short episodes and a large
+    ridge: the batched and the single policy call round differently in the last bit, and over
+    tens of steps HalfCheetah's contacts and an early, ill-conditioned context fit amplify that
+    (at 40 steps, k = 5, ridge 1e-3: up to 30% of a return under the suite's XLA flags)."""
+    import jax
+
+    from openended.rl.sac import SACConfig, sac_init
+    from openended.worldmodels import mujoco_eval as me
+    from openended.worldmodels.ensemble import EnsembleConfig, ensemble_template
+    from openended.worldmodels.evaluate import ContextConfig
+
+    env = MujocoDynamicsEnv("halfcheetah")
+    od, ad = env.obs_dim, env.act_dim
+    model = ensemble_template(od, ad, EnsembleConfig(num_members=2, num_elites=2, hidden=(8,)))
+    ctx = ContextConfig(min_steps=2, ridge=1.0)
+    ms, ds = (0.5, 1.5), (0.75, 1.25)
+    cells = [MujocoDynamicsEnv("halfcheetah") for _ in range(4)]
+    apply_fn = None  # one policy function (a bound method compares its module by identity)
+    for k in range(2):
+        actor = sac_init(jax.random.key(k), 2 * od, ad, SACConfig(hidden=(16,))).actor
+        apply_fn = apply_fn or actor.apply_fn
+        actor = actor.replace(apply_fn=apply_fn)
+        agent = me.make_agent(actor.params, actor.apply_fn, model, ctx)
+        one = me.evaluate_mujoco_grid(env, agent, ms, ds, 2, 6, seed=3)
+        together = me.evaluate_mujoco_grid_batched(
+            cells, actor.params, actor.apply_fn, model, ctx, ms, ds, 2, 6, seed=3
+        )
+        np.testing.assert_allclose(together, one, rtol=1e-5)
+        assert len(np.unique(np.round(one, 6))) == 4  # the cells differ
+        if k == 0:
+            compiled = me._act_cells._cache_size()
+    assert me._act_cells._cache_size() == compiled
+    assert all((c.mass_scale, c.damping_scale) == (1.0, 1.0) for c in cells)  # restored

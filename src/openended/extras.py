@@ -62,6 +62,12 @@ def _cascade(argv: list[str]) -> Needs:
     return [("dm_control", "mujoco"), ("mujoco", "mujoco")] if walker else []
 
 
+def _recipe(argv: list[str]) -> Needs:
+    preset = _option(argv, "--preset", "tiny")
+    task = _option(argv, "--task", "halfcheetah" if preset == "benchmark" else "pendulum")
+    return MUJOCO if task == "halfcheetah" else []
+
+
 def _train(argv: list[str]) -> Needs:
     env = _option(argv, "--env", "maze")
     return _walker(argv) if env == "bipedalwalker" else UED if env == "carracing" else []
@@ -73,6 +79,7 @@ NEEDS: dict[str, Callable[[list[str]], Needs]] = {
     "carracing": lambda argv: UED,
     "rp1": _rp1,
     "cascade": _cascade,
+    "recipe": _recipe,
 }
 """Command -> the (module, extra) pairs its options need, from the arguments after the command
 name."""

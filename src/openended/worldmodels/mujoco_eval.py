@@ -8,6 +8,7 @@ change, and returns the action; a second jitted function adds the observed trans
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import jax
@@ -42,37 +43,55 @@ def random_dataset(env: MujocoDynamicsEnv, size: int, seed: int, horizon: int = 
     return res
 
 
+def _act(actor_params, apply_fn, model, ctx, c, obs, z_prev):
+    """Algorithm 12's action for one observation: propose with the previous context, estimate
+    the context from the online linear model and the world model's predicted change, act."""
+    obs = jnp.asarray(obs, jnp.float32)
+    if ctx is None:
+        return sac_act(actor_params, apply_fn, obs[None], jax.random.key(0), True)[0], z_prev
+    pi = lambda z: sac_act(
+        actor_params, apply_fn, jnp.concatenate([obs, z])[None], jax.random.key(0), True
+    )[0]
+    a0 = pi(z_prev)
+    d_hat = mean_delta(model, obs[None], a0[None])[0]
+    x0 = jnp.concatenate([obs, a0]) if ctx.with_action else obs
+    z = estimate_context(c, x0, d_hat, ctx.z_low, ctx.z_high, ctx.min_steps)
+    return pi(z), z
+
+
+def _observe(ctx, c, obs, action, next_obs):
+    if ctx is None:
+        return c
+    x = jnp.concatenate([obs, action]) if ctx.with_action else obs
+    return context_update(c, x, next_obs - obs)
+
+
+def _context_init(ctx, obs_dim: int, act_dim: int):
+    in_dim = obs_dim + (act_dim if ctx is not None and ctx.with_action else 0)
+    return context_init(in_dim, obs_dim, ctx.ridge if ctx else 1e-3)
+
+
 def make_agent(
     actor_params: Any, apply_fn: Any, model: EnsembleModel | None, ctx: ContextConfig | None
 ):
     """``(reset, act, observe)`` closures; ``ctx=None`` is a policy without context (MOPO)."""
+    act = jax.jit(lambda c, obs, z_prev: _act(actor_params, apply_fn, model, ctx, c, obs, z_prev))
+    observe = jax.jit(lambda c, obs, action, next_obs: _observe(ctx, c, obs, action, next_obs))
+    return lambda obs_dim, act_dim: _context_init(ctx, obs_dim, act_dim), act, observe
 
-    @jax.jit
-    def act(c, obs, z_prev):
-        obs = jnp.asarray(obs, jnp.float32)
-        if ctx is None:
-            return sac_act(actor_params, apply_fn, obs[None], jax.random.key(0), True)[0], z_prev
-        pi = lambda z: sac_act(
-            actor_params, apply_fn, jnp.concatenate([obs, z])[None], jax.random.key(0), True
-        )[0]
-        a0 = pi(z_prev)
-        d_hat = mean_delta(model, obs[None], a0[None])[0]
-        x0 = jnp.concatenate([obs, a0]) if ctx.with_action else obs
-        z = estimate_context(c, x0, d_hat, ctx.z_low, ctx.z_high, ctx.min_steps)
-        return pi(z), z
 
-    @jax.jit
-    def observe(c, obs, action, next_obs):
-        if ctx is None:
-            return c
-        x = jnp.concatenate([obs, action]) if ctx.with_action else obs
-        return context_update(c, x, next_obs - obs)
+# Every cell's step in one call, compiled once per (policy function, context rule) and reused
+# across calls with new parameters (a loop evaluates every round).
+@partial(jax.jit, static_argnames=("apply_fn", "ctx"))
+def _act_cells(actor_params, apply_fn, model, ctx, c, obs, z_prev):
+    return jax.vmap(lambda c, o, z: _act(actor_params, apply_fn, model, ctx, c, o, z))(
+        c, obs, z_prev
+    )
 
-    def reset(obs_dim: int, act_dim: int):
-        in_dim = obs_dim + (act_dim if ctx is not None and ctx.with_action else 0)
-        return context_init(in_dim, obs_dim, ctx.ridge if ctx else 1e-3)
 
-    return reset, act, observe
+@partial(jax.jit, static_argnames="ctx")
+def _observe_cells(ctx, c, obs, action, next_obs):
+    return jax.vmap(lambda *a: _observe(ctx, *a))(c, obs, action, next_obs)
 
 
 def run_mujoco_episode(
@@ -125,3 +144,51 @@ def evaluate_mujoco_grid(
         out[i] = np.mean(rets)
     env.set_dynamics(1.0, 1.0)
     return out.reshape(len(mass_scales), len(damping_scales))
+
+
+def evaluate_mujoco_grid_batched(
+    envs: list[MujocoDynamicsEnv],
+    actor_params: Any,
+    apply_fn: Any,
+    model: EnsembleModel | None,
+    ctx: ContextConfig | None,
+    mass_scales,
+    damping_scales,
+    episodes: int,
+    horizon: int,
+    seed: int = 0,
+) -> np.ndarray:
+    """:func:`evaluate_mujoco_grid` with one env per cell, all cells stepped together: one
+    jitted policy call per step for the whole grid instead of one per cell (the same episodes,
+    seeds and returns). ``envs`` holds at least one env per cell; their dynamics are restored."""
+    ms, ds = grid_scales(mass_scales, damping_scales)
+    n = len(ms)
+    if len(envs) < n:
+        raise ValueError(f"{len(envs)} envs for a grid of {n} cells: need one per cell")
+    envs = envs[:n]
+    start = [(e.mass_scale, e.damping_scale) for e in envs]
+    od, ad = envs[0].obs_dim, envs[0].act_dim
+    for e, m, d in zip(envs, ms, ds, strict=True):
+        e.set_dynamics(float(m), float(d))
+    out = np.zeros((n, episodes))
+    c0 = _context_init(ctx, od, ad)
+    for ep in range(episodes):
+        obs = np.stack([e.reset(seed=seed + 1000 * i + ep) for i, e in enumerate(envs)])
+        c = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), c0)
+        z = jnp.ones((n, od))
+        alive = np.ones(n, bool)
+        for _ in range(horizon):
+            a, z = _act_cells(actor_params, apply_fn, model, ctx, c, obs, z)
+            a = np.asarray(a)
+            nxt = obs.copy()
+            for i in np.flatnonzero(alive):
+                nxt[i], r, term, _ = envs[i].step(a[i])
+                out[i, ep] += r
+                alive[i] = not term  # run_mujoco_episode stops an episode at a termination
+            c = _observe_cells(ctx, c, jnp.asarray(obs), jnp.asarray(a), jnp.asarray(nxt))
+            obs = nxt
+            if not alive.any():
+                break
+    for e, s0 in zip(envs, start, strict=True):
+        e.set_dynamics(*s0)
+    return out.mean(1).reshape(len(mass_scales), len(damping_scales))

@@ -4,10 +4,12 @@ curriculum, self-tuning agents, zero-shot tests on real dynamics.
 ``openended recipe`` is one driver job whose chunk is one round:
 
 1. **collect**: ``explorers`` random explorers (uniform actions) gather ``collect_steps`` real
-   transitions on the training dynamics (the Pendulum's defaults). Real data is the only
-   expensive thing, and every real step is counted (``real_steps``); nothing else in the loop
-   touches the real environment except the evaluation in step 5, whose episodes are the
-   benchmark's measurement and never enter the data.
+   transitions on the training dynamics (the task's defaults: ``--task pendulum``, the JAX
+   Pendulum of the ``tiny`` preset, or ``halfcheetah``, gymnasium MuJoCo's HalfCheetah-v5 of
+   the ``benchmark`` preset, thesis table 6.2's task; :mod:`openended.worldmodels.recipe_real`).
+   Real data is the only expensive thing, and every real step is counted (``real_steps``);
+   nothing else in the loop touches the real environment except the evaluation in step 5,
+   whose episodes are the benchmark's measurement and never enter the data.
 2. **model**: the probabilistic ensemble (:mod:`openended.worldmodels.ensemble`, the MOPO /
    AugWM one) retrained from scratch on all real data so far.
 3. **imagined worlds**: a world is the ensemble under a DAS context ``z`` (eq. 6.12: the
@@ -62,7 +64,6 @@ from openended import driver
 from openended.autorl.population import CHECKPOINT_TYPES, exploit
 from openended.autorl.schedulers import Scheduler, SchedulerConfig, SchedulerState
 from openended.autorl.space import Continuous, SearchSpace
-from openended.envs.pendulum import Pendulum, make_params
 from openended.rl.gae import gae
 from openended.rl.optim import build_optimizer
 from openended.rl.replay import ReplayBuffer, replay_add, replay_init, replay_sample
@@ -79,7 +80,8 @@ from openended.worldmodels.ensemble import (
     model_step,
     train_ensemble,
 )
-from openended.worldmodels.evaluate import ContextConfig, grid_scales, run_episode
+from openended.worldmodels.evaluate import THESIS_GRID, ContextConfig, grid_scales
+from openended.worldmodels.recipe_real import TASKS, make_real
 
 WORLDS = ("per-episode", "augwm", "none")
 CURRICULA = ("dr", "plr", "accel")
@@ -142,10 +144,14 @@ class RecipeConfig:
     self-tuning SAC agents, zero-shot tests. The budget is --rounds."""
 
     preset: Literal["tiny", "benchmark"] = "tiny"
-    """tiny (minutes on 2 CPU cores) | benchmark (the bench_recipe settings); it sets the
-    defaults, every other flag overrides it."""
+    """tiny (the Pendulum, minutes on 2 CPU cores) | benchmark (HalfCheetah, thesis table
+    6.2's protocol at the scale of bench_recipe); it sets the defaults, every other flag
+    overrides it."""
     rounds: int = 3
     seed: int = 0
+    task: Literal["pendulum", "halfcheetah"] = "pendulum"
+    """pendulum (the JAX Pendulum) | halfcheetah (gymnasium MuJoCo HalfCheetah-v5, the mujoco
+    extra): the real dynamics, scaled in mass and damping on the test grid."""
     collect: Literal["random", "cascade"] = "random"
     """random (uniform explorers); cascade is not built yet."""
     worlds: Literal["per-episode", "augwm", "none"] = "per-episode"
@@ -200,6 +206,7 @@ class RecipeConfig:
     def validate(self) -> RecipeConfig:
         for name, allowed in (
             ("preset", PRESETS),
+            ("task", TASKS),
             ("worlds", WORLDS),
             ("curriculum", CURRICULA),
             ("tune", TUNE),
@@ -273,28 +280,48 @@ class RecipeConfig:
 
 
 def preset_config(name: str) -> RecipeConfig:
-    """The defaults of a preset. ``tiny`` runs in minutes on 2 CPU cores; ``benchmark`` is the
-    setting of ``benchmarks/bench_recipe.py`` (the thesis' 7 x 7 test grid, MOPO's 7 / 5 x 200
-    ensemble and SAC 256 x 2, more data and updates per round)."""
+    """The defaults of a preset. ``tiny`` runs on the JAX Pendulum in minutes on 2 CPU cores;
+    ``benchmark`` is the setting of ``benchmarks/bench_recipe.py``: HalfCheetah, the thesis' 7 x
+    7 test grid, MOPO's random-data hyperparameters, SAC 256 x 2."""
     if name == "tiny":
         return RecipeConfig()
     if name == "benchmark":
-        grid = (0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75)
+        # Thesis table 6.2 on HalfCheetah (random data) at 1% of D4RL's 1M transitions: MOPO's
+        # (h, lambda) = (5, 0.5) for random HalfCheetah (table D.4), its real share 0.05, SAC 2 x
+        # 256, the context's training range [0.5, 1.5] and test-time k = 300 in [0.93, 1.07]
+        # (table D.5), the 7 x 7 mass x damping grid 0.25..1.75 with 1000-step episodes. The
+        # ensemble (5 members, 4 elites, 3 x 200) and the SAC updates are what 2 CPU cores
+        # allow: docs/benchmarks.md gives the fraction of table D.5's updates.
         return RecipeConfig(
             preset="benchmark",
-            rounds=5,
-            collect_steps=2000,
-            explorers=10,
+            task="halfcheetah",
+            rounds=2,
+            collect_steps=5000,
+            explorers=5,
+            max_steps=1000,
             population=4,
-            epochs_per_round=40,
-            t_ready=5,
+            epochs_per_round=10,
+            t_ready=2,
             updates_per_epoch=100,
+            horizon=5,
+            penalty=0.5,
             worlds_per_epoch=16,
             episodes_per_world=32,
+            real_pool=8192,
             sac=SACConfig(hidden=(256, 256), batch_size=256),
-            ensemble=EnsembleConfig(hidden=(200, 200, 200), max_epochs=50),
-            ued=RecipeUED(buffer_size=256),
-            eval=RecipeEval(mass_scales=grid, damping_scales=grid, episodes=5),
+            ensemble=EnsembleConfig(
+                num_members=5, num_elites=4, hidden=(200, 200, 200), max_epochs=30
+            ),
+            ued=RecipeUED(buffer_size=128),
+            tuning=RecipeTune(val_horizon=20),
+            eval=RecipeEval(
+                mass_scales=THESIS_GRID,
+                damping_scales=THESIS_GRID,
+                episodes=1,
+                horizon=1000,
+                context=ContextConfig(),
+                heldout_steps=200,
+            ),
         )
     raise ValueError(f"--preset {name!r} is unknown; allowed: {', '.join(PRESETS)}")
 
@@ -361,7 +388,7 @@ def imagine_worlds(
             "action": action,
             "reward": ms.reward - penalty * ms.penalty,
             "next_obs": next_obs,
-            "done": jnp.zeros(obs.shape[0], bool),  # the Pendulum never terminates
+            "done": jnp.zeros(obs.shape[0], bool),  # neither task terminates (only time limits)
             "z": z,
         }
         return next_obs, (trans, {"model_reward": ms.reward, "penalty": ms.penalty})
@@ -426,20 +453,21 @@ def sac_batch(
 
 
 class RecipeProgram:
-    """The jitted parts of one config: agent init, a PB2 interval of a population, the
-    validation objective, the zero-shot evaluation, and the random explorers."""
+    """The jitted parts of one config (agent init, a PB2 interval of a population, the
+    validation objective) and its real environment (``real``: the random explorers and the
+    zero-shot grid, :mod:`openended.worldmodels.recipe_real`)."""
 
     def __init__(self, cfg: RecipeConfig):
         self.cfg = cfg
-        self.env = Pendulum()
-        self.base = make_params(max_steps=cfg.max_steps)
-        self.od, self.ad = self.env.obs_dim, self.env.act_dim
+        ev = cfg.eval
+        self.real = make_real(
+            cfg.task, cfg.max_steps, ev.mass_scales, ev.damping_scales, ev.episodes, ev.horizon
+        )
+        self.od, self.ad = self.real.obs_dim, self.real.act_dim
         self.cur = cc.Curriculum.from_config(cfg.curriculum, cfg.ued)
         self.n_rows = cfg.worlds_per_epoch * cfg.episodes_per_world
         self.init_agents = jax.jit(lambda keys: jax.lax.map(self.agent_init, keys))
         self.interval = jax.jit(jax.vmap(self._interval, (0, 0, None, None, None, None)))
-        self.evaluate = jax.jit(self._evaluate)
-        self.explore = jax.jit(self._explore, static_argnums=2)
 
     # agents
 
@@ -588,65 +616,11 @@ class RecipeProgram:
         row["score"] = self.validation(agent.sac, model, val["starts"], val["z"])
         return agent, row
 
-    # the real environment
-
-    def _explore(self, key: jax.Array, scales: jax.Array, steps: int) -> dict[str, jax.Array]:
-        """Random explorers: one per row of ``scales`` [n, 2] (mass, damping factors), each
-        ``steps`` real steps of uniform actions with resets every ``max_steps``."""
-        env, base = self.env, self.base
-
-        def one(k, scale):
-            p = base.replace(mass=base.mass * scale[0], damping=base.damping * scale[1])
-            k0, ks = jax.random.split(k)
-            obs, st = env.reset(k0, p)
-
-            def step(c, k):
-                obs, st = c
-                ka, ke, kr = jax.random.split(k, 3)
-                a = jax.random.uniform(ka, (self.ad,), minval=-1, maxval=1)
-                nxt, st2, r, done, info = env.step(ke, st, a, p)
-                o0, s0 = env.reset(kr, p)
-                c = jax.tree.map(lambda x, y: jnp.where(done, x, y), (o0, s0), (nxt, st2))
-                return c, {
-                    "obs": obs,
-                    "action": a,
-                    "reward": r,
-                    "next_obs": nxt,
-                    "done": info["terminal"],
-                }
-
-            return jax.lax.scan(step, (obs, st), jax.random.split(ks, steps))[1]
-
-        out = jax.vmap(one)(jax.random.split(key, scales.shape[0]), scales)
-        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
-
-    def _evaluate(self, key: jax.Array, sac: SACState, model: EnsembleModel) -> jax.Array:
+    def evaluate(self, key: jax.Array, sac: SACState, model: EnsembleModel) -> np.ndarray:
         """Zero-shot mean return per test-grid cell, Algorithm 12's context for z-policies."""
-        ev, env, base = self.cfg.eval, self.env, self.base
-        ms, ds = grid_scales(ev.mass_scales, ev.damping_scales)
-        ctx = ev.context if self.cfg.contextual else None
-        actor = sac.actor
-
-        def cell(k, m, d):
-            p = base.replace(mass=base.mass * m, damping=base.damping * d)
-            ep = jax.vmap(
-                lambda kk: run_episode(
-                    kk,
-                    env,
-                    p,
-                    p,
-                    ev.horizon,
-                    ev.horizon,
-                    actor.params,
-                    actor.apply_fn,
-                    model if ctx else None,
-                    ctx,
-                )
-            )(jax.random.split(k, ev.episodes))
-            return ep.rewards.sum(-1).mean()
-
-        ms, ds = jnp.asarray(ms, jnp.float32), jnp.asarray(ds, jnp.float32)
-        return jax.vmap(cell)(jax.random.split(key, ms.shape[0]), ms, ds)
+        return self.real.evaluate(
+            key, sac, model, self.cfg.eval.context if self.cfg.contextual else None
+        )
 
 
 def real_pool(key: jax.Array, data: dict[str, np.ndarray], size: int):
@@ -786,12 +760,9 @@ class RecipeJob(driver.Job):
             ms, ds = grid_scales(self.cfg.eval.mass_scales, self.cfg.eval.damping_scales)
             keep = ~np.isclose(ms, 1.0) | ~np.isclose(ds, 1.0)
             scales = np.stack([ms[keep], ds[keep]], -1) if keep.any() else np.ones((1, 2))
-            out = self.prog.explore(
-                jax.random.fold_in(self.key, 12),
-                jnp.asarray(scales, jnp.float32),
-                self.cfg.eval.heldout_steps,
+            self._heldout = self.prog.real.explore(
+                jax.random.fold_in(self.key, 12), scales, self.cfg.eval.heldout_steps
             )
-            self._heldout = jax.tree.map(np.asarray, out)
         return self._heldout
 
     def advance(self, state: RecipeState, limit: int):
@@ -800,10 +771,8 @@ class RecipeJob(driver.Job):
         k_col, k_model, k_sched, k_eval, k_pool = jax.random.split(key, 5)
         t0 = time.perf_counter()
         # 1. collect on the training dynamics
-        ones = jnp.ones((cfg.explorers, 2), jnp.float32)
-        new = jax.tree.map(
-            np.asarray, prog.explore(k_col, ones, cfg.collect_steps // cfg.explorers)
-        )
+        ones = np.ones((cfg.explorers, 2))
+        new = prog.real.explore(k_col, ones, cfg.collect_steps // cfg.explorers)
         data = {
             k: np.concatenate([state.data[k], new[k].astype(state.data[k].dtype)])
             for k in state.data
@@ -840,7 +809,7 @@ class RecipeJob(driver.Job):
         # 6. zero-shot on the real test grid, the agent with the best validation score
         best = int(np.nanargmax(np.where(np.isfinite(scores), scores, -np.inf)))
         sac = jax.tree.map(lambda x: x[best], agents.sac)
-        grid = np.asarray(prog.evaluate(k_eval, sac, model))
+        grid = prog.evaluate(k_eval, sac, model)
         t4 = time.perf_counter()
         state = RecipeState(r + 1, real_steps, data, agents, model, sched, hp, scores)
         return state, self._row(state, info, err, intervals, grid, best, (t0, t1, t2, t3, t4))

@@ -79,7 +79,9 @@ def write_recipe_report(run_dir: str | Path) -> Path:
     lines = [
         f"# Recipe run: {run_dir.name}",
         "",
-        f"collect {cfg['collect']}, worlds {cfg['worlds']}, curriculum {cfg['curriculum']}, "
+        # runs saved before --task existed ran on the Pendulum
+        f"task {cfg.get('task', 'pendulum')}, collect {cfg['collect']}, worlds {cfg['worlds']}, "
+        f"curriculum {cfg['curriculum']}, "
         f"tune {cfg['tune']} (population {cfg['population']}), preset {cfg['preset']}, "
         f"seed {saved['seed']}. {len(rows)} of {cfg['rounds']} rounds "
         f"({'finished' if done else 'under way'}).",
