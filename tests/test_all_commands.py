@@ -183,6 +183,7 @@ COMMANDS["recipe"] = (
         *["--eval.mass-scales", "0.5", "1.5", "--eval.damping-scales", "1.0"],
         *["--eval.horizon", "10", "--eval.heldout-steps", "10"],
         *["--curriculum", "accel", "--tune", "pbt", "--population", "2"],
+        *["--tuning.params", "lr", "penalty", "entropy", "horizon"],
     ],
     ["--penalty", "2.0"],
     "penalty: saved 1.0, given 2.0",

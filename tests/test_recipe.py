@@ -27,6 +27,8 @@ from openended.worldmodels.recipe import (
     preset_config,
 )
 
+ALL_FOUR = ("lr", "penalty", "entropy", "horizon")
+
 TINY = RecipeConfig(
     rounds=2,
     collect_steps=20,
@@ -51,9 +53,11 @@ TINY = RecipeConfig(
 
 @pytest.fixture(scope="module")
 def spied_run(tmp_path_factory):
-    """One run of ACCEL over contexts with PB2 (two agents), with what the explorers returned,
-    what each interval produced and what the scheduler was told recorded."""
-    cfg = dataclasses.replace(TINY, curriculum="accel", tune="pb2", population=2)
+    """One run of ACCEL over contexts with PB2 (two agents, tuning lr, lambda, the entropy
+    target and the rollout length), with what the explorers returned, what went into and came
+    out of each interval and what the scheduler was told recorded."""
+    tuning = dataclasses.replace(TINY.tuning, params=ALL_FOUR)
+    cfg = dataclasses.replace(TINY, curriculum="accel", tune="pb2", population=2, tuning=tuning)
     job = RecipeJob(cfg)
     explored, intervals, told = [], [], []
     explore, interval, step = job.prog.real.explore, job.prog.interval, Scheduler.step
@@ -65,7 +69,8 @@ def spied_run(tmp_path_factory):
 
     def spy_interval(agents, hp, model, data, n, val):
         out = interval(agents, hp, model, data, n, val)
-        intervals.append((out, model, val))
+        given = (np.asarray(agents.replay.size), {k: np.asarray(v) for k, v in hp.items()})
+        intervals.append((out, model, val, given))
         return out
 
     def spy_step(self, state, key, scores):
@@ -104,7 +109,7 @@ def test_pb2_is_told_the_validation_return_not_the_training_return(spied_run):
     job, res, _, intervals, told = spied_run
     assert len(told) == len(intervals) == TINY.rounds * TINY.epochs_per_round // TINY.t_ready == 2
     validate = jax.jit(job.prog.validation)
-    for scores, ((agents, m), model, val) in zip(told, intervals):
+    for scores, ((agents, m), model, val, _) in zip(told, intervals):
         mine = [
             float(
                 validate(jax.tree.map(lambda x: x[b], agents.sac), model, val["starts"], val["z"])
@@ -114,7 +119,7 @@ def test_pb2_is_told_the_validation_return_not_the_training_return(spied_run):
         np.testing.assert_allclose(scores, mine, rtol=1e-5)
         assert not np.allclose(scores, np.asarray(m["imagine/return"]), rtol=1e-2)
     # the validation contexts are fixed for the run and lie in the training range
-    zs = np.stack([np.asarray(val["z"]) for _, _, val in intervals])
+    zs = np.stack([np.asarray(val["z"]) for _, _, val, _ in intervals])
     assert np.all(zs == zs[0]) and zs.shape[1:] == (2, 3)
     assert np.all((zs >= TINY.z_low) & (zs <= TINY.z_high))
     from openended.runs import MetricsLog
@@ -169,6 +174,14 @@ def test_bad_flags_are_refused_by_name():
         ({"worlds": "dreams"}, "--worlds 'dreams' is unknown; allowed: per-episode, augwm, none"),
         ({"collect_steps": 21}, "--collect-steps 21 must be a multiple of --explorers 2"),
         ({"task": "mars"}, "--task 'mars' is unknown; allowed: pendulum, halfcheetah"),
+        (
+            {"tuning": RecipeTune(params=("lr", "gamma"))},
+            "--tuning.params lr gamma must name each of lr, penalty, entropy, horizon",
+        ),
+        (
+            {"tuning": RecipeTune(horizon_low=3)},
+            r"--tuning.horizon-low 3 must lie in \[1, --horizon 2\]",
+        ),
     ]:
         with pytest.raises(ValueError, match=text.replace("(", r"\(").replace(")", r"\)")):
             dataclasses.replace(TINY, **kw).validate()
@@ -195,7 +208,7 @@ def test_worlds_scale_the_model_change_and_pvl_is_per_world(spied_run):
     from openended.worldmodels.recipe import imagine_worlds, policy_input, pvl_scores, state_value
 
     job, _, _, intervals, _ = spied_run
-    (agents, _), model, val = intervals[-1]
+    (agents, _), model, val, _ = intervals[-1]
     cfg = job.cfg
     z = jnp.asarray(np.repeat([[0.5, 1.0, 1.5], [1.2, 0.8, 0.6]], 2, 0), jnp.float32)
     starts = jnp.tile(val["starts"], (2, 1))
@@ -230,3 +243,61 @@ def test_worlds_scale_the_model_change_and_pvl_is_per_world(spied_run):
     want = np.maximum(adv, 0).reshape(2, 2, 2).mean((0, 2))  # episodes 0-1: world 0, 2-3: 1
     assert (adv > 0).any() and (adv < 0).any(), adv
     np.testing.assert_allclose(pvl, want, rtol=1e-4, atol=1e-6)
+
+
+def test_a_tuned_horizon_counts_only_its_own_steps(spied_run):
+    """With the rollout length tuned, the rollout keeps --horizon steps (the shape) and each
+    agent's replay grows by its own length x the rows per trained epoch; the tuned values stay
+    in their bounds and reach the program (both lengths, 1 and 2, occur)."""
+    job, res, _, intervals, _ = spied_run
+    cfg, rows = job.cfg, job.prog.n_rows
+    cap = rows * cfg.horizon * cfg.retain_epochs
+    lengths, telling = set(), 0
+    for (agents, m), _, _, (size_in, hp) in intervals:
+        h = np.clip(np.round(hp["horizon"]), 1, cfg.horizon).astype(int)
+        lengths |= set(h.tolist())
+        trained = np.round(np.asarray(m["curriculum/trained"]) * cfg.t_ready).astype(int)
+        want = np.minimum(size_in + trained * h * rows, cap)
+        np.testing.assert_array_equal(np.asarray(agents.replay.size), want)
+        # a short agent that trained below capacity: the full length would have given more
+        telling += int(np.sum((h < cfg.horizon) & (trained > 0) & (want < cap)))
+        assert np.all((hp["entropy"] >= -2.0) & (hp["entropy"] <= 0.0))
+        assert np.all((hp["horizon"] >= 1.0) & (hp["horizon"] <= cfg.horizon))
+    assert lengths == {1, 2} and telling > 0
+    from openended.runs import MetricsLog
+
+    logged = MetricsLog(res.run_dir).read()[-1]
+    assert len(logged["tune/horizon"][0]) == len(logged["tune/entropy"][0]) == 2
+
+
+def test_pvl_of_a_shorter_horizon_is_that_of_the_truncated_episode(spied_run):
+    """The masked score of the first h steps of a longer rollout equals the ordinary score of
+    the rollout cut to h steps (an independent path: GAE bootstrapped from the state after
+    step h), and h = --horizon is the unmasked score."""
+    from openended.worldmodels.recipe import imagine_worlds, pvl_scores
+
+    job, _, _, intervals, _ = spied_run
+    (agents, _), model, val, _ = intervals[-1]
+    cfg = job.cfg
+    z = jnp.asarray(np.repeat([[0.5, 1.0, 1.5], [1.2, 0.8, 0.6]], 2, 0), jnp.float32)
+    starts = jnp.tile(val["starts"], (2, 1))
+
+    @jax.jit
+    def scores(sac):
+        traj, _ = imagine_worlds(
+            jax.random.key(3), sac, model, starts, z, jnp.float32(-1.6), 2, cfg, True
+        )
+        cut = jax.tree.map(lambda x: x[:1], traj)
+        return (
+            pvl_scores(sac, traj, 2, cfg, jnp.int32(1)),
+            pvl_scores(sac, cut, 2, cfg),
+            pvl_scores(sac, traj, 2, cfg, jnp.int32(2)),
+            pvl_scores(sac, traj, 2, cfg),
+        )
+
+    masked, cut, full_masked, full = jax.device_get(
+        scores(jax.tree.map(lambda x: x[0], agents.sac))
+    )
+    np.testing.assert_allclose(masked, cut, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(full_masked, full, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(masked, full, rtol=1e-3)

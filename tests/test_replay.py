@@ -23,6 +23,24 @@ def test_ring_overwrites_oldest_and_tracks_size():
     np.testing.assert_array_equal(np.asarray(buf.data["obs"][:, 0]), [5, 6, 2, 3, 4])
 
 
+def test_a_counted_add_writes_only_its_first_rows_and_keeps_the_rest():
+    buf = replay_init({"obs": jnp.zeros(2), "a": jnp.int32(0)}, capacity=5)
+    buf = replay_add(buf, _batch(0, 3))
+    # 4 rows of which the first 2 count (a traced count, as a tuned rollout length is), then
+    # a 4-row add with count 4 that wraps around the ring
+    add = jax.jit(replay_add)
+    buf = add(buf, _batch(10, 4), jnp.int32(2))
+    assert int(buf.size) == 5 and int(buf.position) == 0
+    np.testing.assert_array_equal(np.asarray(buf.data["a"]), [0, 1, 2, 10, 11])
+    buf = add(buf, _batch(20, 4), jnp.int32(0))  # nothing counts: nothing changes
+    np.testing.assert_array_equal(np.asarray(buf.data["a"]), [0, 1, 2, 10, 11])
+    assert int(buf.position) == 0
+    buf = add(buf, _batch(30, 4), jnp.int32(4))
+    np.testing.assert_array_equal(np.asarray(buf.data["a"]), [30, 31, 32, 33, 11])
+    np.testing.assert_array_equal(np.asarray(buf.data["obs"][:, 1]), [30, 31, 32, 33, 11])
+    assert int(buf.size) == 5 and int(buf.position) == 4
+
+
 def test_sample_only_filled_slots_uniformly():
     buf = replay_init({"obs": jnp.zeros(2), "a": jnp.int32(0)}, capacity=100)
     buf = replay_add(buf, _batch(10, 4))

@@ -37,18 +37,33 @@ def replay_init(example: Any, capacity: int) -> ReplayBuffer:
     return ReplayBuffer(data=data, position=jnp.int32(0), size=jnp.int32(0))
 
 
-def replay_add(buffer: ReplayBuffer, batch: Any) -> ReplayBuffer:
-    """Write a batch of transitions (leading axis n <= capacity), overwriting the oldest."""
+def replay_add(buffer: ReplayBuffer, batch: Any, count: jax.Array | None = None) -> ReplayBuffer:
+    """Write a batch of transitions (leading axis n <= capacity), overwriting the oldest.
+
+    ``count`` (may be traced) writes only the batch's first ``count`` rows, the rest being
+    padding of a fixed shape (a tuned rollout length under one compiled program)."""
     n = jax.tree.leaves(batch)[0].shape[0]
     cap = buffer.capacity
     if n > cap:
         raise ValueError(f"batch of {n} transitions does not fit a buffer of capacity {cap}")
     idx = (buffer.position + jnp.arange(n)) % cap
-    data = jax.tree.map(lambda d, b: d.at[idx].set(b.astype(d.dtype)), buffer.data, batch)
+    if count is None:
+        data = jax.tree.map(lambda d, b: d.at[idx].set(b.astype(d.dtype)), buffer.data, batch)
+        written = n
+    else:
+        # n <= capacity, so idx has no repeats: padding rows rewrite what their slots held
+        written = jnp.clip(count, 0, n).astype(jnp.int32)
+        keep = jnp.arange(n) < written
+
+        def put(d, b):
+            mask = keep.reshape((n,) + (1,) * (d.ndim - 1))
+            return d.at[idx].set(jnp.where(mask, b.astype(d.dtype), d[idx]))
+
+        data = jax.tree.map(put, buffer.data, batch)
     return ReplayBuffer(
         data=data,
-        position=(buffer.position + n) % cap,
-        size=jnp.minimum(buffer.size + n, cap),
+        position=(buffer.position + written) % cap,
+        size=jnp.minimum(buffer.size + written, cap),
     )
 
 

@@ -158,12 +158,19 @@ def sac_act(
 
 
 def sac_update(
-    key: jax.Array, state: SACState, batch: dict[str, jax.Array], cfg: SACConfig
+    key: jax.Array,
+    state: SACState,
+    batch: dict[str, jax.Array],
+    cfg: SACConfig,
+    target_entropy: float | jax.Array | None = None,
 ) -> tuple[SACState, dict[str, jax.Array]]:
-    """One gradient step on critic, actor and temperature from a batch of transitions."""
+    """One gradient step on critic, actor and temperature from a batch of transitions.
+    ``target_entropy`` overrides ``cfg.target_entropy`` (it may be traced: one value per agent
+    of a vmapped population whose entropy target is tuned)."""
     k_next, k_pi = jax.random.split(key)
     act_dim = batch["action"].shape[-1]
-    target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
+    if target_entropy is None:
+        target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
     alpha = jnp.exp(state.log_alpha)
 
     mean, log_std = state.actor.apply_fn(state.actor.params, batch["next_obs"])

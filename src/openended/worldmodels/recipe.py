@@ -88,6 +88,7 @@ CURRICULA = ("dr", "plr", "accel")
 TUNE = ("none", "pbt", "pb2")
 COLLECT = ("random",)
 PRESETS = ("tiny", "benchmark")
+TUNABLE = ("lr", "penalty", "entropy", "horizon")
 Z_BINS = 10
 
 
@@ -110,12 +111,23 @@ class RecipeUED:
 
 @dataclass(frozen=True)
 class RecipeTune:
-    """PBT / PB2 over the learning rate (actor and critic) and MOPO's lambda."""
+    """PBT / PB2 over the learning rate (actor and critic) and MOPO's lambda, and if asked the
+    SAC entropy target and the imagined rollout length."""
 
+    params: tuple[Literal["lr", "penalty", "entropy", "horizon"], ...] = ("lr", "penalty")
+    """What --tune adapts: lr, penalty (MOPO's lambda), entropy (SAC's target entropy per
+    action dimension), horizon (the imagined episode length, at most --horizon: the rollout
+    always runs --horizon steps, the array shape, and the steps past an agent's own length are
+    masked out of its replay, returns and scores). Untuned ones keep their fixed values."""
     lr_low: float = 1e-4
     lr_high: float = 3e-3
     penalty_low: float = 0.0
     penalty_high: float = 2.0
+    entropy_low: float = -2.0
+    entropy_high: float = 0.0
+    """Bounds of the entropy target per action dimension (SAC's default is -1)."""
+    horizon_low: int = 1
+    """Shortest tuned rollout; the longest is --horizon."""
     quantile: float = 0.25
     val_contexts: int = 8
     """The fixed validation set: contexts drawn once per run, uniform over the training range."""
@@ -254,8 +266,16 @@ class RecipeConfig:
                 "[0, 1]"
             )
         t = self.tuning
-        Continuous("lr", t.lr_low, t.lr_high, log=True)  # raises naming bad bounds
-        Continuous("penalty", t.penalty_low, t.penalty_high)
+        if not t.params or len(set(t.params)) != len(t.params) or set(t.params) - set(TUNABLE):
+            raise ValueError(
+                f"--tuning.params {' '.join(t.params)} must name each of {', '.join(TUNABLE)} at "
+                "most once, at least one"
+            )
+        if not 1 <= t.horizon_low <= self.horizon:
+            raise ValueError(
+                f"--tuning.horizon-low {t.horizon_low} must lie in [1, --horizon {self.horizon}]"
+            )
+        tuning_space(self)  # raises naming bad bounds
         if min(t.val_contexts, t.val_starts, t.val_horizon) < 1:
             raise ValueError("--tuning.val-contexts, val-starts and val-horizon must be >= 1")
         if self.ued.edit_scale < 0 or not 0 <= self.ued.gae_lambda <= 1:
@@ -277,6 +297,30 @@ class RecipeConfig:
     @property
     def contextual(self) -> bool:
         return self.worlds != "none"
+
+
+def tuning_space(cfg: RecipeConfig) -> SearchSpace:
+    """The space --tune searches: the --tuning.params, each over its --tuning bounds."""
+    t = cfg.tuning
+    every = {
+        "lr": lambda: Continuous("lr", t.lr_low, t.lr_high, log=True),
+        "penalty": lambda: Continuous("penalty", t.penalty_low, t.penalty_high),
+        "entropy": lambda: Continuous("entropy", t.entropy_low, t.entropy_high),
+        # continuous for the GP; the program rounds it to whole steps
+        "horizon": lambda: Continuous("horizon", float(t.horizon_low), float(cfg.horizon)),
+    }
+    return SearchSpace([every[name]() for name in t.params])
+
+
+def fixed_hparams(cfg: RecipeConfig, act_dim: int) -> dict[str, np.ndarray]:
+    """Every agent's value of each hyperparameter --tune does not adapt."""
+    ent = cfg.sac.target_entropy
+    return {
+        "lr": np.full(cfg.population, cfg.sac.actor_lr),
+        "penalty": np.full(cfg.population, cfg.penalty),
+        "entropy": np.full(cfg.population, -1.0 if ent is None else ent / act_dim),
+        "horizon": np.full(cfg.population, float(cfg.horizon)),
+    }
 
 
 def preset_config(name: str) -> RecipeConfig:
@@ -404,24 +448,37 @@ def state_value(sac: SACState, obs: jax.Array) -> jax.Array:
 
 
 def pvl_scores(
-    sac: SACState, traj: dict[str, jax.Array], worlds: int, cfg: RecipeConfig
+    sac: SACState,
+    traj: dict[str, jax.Array],
+    worlds: int,
+    cfg: RecipeConfig,
+    steps: jax.Array | None = None,
 ) -> jax.Array:
     """Positive value loss per world: the mean of ``max(A_t, 0)`` (GAE over the imagined
     episode, the agent's critic) over the world's episodes and steps. ``traj`` rows are
-    world-major (``worlds`` blocks of ``episodes_per_world``)."""
+    world-major (``worlds`` blocks of ``episodes_per_world``). ``steps`` (a tuned horizon, may
+    be traced): only the first ``steps`` steps are the episode."""
     h, n = traj["reward"].shape
     x = policy_input(traj["obs"], traj["z"], cfg)
     values = state_value(sac, x.reshape(h * n, -1)).reshape(h, n)
     x_last = policy_input(traj["next_obs"][-1], traj["z"][-1], cfg)
-    adv, _ = gae(
-        traj["reward"],
-        values,
-        traj["done"],
-        state_value(sac, x_last),
-        cfg.sac.gamma,
-        cfg.ued.gae_lambda,
-    )
-    return jnp.maximum(adv, 0.0).reshape(h, worlds, n // worlds).mean((0, 2))
+    last = state_value(sac, x_last)
+    reward, done = traj["reward"], traj["done"]
+    if steps is not None:
+        # the episode ends at step steps - 1: bootstrap from the value of the state after it
+        # (obs[steps], or the state after the rollout) and cut GAE's recursion there
+        t = jnp.arange(h)[:, None]
+        end = t == steps - 1
+        boot = jnp.where(steps < h, values[jnp.minimum(steps, h - 1)], last)
+        reward = reward + jnp.where(end, cfg.sac.gamma * boot, 0.0)
+        done = done | end
+    adv, _ = gae(reward, values, done, last, cfg.sac.gamma, cfg.ued.gae_lambda)
+    pos = jnp.maximum(adv, 0.0)
+    if steps is None:
+        return pos.reshape(h, worlds, n // worlds).mean((0, 2))
+    valid = (jnp.arange(h) < steps)[:, None].astype(pos.dtype)
+    per = (pos * valid).reshape(h, worlds, n // worlds).sum((0, 2))
+    return per / (steps * (n // worlds))
 
 
 def _sample_real(key: jax.Array, data: dict[str, jax.Array], n_valid: jax.Array, n: int):
@@ -466,6 +523,7 @@ class RecipeProgram:
         self.od, self.ad = self.real.obs_dim, self.real.act_dim
         self.cur = cc.Curriculum.from_config(cfg.curriculum, cfg.ued)
         self.n_rows = cfg.worlds_per_epoch * cfg.episodes_per_world
+        self.tuned = cfg.tuning.params if cfg.tune != "none" else ()
         self.init_agents = jax.jit(lambda keys: jax.lax.map(self.agent_init, keys))
         self.interval = jax.jit(jax.vmap(self._interval, (0, 0, None, None, None, None)))
 
@@ -532,7 +590,13 @@ class RecipeProgram:
         traj, stats = imagine_worlds(
             k_img, agent.sac, model, starts, z_rows, hp["penalty"], cfg.horizon, cfg
         )
-        scores = pvl_scores(agent.sac, traj, cfg.worlds_per_epoch, cfg)
+        # a tuned horizon: the rollout has --horizon steps (the shape), the agent's first h count
+        steps = None
+        valid = jnp.ones((cfg.horizon, 1))
+        if "horizon" in self.tuned:
+            steps = jnp.clip(jnp.round(hp["horizon"]).astype(jnp.int32), 1, cfg.horizon)
+            valid = (jnp.arange(cfg.horizon) < steps)[:, None].astype(jnp.float32)
+        scores = pvl_scores(agent.sac, traj, cfg.worlds_per_epoch, cfg, steps)
         if cur.uses_buffer:
             levels = jax.lax.cond(
                 kind == cc.REPLAY,
@@ -541,12 +605,18 @@ class RecipeProgram:
                 levels,
             )
         trains = (kind == cc.REPLAY) | ((kind == cc.NEW) & cur.train_on_new)
+        # time-major, so an agent's first h steps are the first h * rows transitions
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), traj)
-        replay = jax.lax.cond(trains, lambda r: replay_add(r, flat), lambda r: r, agent.replay)
+        count = None if steps is None else steps * self.n_rows
+        replay = jax.lax.cond(
+            trains, lambda r: replay_add(r, flat, count), lambda r: r, agent.replay
+        )
+        entropy = hp["entropy"] * self.ad if "entropy" in self.tuned else None
 
         def update(sac, k):
             k_b, k_s = jax.random.split(k)
-            return sac_update(k_s, sac, sac_batch(k_b, data, n_valid, replay, cfg), cfg.sac)
+            batch = sac_batch(k_b, data, n_valid, replay, cfg)
+            return sac_update(k_s, sac, batch, cfg.sac, target_entropy=entropy)
 
         def updates(sac):
             return jax.lax.scan(update, sac, jax.random.split(k_upd, cfg.updates_per_epoch))
@@ -560,11 +630,15 @@ class RecipeProgram:
             sac,
         )
         zc = z.reshape(-1)
+
+        def step_mean(x):  # over an agent's own steps of every episode
+            return x.mean() if steps is None else (x * valid).sum() / (steps * x.shape[1])
+
         row = {
             **jax.tree.map(jnp.mean, metrics),
-            "imagine/return": traj["reward"].sum(0).mean(),
-            "imagine/model_reward": stats["model_reward"].mean(),
-            "imagine/penalty": stats["penalty"].mean(),
+            "imagine/return": (traj["reward"] * valid).sum(0).mean(),
+            "imagine/model_reward": step_mean(stats["model_reward"]),
+            "imagine/penalty": step_mean(stats["penalty"]),
             "curriculum/score": scores.mean(),
             "curriculum/replay": (kind == cc.REPLAY).astype(jnp.float32),
             "curriculum/edit": (kind == cc.EDIT).astype(jnp.float32),
@@ -659,12 +733,8 @@ class RecipeJob(driver.Job):
         self.prog = RecipeProgram(cfg)
         self.key = jax.random.key(cfg.seed)
         t = cfg.tuning
-        self.space = SearchSpace(
-            [
-                Continuous("lr", t.lr_low, t.lr_high, log=True),
-                Continuous("penalty", t.penalty_low, t.penalty_high),
-            ]
-        )
+        self.space = tuning_space(cfg)
+        self.fixed = fixed_hparams(cfg, self.prog.ad)
         self.scheduler = None
         if cfg.tune != "none":
             sc = SchedulerConfig(
@@ -687,14 +757,10 @@ class RecipeJob(driver.Job):
         agents = self.prog.init_agents(
             jax.random.split(jax.random.fold_in(self.key, 1), cfg.population)
         )
+        sched, hp = None, dict(self.fixed)
         if self.scheduler is not None:
-            sched, hp = self.scheduler.init(jax.random.fold_in(self.key, 2))
-        else:
-            sched = None
-            hp = {
-                "lr": np.full(cfg.population, cfg.sac.actor_lr),
-                "penalty": np.full(cfg.population, cfg.penalty),
-            }
+            sched, tuned = self.scheduler.init(jax.random.fold_in(self.key, 2))
+            hp.update(tuned)
         empty = {
             k: np.zeros((0, *s), np.float32)
             for k, s in (
@@ -747,7 +813,7 @@ class RecipeJob(driver.Job):
             rebuild(template.agents, host["agents"]),
             model,
             host["sched"],
-            host["hparams"],
+            {**self.fixed, **host["hparams"]},  # checkpoints before entropy / horizon lack them
             np.asarray(host["scores"]),
         )
 
@@ -800,7 +866,7 @@ class RecipeJob(driver.Job):
             parents = np.arange(cfg.population)
             if self.scheduler is not None:
                 sched, dec = self.scheduler.step(sched, jax.random.fold_in(k_sched, i), scores)
-                parents, hp = dec.parents, dec.hparams
+                parents, hp = dec.parents, {**hp, **dec.hparams}
                 if np.any(parents != np.arange(cfg.population)):
                     agents = exploit(agents, jnp.asarray(parents))
                     scores = scores[parents]
@@ -836,6 +902,8 @@ class RecipeJob(driver.Job):
             "tune/train_return": [iv["m"]["imagine/return"].tolist() for iv in intervals],
             "tune/lr": [iv["hp"]["lr"].tolist() for iv in intervals],
             "tune/penalty": [iv["hp"]["penalty"].tolist() for iv in intervals],
+            "tune/entropy": [iv["hp"]["entropy"].tolist() for iv in intervals],
+            "tune/horizon": [iv["hp"]["horizon"].tolist() for iv in intervals],
             "tune/parents": [iv["parents"] for iv in intervals],
             "phase_seconds": {
                 "collect": t[1] - t[0],
