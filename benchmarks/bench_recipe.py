@@ -161,7 +161,7 @@ def report(args, base: RecipeConfig, root: Path) -> dict:
         "machine": machine_info(),
     }
     write_json(root / "summary.json", result)
-    plot_ladder(result["per_round"], root / "ladder.png")
+    plot_ladder(result["per_round"], (base.z_low, base.z_high), root / "ladder.png")
     return result
 
 
@@ -185,7 +185,7 @@ def per_round(args, root: Path) -> dict:
     return out
 
 
-def plot_ladder(curves: dict, path: Path) -> None:
+def plot_ladder(curves: dict, z_range: tuple[float, float], path: Path) -> None:
     from openended.evaluate.plots import new_figure, save_figure
 
     fig = new_figure(18, 4)
@@ -198,18 +198,22 @@ def plot_ladder(curves: dict, path: Path) -> None:
             ax[i].fill_between(x, y.min(0), y.max(0), alpha=0.15)
         if sum(c["z_hist"]) and row not in ("mopo", "augwm"):
             h = np.asarray(c["z_hist"], float)
-            ax[2].plot(np.linspace(0, 1, len(h)), h / h.sum(), marker=".", label=row)
+            edges = np.linspace(*z_range, len(h) + 1)
+            ax[2].plot((edges[1:] + edges[:-1]) / 2, h / h.sum(), marker=".", label=row)
     tune = curves.get("tuning")
     if tune:
+        lam = ax[3].twinx()
         for s, (lr, pen) in enumerate(zip(tune["lr"], tune["penalty"], strict=True)):
             lr, pen = np.asarray(lr), np.asarray(pen)
             for b in range(lr.shape[1]):
                 ax[3].plot(lr[:, b], color=f"C{s}", alpha=0.7)
-                ax[3].plot(pen[:, b] * 1e-3, color=f"C{s}", ls=":", alpha=0.7)
+                lam.plot(pen[:, b], color=f"C{s}", ls=":", alpha=0.7)
+        lam.set_ylabel("lambda (dotted)")
     ax[0].set(title="zero-shot mean return (real test grid)", xlabel="round")
     ax[1].set(title="model RMSE on held-out dynamics", xlabel="round")
-    ax[2].set(title="contexts trained on (z, bin of its range)", xlabel="z bin (low to high)")
-    ax[3].set(title="PB2: lr (solid), lambda x 1e-3 (dotted)", xlabel="interval", yscale="log")
+    ax[2].set(title="contexts trained on (share per z bin)", xlabel="z (every coordinate)")
+    ax[3].set(title="PB2 per agent, colour = seed", xlabel="interval", yscale="log")
+    ax[3].set_ylabel("lr (solid)")
     for a in ax[:3]:
         if a.get_legend_handles_labels()[0]:
             a.legend(fontsize=7)
