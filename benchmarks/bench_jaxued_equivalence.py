@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -126,6 +127,7 @@ def group_timing(work: Path, seeds: list[int]) -> dict[str, Any]:
         "steady_seconds": seconds,
         "env_steps_per_s": steps / seconds if seconds > 0 else None,
         "total_seconds": last["time_s"],
+        "load_avg_1_5_15_at_end": list(os.getloadavg()),
         "note": "time_s after the first chunk (compile) to the last; curve evaluation included",
     }
 
@@ -313,7 +315,14 @@ def throughput(args: argparse.Namespace, algo: str) -> dict[str, Any]:
         iv, rollout = run["intervals"], run["env_steps_per_train_step"]
         n = (iv[-1]["train_steps"] - iv[0]["train_steps"]) * rollout
         dt = iv[-1]["t"] - iv[0]["t"]
-        per_run.append({"seed": s, "env_steps_per_s": n / dt, "steady_seconds": dt})
+        per_run.append(
+            {
+                "seed": s,
+                "env_steps_per_s": n / dt,
+                "steady_seconds": dt,
+                "load_avg_1_5_15": run.get("load_avg_1_5_15"),
+            }
+        )
         steps, secs = steps + n, secs + dt
     if per_run:
         out["jaxued_runs"] = per_run

@@ -129,6 +129,7 @@ def main() -> int:
         return box["rec"]
 
     mod.setup_checkpointing = setup_checkpointing
+    load_start = list(os.getloadavg())
     t0 = time.perf_counter()
     try:
         mod.main(config, project="bench")
@@ -157,6 +158,7 @@ def main() -> int:
         "intervals": rec.rows,
         "saved": rec.saved,
         "process_s": seconds,
+        "load_avg_1_5_15": {"start": load_start, "end": list(os.getloadavg())},
         "jax": jax.__version__,
     }
     for name, obj in (("jaxued_eval.json", check), ("run.json", result)):
