@@ -80,11 +80,19 @@ if _PROFILE:
         "/jax/core/compile/backend_compile_duration": "compile",
     }
 
-    def _on_duration(event: str, duration: float, **_: object) -> None:
+    # Seconds per jitted function's name (tracing, lowering and compiling it), so that a test's
+    # row says which programs it built: the same name built again in one worker is a program
+    # that a shared fixture or config might build once.
+    _BY_NAME: dict[str, list] = {}
+
+    def _on_duration(event: str, duration: float, fun_name: str = "?", **_: object) -> None:
         kind = _EVENTS.get(event)
         if kind:
             _SPENT[kind] += duration
             _SPENT["compiles"] += kind == "compile"
+            entry = _BY_NAME.setdefault(str(fun_name), [0, 0.0])
+            entry[0] += kind == "compile"
+            entry[1] += duration
 
     def _cpu_seconds() -> float:
         """User plus system CPU seconds of this worker and its descendants: those that have
@@ -111,14 +119,18 @@ if _PROFILE:
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
+        _BY_NAME.clear()
         before, t0, c0 = dict(_SPENT), time.perf_counter(), _cpu_seconds()
         yield
         row = {k: round(_SPENT[k] - before[k], 3) for k in _SPENT}
+        # the programs that took a tenth of a second or more: name -> [compiles, seconds]
+        named = {k: [n, round(t, 2)] for k, (n, t) in _BY_NAME.items() if t >= 0.1}
         row.update(
             test=item.nodeid,
             wall=round(time.perf_counter() - t0, 3),
             cpu=round(_cpu_seconds() - c0, 3),
             worker=_WORKER,
+            programs=dict(sorted(named.items(), key=lambda kv: -kv[1][1])),
         )
         with open(_PROFILE, "a") as f:
             f.write(json.dumps(row) + "\n")

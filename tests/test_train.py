@@ -32,8 +32,15 @@ SMALL = TrainConfig(
 )
 
 
-# SMALL's compiled trainer, shared by the tests that run it through experiment.train
+# SMALL's compiled trainer, shared by the tests that run it through experiment.train and by
+# those that step it themselves (_small_trainer): one trace and compile of ACCEL's step
 TRAINERS: dict = {}
+
+
+def _small_trainer() -> UEDTrainer:
+    """The trainer experiment.train runs SMALL on under ``shared_trainers(TRAINERS)``."""
+    with shared_trainers(TRAINERS):
+        return experiment.make_trainer(SMALL)
 
 
 def _leaves_equal(a, b) -> bool:
@@ -109,7 +116,7 @@ def test_plr_trains_on_new_levels():
 
 
 def test_accel_edits_right_after_replay_and_edits_the_easiest():
-    tr = UEDTrainer(SMALL)
+    tr = _small_trainer()
     state = tr.init(jax.random.PRNGKey(2))
     state, m = tr.train_chunk(state, 2)
     branch = []
@@ -138,9 +145,9 @@ def test_accel_edits_right_after_replay_and_edits_the_easiest():
 
 def test_resume_gives_the_same_final_parameters(tmp_path):
     """Parameters, optimiser state and level buffer bit-identical after a resume (the
-    all-commands test compares metrics and eval.json only). Its runs share the compiled trainer
-    of test_resume_with_a_changed_config_is_refused, without its learning curve (a zero-shot
-    evaluation on the whole suite at every curve point)."""
+    all-commands test compares metrics and eval.json only). Its runs share SMALL's compiled
+    trainer, without the learning curve (a zero-shot evaluation on the whole suite at every
+    curve point, checked in test_all_commands.py's train run)."""
     cfg = dataclasses.replace(SMALL, curve_every=0)
     with shared_trainers(TRAINERS):
         full = experiment.train(cfg, tmp_path / "full", progress=False, evaluate=False)
@@ -173,12 +180,15 @@ def test_refuses_to_overwrite_and_to_resume_nothing(tmp_path):
 
 
 def test_resume_with_a_changed_config_is_refused(tmp_path):
+    # without the learning curve, as in the test above: its whole-suite zero-shot evaluation
+    # compiled a program per held-out maze for a check of the saved config
+    cfg = dataclasses.replace(SMALL, curve_every=0)
     with shared_trainers(TRAINERS):
         d = experiment.train(
-            SMALL, tmp_path / "r", progress=False, evaluate=False, stop_after_chunks=1
+            cfg, tmp_path / "r", progress=False, evaluate=False, stop_after_chunks=1
         )
         with pytest.raises(runs.RunDirError, match="ppo.lr: saved 0.0001, given 0.5"):
-            experiment.train(replace_fields(SMALL, ppo__lr=0.5), d, resume=True, progress=False)
+            experiment.train(replace_fields(cfg, ppo__lr=0.5), d, resume=True, progress=False)
 
 
 def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):
