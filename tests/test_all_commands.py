@@ -94,7 +94,8 @@ COMMANDS: dict[str, tuple[list[str], list[str], str]] = {
             *["--algo", "robust-plr", "--total-steps", "16", "--num-envs", "2", "--num-steps", "4"],
             *["--ppo.minibatches", "2", "--ppo.epochs", "1", "--ued.buffer-size", "4"],
             *["--eval-tracks", "CarRacing", "--eval-episodes", "1", "--eval-max-frames", "8"],
-            *["--checkpoint-every", "1"],
+            # the last frame of each repeat only: the run contract is the same, at half the time
+            *["--checkpoint-every", "1", "--no-render-every-frame"],
         ],
         ["--ued.temperature", "0.5"],
         "ued.temperature: saved 1.0, given 0.5",
