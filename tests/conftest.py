@@ -149,22 +149,39 @@ if _PROFILE:
 # waits on one long unit at the end.
 SPLIT_BY_PARAM = ("tests/test_all_commands.py",)
 DEFAULT_UNIT_S = 5.0
+# Units that build the same programs are one unit, run by one worker one after the other: the
+# later ones find the programs in that worker's JAX cache (each worker has its own) and in the
+# in-memory caches of functions jitted once per process. The three maze commands share the
+# evaluation and rollout programs of one network and maze size (run together: 67.5 CPU s
+# instead of 78-81 apart); the all-commands recipe run shares its population program with
+# test_recipe.py's (29 instead of 36-46). 2-core EPYC, cold cache, 2026-12-24.
+JOINED = {
+    "tests/test_all_commands.py[train --seeds 0 1]": "tests/test_all_commands.py[train]",
+    "tests/test_all_commands.py[demo]": "tests/test_all_commands.py[train]",
+    "tests/test_all_commands.py[recipe]": "tests/test_recipe.py",
+}
 
 
 def _unit(nodeid: str) -> str:
     path, _, rest = nodeid.partition("::")
     if path in SPLIT_BY_PARAM and rest.endswith("]"):
-        return f"{path}[{rest[rest.index('[') + 1 : -1]}]"
+        unit = f"{path}[{rest[rest.index('[') + 1 : -1]}]"
+        return JOINED.get(unit, unit)
     return path
 
 
 @functools.cache
 def _costs() -> dict[str, float]:
+    """Seconds per unit from durations.json, the units of JOINED counted in the unit they join
+    (a durations.json written before they joined names them apart)."""
     import json as _json
     from pathlib import Path
 
     f = Path(__file__).with_name("durations.json")
-    return _json.loads(f.read_text()) if f.exists() else {}
+    cost: dict[str, float] = {}
+    for unit, secs in (_json.loads(f.read_text()) if f.exists() else {}).items():
+        cost[JOINED.get(unit, unit)] = cost.get(JOINED.get(unit, unit), 0.0) + secs
+    return cost
 
 
 def _part(spec: str) -> tuple[int, int]:
