@@ -154,11 +154,15 @@ DEFAULT_UNIT_S = 5.0
 # in-memory caches of functions jitted once per process. The three maze commands share the
 # evaluation and rollout programs of one network and maze size (run together: 67.5 CPU s
 # instead of 78-81 apart); the all-commands recipe run shares its population program with
-# test_recipe.py's (29 instead of 36-46). 2-core EPYC, cold cache, 2026-12-24.
+# test_recipe.py's (29 instead of 36-46), the CarRacing run its track and env programs with
+# test_carracing_train.py's (32 instead of 41-44). Measured on the loaded 2-core EPYC, cold
+# cache, 2026-12-24; pairs that shared nothing measurable are apart (the walker and CASCADE
+# runs with their files, mopo with augwm, test_train.py with test_paired.py).
 JOINED = {
     "tests/test_all_commands.py[train --seeds 0 1]": "tests/test_all_commands.py[train]",
     "tests/test_all_commands.py[demo]": "tests/test_all_commands.py[train]",
     "tests/test_all_commands.py[recipe]": "tests/test_recipe.py",
+    "tests/test_all_commands.py[train --env carracing]": "tests/test_carracing_train.py",
 }
 
 
