@@ -337,8 +337,8 @@ def throughput(args: argparse.Namespace, algo: str) -> dict[str, Any]:
 def report(args: argparse.Namespace) -> dict[str, Any]:
     from openended import runs
     from openended.evaluate.stats import (
+        aggregate_difference,
         aggregate_scores,
-        iqm_difference,
         probability_of_improvement,
     )
 
@@ -377,9 +377,16 @@ def report(args: argparse.Namespace) -> dict[str, Any]:
             agg = aggregate_scores(present)
             entry["iqm"] = {k: agg[k]["iqm"] for k in present}
         if all(len(v) >= 2 for v in sc.values()):
-            d = iqm_difference(sc["ours"], sc["jaxued"], key=f"{algo}: ours - jaxued")
+            key = f"{algo}: ours - jaxued"
+            d = aggregate_difference(sc["ours"], sc["jaxued"], "iqm", key=key)
             entry["iqm_difference"] = d
             entry["verdict"] = verdict(*d["ci"])
+            # With most levels unsolved on both sides at this budget the IQM is often 0 for
+            # both; the mean keeps the levels that are solved, so it is reported beside it.
+            entry["mean_difference"] = aggregate_difference(
+                sc["ours"], sc["jaxued"], "mean", key=key
+            )
+            entry["verdict_on_mean"] = verdict(*entry["mean_difference"]["ci"])
             poi = probability_of_improvement(sc, [("ours", "jaxued")])
             entry["probability_of_improvement"] = poi[("ours", "jaxued")]
             if min(len(v) for v in sc.values()) < len(args.seeds):

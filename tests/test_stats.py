@@ -272,22 +272,30 @@ def test_bad_pairs_and_reps_raise() -> None:
 
 def test_iqm_difference_against_scipy_and_shift() -> None:
     x, y = _scores(3, 8, seed=1, high=0.7), _scores(4, 8, seed=2, high=0.7)
-    d = stats.iqm_difference(x, y, reps=REPS)
+    d = stats.aggregate_difference(x, y, reps=REPS)
     want = scipy.stats.trim_mean(x.ravel(), 0.25) - scipy.stats.trim_mean(y.ravel(), 0.25)
     assert d["point"] == pytest.approx(want, abs=1e-12)
     assert d["ci"][0] <= d["point"] <= d["ci"][1]
     assert d["num_runs"] == 3 and d["num_tasks"] == 8 and d["ci_method"] == stats.CI_RUNS
     # The IQM moves with a constant shift; with the same seed the resamples are the same, so
     # the whole CI moves by the shift.
-    same = stats.iqm_difference(x, x.copy(), reps=REPS)
+    same = stats.aggregate_difference(x, x.copy(), reps=REPS)
     assert same["point"] == 0.0 and same["ci"][0] < 0 < same["ci"][1]
-    s = stats.iqm_difference(x + 0.3, x, reps=REPS)
+    s = stats.aggregate_difference(x + 0.3, x, reps=REPS)
     assert s["point"] == pytest.approx(0.3)
     assert s["ci"] == pytest.approx([c + 0.3 for c in same["ci"]])
 
 
+def test_mean_difference_and_bad_metric() -> None:
+    x, y = _scores(3, 8, seed=3), _scores(3, 8, seed=4)
+    d = stats.aggregate_difference(x, y, "mean", reps=REPS)
+    assert d["point"] == pytest.approx(x.mean() - y.mean())
+    with pytest.raises(ValueError, match="metric='median' is invalid: allowed iqm | mean"):
+        stats.aggregate_difference(x, y, "median")
+
+
 def test_iqm_difference_needs_two_runs() -> None:
     with pytest.raises(ValueError, match="num_runs=1 is invalid"):
-        stats.iqm_difference(_scores(1, 8), _scores(3, 8))
+        stats.aggregate_difference(_scores(1, 8), _scores(3, 8))
     with pytest.raises(ValueError, match="same tasks"):
-        stats.iqm_difference(_scores(3, 8), _scores(3, 7))
+        stats.aggregate_difference(_scores(3, 8), _scores(3, 7))

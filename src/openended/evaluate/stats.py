@@ -37,7 +37,7 @@ __all__ = [
     "Estimate",
     "aggregate_scores",
     "probability_of_improvement",
-    "iqm_difference",
+    "aggregate_difference",
     "per_task_ci",
     "summarize_run_eval",
     "binomial_ci",
@@ -324,19 +324,28 @@ def probability_of_improvement(
     return out
 
 
-def _iqm_difference(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+def _difference(metric: str):
     from rliable import metrics
 
-    return np.array([metrics.aggregate_iqm(x) - metrics.aggregate_iqm(y)])
+    agg = {"iqm": metrics.aggregate_iqm, "mean": metrics.aggregate_mean}[metric]
+    return lambda x, y: np.array([agg(x) - agg(y)])
 
 
-def iqm_difference(
-    x: np.ndarray, y: np.ndarray, reps: int = 2000, seed: int = 0, key: str = "x - y"
+def aggregate_difference(
+    x: np.ndarray,
+    y: np.ndarray,
+    metric: str = "iqm",
+    reps: int = 2000,
+    seed: int = 0,
+    key: str = "x - y",
 ) -> Estimate:
-    """IQM of ``x`` minus IQM of ``y`` (``[num_runs, num_tasks]`` each, the same tasks), with a
-    95% CI from resampling each one's runs independently within tasks (rliable's stratified
-    independent bootstrap, as :func:`probability_of_improvement` does). An equivalence test
-    reads it: the two are equivalent within a margin m when the whole CI lies in [-m, m]."""
+    """``metric`` (``iqm`` or ``mean``) of ``x`` minus that of ``y`` (``[num_runs, num_tasks]``
+    each, the same tasks), with a 95% CI from resampling each one's runs independently within
+    tasks (rliable's stratified independent bootstrap, as :func:`probability_of_improvement`
+    does). An equivalence test reads it: the two are equivalent within a margin m when the
+    whole CI lies in [-m, m]."""
+    if metric not in ("iqm", "mean"):
+        raise ValueError(f"metric={metric!r} is invalid: allowed iqm | mean")
     _check_reps(reps)
     data = _validate_scores({"x": x, "y": y})
     sx, sy = data["x"], data["y"]
@@ -344,7 +353,13 @@ def iqm_difference(
     if runs < 2:
         raise ValueError(f"num_runs={runs} is invalid for a CI of a difference: allowed >= 2")
     point, ci = _interval(
-        key, [sx, sy], _iqm_difference, task_bootstrap=False, resample=True, reps=reps, seed=seed
+        key,
+        [sx, sy],
+        _difference(metric),
+        task_bootstrap=False,
+        resample=True,
+        reps=reps,
+        seed=seed,
     )
     return _estimate(point[0], ci[0, 0], ci[1, 0], CI_RUNS, runs, sx.shape[1])
 
