@@ -268,14 +268,15 @@ def test_a_shipped_agent_is_its_runs_student_and_reproduces_its_eval(tmp_path):
 
     cfg = dataclasses.replace(SMALL, eval_suite=("SixteenRooms",), curve_every=0)
     ship = tmp_path / "shipped"
-    run = experiment.train(cfg, tmp_path / "run", progress=False, evaluate=False)
-    with pytest.raises(runs.RunDirError, match="finished run"):
+    with shared_trainers(TRAINERS):  # SMALL's trainer: the eval suite is the job's
+        run = experiment.train(cfg, tmp_path / "run", progress=False, evaluate=False)
+        with pytest.raises(runs.RunDirError, match="finished run"):
+            pretrained.export(run, "a", root=ship)
+        experiment.evaluate_run(run)  # eval.json without the pictures and report
         pretrained.export(run, "a", root=ship)
-    experiment.evaluate_run(run)  # eval.json without the pictures and report
-    pretrained.export(run, "a", root=ship)
+        _, _, state = experiment.restore_run(run)
     assert pretrained.available(ship) == ["a"]
     loaded_cfg, _, params = pretrained.load("a", root=ship)
-    _, _, state = experiment.restore_run(run)
     assert loaded_cfg == cfg
     assert _leaves_equal(params, state.train_state.params)
     recorded = json.loads((run / "eval.json").read_text())["levels"]
