@@ -48,12 +48,15 @@ def agent():
     return ref, domain, net, params, flat
 
 
+def _obs(domain):
+    """One observation of the domain's maze (shapes and dtypes for an init)."""
+    level = jax.tree.map(lambda a: a[0], domain.empty_levels(1))
+    return domain.env.reset_to_level(jax.random.PRNGKey(0), level, domain.env_params)[0]
+
+
 def test_mapped_parameters_compute_jaxueds_network_on_its_trajectories(agent):
     ref, domain, net, params, _ = agent
-    obs, _ = jax.vmap(domain.env.reset_to_level, (0, 0, None))(
-        jax.random.split(jax.random.PRNGKey(0), 1), domain.empty_levels(1), domain.env_params
-    )
-    obs = jax.tree.map(lambda a: a[None], obs)
+    obs = jax.tree.map(lambda a: a[None, None], _obs(domain))
     template = jax.eval_shape(
         net.init, jax.random.PRNGKey(0), net.initial_hidden(1), obs, jnp.ones((1, 1), bool)
     )
@@ -78,8 +81,15 @@ def test_our_evaluator_agrees_with_its_evaluate_rnn(agent):
     assert max(ref["solved_rate"].values()) > 0.3
 
 
-def test_bad_parameters_are_named(agent):
-    flat = agent[-1]
+def test_bad_parameters_are_named_and_the_other_cell_fits(agent):
+    _, domain, _, _, flat = agent
+    vjp = ActorCritic(num_actions=domain.num_actions, encoder="maze", cell="hoisted-vjp")
+    obs = jax.tree.map(lambda a: jnp.zeros((1, 1, *a.shape), a.dtype), _obs(domain))
+    template = jax.eval_shape(
+        vjp.init, jax.random.PRNGKey(0), vjp.initial_hidden(1), obs, jnp.ones((1, 1), bool)
+    )
+    mapped = params_from_jaxued(flat, "hoisted-vjp")
+    assert jax.tree.map(lambda t: t.shape, template) == jax.tree.map(np.shape, mapped)
     bad = {**flat, "params/actor1/kernel": np.zeros((32, 3), np.float32)}
     with pytest.raises(ValueError, match=r"'actor1/kernel' has shape \(32, 3\): allowed \(32, 7\)"):
         params_from_jaxued(bad)

@@ -101,9 +101,9 @@ def params_from_jaxued(jaxued: Mapping[str, Any], cell: str = "hoisted") -> dict
     w_h = np.concatenate([_get(p, f"{cellp}/h{g}/kernel", (HIDDEN, HIDDEN)) for g in GATES], 1)
     b = np.concatenate([_get(p, f"{cellp}/h{g}/bias", (HIDDEN,)) for g in GATES])
 
-    def dense(name: str, n_in: int, n_out: int) -> dict[str, np.ndarray]:
+    def dense(name: str, rows: int, n_out: int) -> dict[str, np.ndarray]:
         return {
-            "kernel": _get(p, f"{name}/kernel", (n_in, n_out)),
+            "kernel": _get(p, f"{name}/kernel", (rows, n_out)),
             "bias": _get(p, f"{name}/bias", (n_out,)),
         }
 
