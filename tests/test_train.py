@@ -238,8 +238,11 @@ def test_bad_config_values_get_clear_errors(change, message):
 def test_maxmc_and_regret_scores_stay_finite_with_short_rollouts():
     """16-step rollouts end few episodes on 30-step mazes; scores must still be finite."""
     for score in ("maxmc", "regret"):
-        cfg = dataclasses.replace(SMALL, ued=dataclasses.replace(SMALL.ued, score=score))
-        tr = UEDTrainer(cfg)
+        # Robust PLR, the smallest buffer program (about half ACCEL's compile): two steps take
+        # the same kinds of step under either (a new step, then a new or a replay step; ACCEL
+        # edits only after a replay), and every kind scores its levels the same way.
+        ued = dataclasses.replace(SMALL.ued, score=score)
+        tr = UEDTrainer(dataclasses.replace(SMALL, algo="robust-plr", ued=ued))
         state, m = tr.train_chunk(tr.init(jax.random.PRNGKey(4)), 2)
         buf = jax.device_get(state.buffer)
         assert np.all(np.isfinite(buf.scores[buf.filled])), score
