@@ -165,6 +165,7 @@ class UEDTrainer:
             cell=cfg.lstm_cell,
         )
         self.tx = make_optimizer(cfg.ppo)
+        self._compiled_init: Any = None
         self.curriculum = Curriculum.from_config(cfg.algo, cfg.ued)
         self.uses_buffer = self.curriculum.uses_buffer
         self.train_on_new = self.curriculum.train_on_new
@@ -202,6 +203,14 @@ class UEDTrainer:
     # -- state ------------------------------------------------------------------------------
 
     def init(self, key: jax.Array) -> UEDState:
+        # One compiled program: run op by op, the network's, optimiser's and buffer's
+        # initialisers compile ~150 tiny programs (9.4 CPU s against 5.4 at a test's size on a
+        # cold cache), and the compiled init gives the same bits.
+        if self._compiled_init is None:
+            self._compiled_init = jax.jit(self._init)
+        return self._compiled_init(key)
+
+    def _init(self, key: jax.Array) -> UEDState:
         cfg = self.cfg
         k_net, k_state = jax.random.split(key)
         example = self._empty_levels(1)
