@@ -103,6 +103,7 @@ class PAIREDTrainer:
         self.teacher_ppo = dataclasses.replace(cfg.ppo, ent_coef=p.teacher_ent_coef)
         self.tx = make_optimizer(cfg.ppo)
         self.teacher_tx = make_optimizer(self.teacher_ppo)
+        self._compiled_init = jax.jit(self._init)
         self.train_chunk = jax.jit(self._train_chunk, static_argnums=1, donate_argnums=0)
         self.train_chunk_to = jax.jit(
             partial(chunk_to_updates, self.train_step), static_argnums=1, donate_argnums=0
@@ -114,6 +115,11 @@ class PAIREDTrainer:
         return jax.random.normal(key, (n, self.cfg.paired.noise_dim))
 
     def init(self, key: jax.Array) -> TeacherState:
+        # one compiled program, not op-by-op compiles of three networks' initialisers (as
+        # UEDTrainer.init)
+        return self._compiled_init(key)
+
+    def _init(self, key: jax.Array) -> TeacherState:
         cfg = self.cfg
         k_pro, k_ant, k_teach, k_state = jax.random.split(key, 4)
         s, n = cfg.maze_size, cfg.num_envs
