@@ -116,9 +116,14 @@ class HostLearner:
         self.key = jax.random.PRNGKey(cfg.seed)
         self.net = net
         self.key, k = jax.random.split(self.key)
-        params = net.init(k, example_obs)
         tx = make_optimizer(cfg.ppo)
-        self.state = TrainState.create(apply_fn=net.apply, params=params, tx=tx)
+
+        # one compiled program, not op-by-op compiles of the initialisers (the same bits)
+        @jax.jit
+        def init_state(k: jax.Array) -> TrainState:
+            return TrainState.create(apply_fn=net.apply, params=net.init(k, example_obs), tx=tx)
+
+        self.state = init_state(k)
         self._act, self._act_det, self._update = _student_fns(net, cfg.ppo, act_fn, loss_fn)
         self.env_steps = 0
         self.updates = 0
