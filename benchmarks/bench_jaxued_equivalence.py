@@ -48,19 +48,12 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
+sys.path.insert(0, str(REPO / "benchmarks" / "peers"))
+# the levels JaxUED's side evaluates (its eval_levels default, in its order): one list for both
+from jaxued_reference import LEVELS  # noqa: E402  (numpy only at import; no JaxUED needed)
 
 MARGIN = 0.1
 """Equivalence margin on the solved rate (IQM over seeds x levels), fixed before running."""
-LEVELS = (
-    "SixteenRooms",
-    "SixteenRooms2",
-    "Labyrinth",
-    "LabyrinthFlipped",
-    "Labyrinth2",
-    "StandardMaze",
-    "StandardMaze2",
-    "StandardMaze3",
-)  # JaxUED's eval_levels default, in its order
 OURS = {"dr": "dr", "plr": "robust-plr", "accel": "accel"}  # JaxUED's name -> ours
 # Training steps per jitted interval of JaxUED's loop: DR steps are PPO updates, so DR stops
 # exactly on the curve points; PLR/ACCEL stop up to this many steps past a point.
