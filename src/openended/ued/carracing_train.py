@@ -78,9 +78,11 @@ from openended.ued.host_ued import (
     HostRunConfig,
     HostUEDJob,
     check_host_config,
+    host_config,
     host_run_spec,
 )
 from openended.ued.pictures import write_host_pictures
+from openended.ued.published import PUBLISHED_PPO, ppo_config
 from openended.ued.scores import positive_value_loss
 
 CARRACING_ALGOS = ("dr", "plr", "robust-plr", "accel")
@@ -104,18 +106,24 @@ class CarRacingUEDConfig(HostCurriculumConfig):
     """Control points of a DR track."""
 
 
-@dataclass(frozen=True)
+DCD_PPO = PUBLISHED_PPO["dcd-carracing"]
+
+
+# dcd's CarRacing runs: its rollout (16 workers x 125 steps), 5M agent steps (its 5M-step
+# results), 100-unit actor and critic heads and 5 test episodes per track
+@host_config(
+    total_steps=5_000_000,
+    num_envs=DCD_PPO.num_envs,
+    num_steps=DCD_PPO.num_steps,
+    hidden=100,
+    eval_episodes=5,
+)
 class CarRacingConfig(HostRunConfig):
-    """A CarRacing run (``openended train --env carracing``)."""
+    """A CarRacing run (``openended train --env carracing``); ``total_steps`` counts agent
+    steps (each ``action_repeat`` frames), as dcd counts them."""
 
     algo: Literal["dr", "plr", "robust-plr", "accel"] = "robust-plr"
     env: Literal["carracing"] = "carracing"
-    total_steps: int = 5_000_000
-    """Agent steps (each ``action_repeat`` frames), as dcd counts them."""
-    num_envs: int = 16
-    num_steps: int = 125
-    hidden: int = 100
-    eval_episodes: int = 5
     action_repeat: int = 8
     frame_stack: int = 4
     render_every_frame: bool = True
@@ -129,19 +137,7 @@ class CarRacingConfig(HostRunConfig):
     """PPO updates between zero-shot checks on ``FIG_TRACKS`` (fig. 4.3's curves; 0: none)."""
     curve_episodes: int = 1
     ued: CarRacingUEDConfig = field(default_factory=CarRacingUEDConfig)
-    ppo: PPOConfig = field(
-        default_factory=lambda: PPOConfig(
-            lr=3e-4,
-            gamma=0.99,
-            gae_lambda=0.9,
-            clip_eps=0.2,
-            clip_value=False,
-            ent_coef=0.0,
-            max_grad_norm=0.5,
-            epochs=8,
-            minibatches=4,
-        )
-    )
+    ppo: PPOConfig = field(default_factory=lambda: ppo_config("dcd-carracing"))
 
     def validate(self) -> CarRacingConfig:
         ued = self.ued

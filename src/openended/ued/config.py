@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from openended.rl.ppo import PPOConfig
+from openended.ued.published import preset_fields
 
 ALGOS = ("dr", "plr", "robust-plr", "accel", "paired", "minimax")
 TEACHER_ALGOS = ("paired", "minimax")
@@ -324,22 +325,7 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
 #   lr 1e-4 and discount 0.995; PLR/ACCEL at lr 3e-4, discount 0.999, entropy 0, MaxMC (both
 #   robust: no gradient on new levels); 60 walls drawn with replacement (ACCEL: 0, empty rooms,
 #   and 20 edits of the whole batch).
-_PPO_B7 = dict(
-    ppo__lr=1e-4,
-    ppo__anneal_lr=False,
-    ppo__gamma=0.995,
-    ppo__gae_lambda=0.95,
-    ppo__epochs=5,
-    ppo__minibatches=1,
-    ppo__clip_eps=0.2,
-    ppo__clip_value=True,
-    ppo__vf_coef=0.5,
-    ppo__ent_coef=0.0,
-    ppo__max_grad_norm=0.5,
-    ppo__adam_eps=1e-5,
-    num_envs=32,
-    num_steps=256,
-)
+_PPO_B7 = preset_fields("thesis-b7")  # ppo__* and the rollout shape (ued/published.py)
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "thesis": {
         "*": dict(

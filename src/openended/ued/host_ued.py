@@ -9,7 +9,9 @@ and its PPO update.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -28,8 +30,8 @@ from openended.ued.host_curator import check_curation
 @dataclass(frozen=True)
 class HostRunConfig:
     """The run settings every host-side domain has (:func:`check_host_config` checks them);
-    each domain's config subclasses it, narrowing ``algo`` and ``env`` to its own and
-    re-declaring only the defaults that differ. The curriculum's settings are the ``ued``
+    each domain's config subclasses it, narrowing ``algo`` and ``env`` to its own and giving
+    the defaults that differ to :func:`host_config`. The curriculum's settings are the ``ued``
     group (:class:`~openended.ued.host_curator.HostCurriculumConfig`)."""
 
     algo: str = "dr"
@@ -47,6 +49,30 @@ class HostRunConfig:
     """Zero-shot episodes per held-out level at the end of the run."""
     checkpoint_every: int = 10
     """PPO updates between checkpoints (one is also written at the end and on Ctrl-C)."""
+
+
+def host_config(**defaults: Any) -> Callable[[type], type]:
+    """The decorator of a domain's run config, a subclass of :class:`HostRunConfig`: the class
+    body declares the domain's own fields (and narrows ``algo`` and ``env``), ``defaults`` the
+    domain's values of :class:`HostRunConfig`'s fields, whose types, order and documentation stay
+    in the base class (so the fields every host loop shares are declared once)."""
+    inherited = {f.name: f.type for f in dataclasses.fields(HostRunConfig)}
+    unknown = sorted(set(defaults) - set(inherited))
+    if unknown:
+        raise TypeError(f"{unknown} are not HostRunConfig fields: {sorted(inherited)}")
+
+    def wrap(cls: type) -> type:
+        own = dict(cls.__dict__.get("__annotations__", {}))
+        clash = sorted(set(own) & set(defaults))
+        if clash:
+            raise TypeError(f"{cls.__name__} declares {clash} and gives them as defaults")
+        # dataclass reads a class's own annotations: the re-declared fields keep their place
+        cls.__annotations__ = {**own, **{name: inherited[name] for name in defaults}}
+        for name, value in defaults.items():
+            setattr(cls, name, value)
+        return dataclass(frozen=True)(cls)
+
+    return wrap
 
 
 def check_host_config(
