@@ -85,6 +85,24 @@ class DisagreementConfig:
             )
 
 
+SPREADS = ("variance", "std")
+
+
+def member_spread(var: jax.Array, statistic: str = "variance") -> jax.Array:
+    """InfoGain's per-step reward from the members' (population) variance ``var[..., D]`` of
+    each predicted dimension: the variance itself (eq. 6.9) or the standard deviation
+    (``"std"``, divwm's), mean over the dimensions. Shared by :class:`Disagreement` (the RSSM's
+    latent ensemble) and the recipe's explorers on the probabilistic ensemble."""
+    if statistic not in SPREADS:
+        raise ValueError(f"statistic {statistic!r} unknown; allowed: {', '.join(SPREADS)}")
+    if statistic == "std":
+        # sqrt's gradient is infinite at 0 (members that agree): where the variance is 0
+        # the spread is 0 and so is its gradient (continuous actions backprop through it)
+        pos = var > 0
+        var = jnp.where(pos, jnp.sqrt(jnp.where(pos, var, 1.0)), 0.0)
+    return var.mean(-1)
+
+
 class Disagreement:
     """``members`` MLPs from ``[feat_t, onehot(a_t)]`` to the flattened z_{t+1}, with distinct
     initialisations, vmapped over members (parameters stacked on a leading axis)."""
@@ -122,8 +140,8 @@ class Disagreement:
         spread is the (population) ``"variance"`` of the thesis' eq. 6.9 or the standard
         deviation (``"std"``) divwm computes (its ``expl.py`` line 124: ``std(0).mean(-1)`` over
         the members' predicted means)."""
-        if statistic not in ("variance", "std"):
-            raise ValueError(f"statistic {statistic!r} unknown; allowed: variance, std")
+        if statistic not in SPREADS:
+            raise ValueError(f"statistic {statistic!r} unknown; allowed: {', '.join(SPREADS)}")
         # A scan over members keeps one prediction in memory at a time instead of all of them
         # (members x explorers x horizon x starts x target floats is gigabytes at table D.3's
         # sizes). Differences from member 0 make it exactly 0 when the members agree.
@@ -137,13 +155,7 @@ class Disagreement:
         zero = jnp.zeros_like(first)
         (s1, s2), _ = jax.lax.scan(add, (zero, zero), params)
         m = self.cfg.members
-        var = s2 / m - (s1 / m) ** 2
-        if statistic == "std":
-            # sqrt's gradient is infinite at 0 (members that agree): where the variance is 0
-            # the spread is 0 and so is its gradient (continuous actions backprop through it)
-            pos = var > 0
-            var = jnp.where(pos, jnp.sqrt(jnp.where(pos, var, 1.0)), 0.0)
-        return var.mean(-1)
+        return member_spread(s2 / m - (s1 / m) ** 2, statistic)
 
     def loss(
         self,

@@ -8,6 +8,7 @@ change, and returns the action; a second jitted function adds the observed trans
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
 from typing import Any
 
@@ -25,10 +26,23 @@ from openended.worldmodels.evaluate import ContextConfig, grid_scales
 def random_dataset(env: MujocoDynamicsEnv, size: int, seed: int, horizon: int = 1000) -> dict:
     """D4RL-style ``random``: uniform actions, episodes of at most ``horizon`` steps."""
     rng = np.random.default_rng(seed)
+    act = lambda obs, t: rng.uniform(-1, 1, env.act_dim).astype(np.float32)
+    return policy_dataset(env, act, size, seed, horizon)
+
+
+def policy_dataset(
+    env: MujocoDynamicsEnv,
+    act: Callable[[np.ndarray, int], np.ndarray],
+    size: int,
+    seed: int,
+    horizon: int = 1000,
+) -> dict:
+    """``size`` steps of ``act(obs, step) -> action`` (``step`` counts from 0 over the whole
+    call), episodes of at most ``horizon`` steps, the first reset seeded by ``seed``."""
     out = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminal", "timeout")}
     obs, t = env.reset(seed=seed), 0
-    for _ in range(size):
-        a = rng.uniform(-1, 1, env.act_dim).astype(np.float32)
+    for i in range(size):
+        a = act(obs, i)
         nxt, r, term, trunc = env.step(a)
         t += 1
         timeout = (trunc or t >= horizon) and not term

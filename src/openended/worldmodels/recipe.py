@@ -3,13 +3,19 @@ curriculum, self-tuning agents, zero-shot tests on real dynamics.
 
 ``openended recipe`` is one driver job whose chunk is one round:
 
-1. **collect**: ``explorers`` random explorers (uniform actions) gather ``collect_steps`` real
-   transitions on the training dynamics (the task's defaults: ``--task pendulum``, the JAX
-   Pendulum of the ``tiny`` preset, or ``halfcheetah``, gymnasium MuJoCo's HalfCheetah-v5 of
-   the ``benchmark`` preset, thesis table 6.2's task; :mod:`openended.worldmodels.recipe_real`).
-   Real data is the only expensive thing, and every real step is counted (``real_steps``);
-   nothing else in the loop touches the real environment except the evaluation in step 5,
-   whose episodes are the benchmark's measurement and never enter the data.
+1. **collect**: ``explorers`` explorers gather ``collect_steps`` real transitions on the
+   training dynamics (the task's defaults: ``--task pendulum``, the JAX Pendulum of the
+   ``tiny`` preset, or ``halfcheetah``, gymnasium MuJoCo's HalfCheetah-v5 of the ``benchmark``
+   preset, thesis table 6.2's task; :mod:`openended.worldmodels.recipe_real`). ``--collect
+   random``: uniform actions. ``--collect cascade``: from round 2 on, CASCADE's population
+   (:mod:`openended.worldmodels.recipe_explore`), trained afresh each round in the last
+   round's ensemble on eq. 6.9 with ``openended cascade``'s default objective (divwm's), on
+   the ensemble's imagined states rather than an RSSM's latents (the ensemble is the model the
+   recipe already trains; an RSSM would be a second one), reward-free (given real states
+   only), runs its SAC policies; round 1 is random (there is no model yet). Real data is the
+   only expensive thing, and every real step is counted (``real_steps``); nothing else in the
+   loop touches the real environment except the evaluation in step 6, whose episodes are the
+   benchmark's measurement and never enter the data.
 2. **model**: the probabilistic ensemble (:mod:`openended.worldmodels.ensemble`, the MOPO /
    AugWM one) retrained from scratch on all real data so far.
 3. **imagined worlds**: a world is the ensemble under a DAS context ``z`` (eq. 6.12: the
@@ -41,8 +47,7 @@ curriculum, self-tuning agents, zero-shot tests on real dynamics.
    estimate of Algorithm 12 (:mod:`openended.worldmodels.evaluate`), and the model's one-step
    RMSE on real transitions from held-out dynamics (the grid's other cells), every round.
 
-``--collect cascade`` (CASCADE's explorers in the model) is not built yet and is refused by
-name. Every round's decisions are keyed ``fold_in(seed, round)``, so a resumed run equals an
+Every round's decisions are keyed ``fold_in(seed, round)``, so a resumed run equals an
 uninterrupted one.
 """
 
@@ -81,12 +86,13 @@ from openended.worldmodels.ensemble import (
     train_ensemble,
 )
 from openended.worldmodels.evaluate import THESIS_GRID, ContextConfig, grid_scales
+from openended.worldmodels.recipe_explore import CascadeExplorers, RecipeCascade, state_box
 from openended.worldmodels.recipe_real import TASKS, make_real
 
 WORLDS = ("per-episode", "augwm", "none")
 CURRICULA = ("dr", "plr", "accel")
 TUNE = ("none", "pbt", "pb2")
-COLLECT = ("random",)
+COLLECT = ("random", "cascade")
 PRESETS = ("tiny", "benchmark")
 TUNABLE = ("lr", "penalty", "entropy", "horizon")
 Z_BINS = 10
@@ -165,7 +171,8 @@ class RecipeConfig:
     """pendulum (the JAX Pendulum) | halfcheetah (gymnasium MuJoCo HalfCheetah-v5, the mujoco
     extra): the real dynamics, scaled in mass and damping on the test grid."""
     collect: Literal["random", "cascade"] = "random"
-    """random (uniform explorers); cascade is not built yet."""
+    """random (uniform explorers) | cascade (from round 2, CASCADE's explorers trained in the
+    last round's ensemble on (1 - lam) InfoGain + lam PopDiv, reward-free; see --cascade.*)."""
     worlds: Literal["per-episode", "augwm", "none"] = "per-episode"
     """per-episode (a z held for a whole imagined episode) | augwm (z per SAC transition, as
     the thesis' AugWM) | none (MOPO: z = 1, no context input)."""
@@ -181,7 +188,8 @@ class RecipeConfig:
     collect_steps: int = 400
     """Real transitions per round (every one counted)."""
     explorers: int = 2
-    """Parallel random explorers; each collects collect_steps / explorers steps a round."""
+    """Parallel explorers (random, or CASCADE's population); each collects collect_steps /
+    explorers steps a round."""
     max_steps: int = 200
     """Real episode length."""
     epochs_per_round: int = 10
@@ -213,12 +221,15 @@ class RecipeConfig:
     )
     ued: RecipeUED = field(default_factory=RecipeUED)
     tuning: RecipeTune = field(default_factory=RecipeTune)
+    cascade: RecipeCascade = field(default_factory=RecipeCascade)
+    """CASCADE's explorers (--collect cascade only)."""
     eval: RecipeEval = field(default_factory=RecipeEval)
 
     def validate(self) -> RecipeConfig:
         for name, allowed in (
             ("preset", PRESETS),
             ("task", TASKS),
+            ("collect", COLLECT),
             ("worlds", WORLDS),
             ("curriculum", CURRICULA),
             ("tune", TUNE),
@@ -227,13 +238,6 @@ class RecipeConfig:
                 raise ValueError(
                     f"--{name} {getattr(self, name)!r} is unknown; allowed: {', '.join(allowed)}"
                 )
-        if self.collect == "cascade":
-            raise ValueError(
-                "--collect cascade is not built yet (CASCADE's explorers work on the RSSM, not on "
-                "this ensemble); allowed now: random"
-            )
-        if self.collect not in COLLECT:
-            raise ValueError(f"--collect {self.collect!r} is unknown; allowed: random")
         if self.curriculum != "dr" and self.worlds != "per-episode":
             raise ValueError(
                 f"--curriculum {self.curriculum} needs --worlds per-episode: with --worlds "
@@ -289,6 +293,8 @@ class RecipeConfig:
             raise ValueError(
                 "--eval.mass-scales and --eval.damping-scales need values, episodes >= 1"
             )
+        if self.collect == "cascade":
+            self.cascade.validate(self.explorers)
         self.sac.validate()
         self.ensemble.validate()
         self.eval.context.validate()
@@ -511,8 +517,8 @@ def sac_batch(
 
 class RecipeProgram:
     """The jitted parts of one config (agent init, a PB2 interval of a population, the
-    validation objective) and its real environment (``real``: the random explorers and the
-    zero-shot grid, :mod:`openended.worldmodels.recipe_real`)."""
+    validation objective, CASCADE's explorers) and its real environment (``real``: the
+    explorers' real steps and the zero-shot grid, :mod:`openended.worldmodels.recipe_real`)."""
 
     def __init__(self, cfg: RecipeConfig):
         self.cfg = cfg
@@ -526,6 +532,39 @@ class RecipeProgram:
         self.tuned = cfg.tuning.params if cfg.tune != "none" else ()
         self.init_agents = jax.jit(lambda keys: jax.lax.map(self.agent_init, keys))
         self.interval = jax.jit(jax.vmap(self._interval, (0, 0, None, None, None, None)))
+        self.explorers = None
+        if cfg.collect == "cascade":
+            self.explorers = CascadeExplorers(cfg.cascade, self.od, self.ad, cfg.explorers)
+
+    # collection
+
+    def collect(
+        self, key: jax.Array, model: EnsembleModel | None, data: dict[str, np.ndarray]
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """A round's real transitions on the training dynamics, ``collect_steps`` in all, and
+        the explorers' training stats: uniform actions, or (``--collect cascade`` once there
+        is a model) CASCADE's explorers trained in ``model`` from the real states of ``data``
+        (its ``obs`` and ``next_obs``: the explorers never see a reward)."""
+        cfg = self.cfg
+        steps = cfg.collect_steps // cfg.explorers
+        if self.explorers is None or model is None:
+            return self.real.explore(key, np.ones((cfg.explorers, 2)), steps), {}
+        k_train, k_real = jax.random.split(jax.random.fold_in(key, 1))
+        sac, stats = self.train_explorers(k_train, model, data)
+        actor = sac.actor
+        new = self.real.collect(k_real, actor.params, actor.apply_fn, steps)
+        return new, jax.tree.map(np.asarray, stats)
+
+    def train_explorers(
+        self, key: jax.Array, model: EnsembleModel, data: dict[str, np.ndarray]
+    ) -> tuple[SACState, dict[str, jax.Array]]:
+        """CASCADE's explorers trained afresh in ``model``; of ``data`` they get the states
+        only: a fixed-size draw of ``obs`` (start states) and the box of ``obs`` and
+        ``next_obs``."""
+        k_pool, k_train = jax.random.split(key)
+        pool, _ = real_pool(k_pool, {"obs": data["obs"]}, self.cfg.real_pool)
+        states = {"obs": data["obs"], "next_obs": data["next_obs"]}
+        return self.explorers.train(k_train, model, pool["obs"], state_box(states))
 
     # agents
 
@@ -725,7 +764,7 @@ class RecipeJob(driver.Job):
     """``openended recipe``: one chunk is one round (collect, model, worlds, tune, evaluate)."""
 
     spec = driver.RunSpec("recipe", "rounds", "rounds", primary="mean_return")
-    watch = ("sac/", "imagine/", "model/", "curriculum/", "score")
+    watch = ("sac/", "imagine/", "model/", "curriculum/", "score", "explore/")
     host_types = CHECKPOINT_TYPES  # the scheduler state with its bandit and GP parts
 
     def __init__(self, cfg: RecipeConfig):
@@ -837,8 +876,7 @@ class RecipeJob(driver.Job):
         k_col, k_model, k_sched, k_eval, k_pool = jax.random.split(key, 5)
         t0 = time.perf_counter()
         # 1. collect on the training dynamics
-        ones = np.ones((cfg.explorers, 2))
-        new = prog.real.explore(k_col, ones, cfg.collect_steps // cfg.explorers)
+        new, explore_stats = prog.collect(k_col, state.model, state.data)
         data = {
             k: np.concatenate([state.data[k], new[k].astype(state.data[k].dtype)])
             for k in state.data
@@ -878,7 +916,11 @@ class RecipeJob(driver.Job):
         grid = prog.evaluate(k_eval, sac, model)
         t4 = time.perf_counter()
         state = RecipeState(r + 1, real_steps, data, agents, model, sched, hp, scores)
-        return state, self._row(state, info, err, intervals, grid, best, (t0, t1, t2, t3, t4))
+        row = self._row(state, info, err, intervals, grid, best, (t0, t1, t2, t3, t4))
+        for k, v in explore_stats.items():  # CASCADE's terms, imagined return and SAC stats
+            row[k] = float(v.mean())
+            row[k.replace("explore/", "explore_each/")] = v.tolist()  # per explorer
+        return state, row
 
     def _row(self, state, info, err, intervals, grid, best, t) -> dict[str, Any]:
         last = intervals[-1]["m"]
@@ -953,14 +995,16 @@ class RecipeJob(driver.Job):
 
 
 HELP = (
-    "The recipe of thesis section 7.1: random explorers collect real data on the training "
-    "dynamics, the ensemble is retrained on all of it, a population of SAC agents with MOPO's "
-    "penalty trains in imagined worlds (the model under a DAS context z), a UED curriculum "
-    "(dr | plr | accel, the shared core; a context is a level, scored by the positive value "
-    "loss of the agent's critic in imagination) picks the contexts, PBT / PB2 tunes the "
-    "learning rate and MOPO's lambda on the imagined return under a fixed validation set of "
-    "contexts (no real steps), and the best agent is tested zero-shot on the real mass x "
-    "damping grid every round. One chunk is one round (--rounds)."
+    "The recipe of thesis section 7.1: explorers collect real data on the training dynamics "
+    "(random, or with --collect cascade CASCADE's population trained in the last round's "
+    "ensemble on (1 - lam) InfoGain + lam PopDiv, reward-free), the ensemble is retrained on "
+    "all of it, a population of SAC agents with MOPO's penalty trains in imagined worlds (the "
+    "model under a DAS context z), a UED curriculum (dr | plr | accel, the shared core; a "
+    "context is a level, scored by the positive value loss of the agent's critic in "
+    "imagination) picks the contexts, PBT / PB2 tunes the learning rate and MOPO's lambda on "
+    "the imagined return under a fixed validation set of contexts (no real steps), and the "
+    "best agent is tested zero-shot on the real mass x damping grid every round. One chunk is "
+    "one round (--rounds)."
 )
 
 

@@ -1,6 +1,7 @@
 """The real environment of ``openended recipe``: the only place its loop takes real steps.
 
-Two backends with one interface (``obs_dim``, ``act_dim``, ``explore``, ``evaluate``):
+Two backends with one interface (``obs_dim``, ``act_dim``, ``explore``, ``collect``,
+``evaluate``):
 
 - ``pendulum``: the JAX Pendulum (``tiny`` preset), each call one jitted program;
 - ``halfcheetah``: gymnasium MuJoCo HalfCheetah-v5 with scaled mass and damping (the thesis'
@@ -11,6 +12,9 @@ Two backends with one interface (``obs_dim``, ``act_dim``, ``explore``, ``evalua
 
 ``explore(key, scales, steps)`` runs one uniform-action explorer per row of ``scales`` [n, 2]
 (mass and damping factors) for ``steps`` real steps each, with resets every ``max_steps``;
+``collect(key, actors, apply_fn, steps)`` runs one SAC policy (sampled actions) per row of the
+stacked actor parameters ``actors`` on the training dynamics the same way (CASCADE's
+explorers);
 ``evaluate(key, sac, model, ctx)`` is the mean return per test-grid cell (flattened row-major,
 mass outer) of the deterministic policy, with Algorithm 12's context when ``ctx`` is given.
 """
@@ -24,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from openended.envs.pendulum import Pendulum, make_params
-from openended.rl.sac import SACState
+from openended.rl.sac import SACState, sac_act
 from openended.worldmodels.ensemble import EnsembleModel
 from openended.worldmodels.evaluate import ContextConfig, evaluate_grid, grid_scales
 
@@ -37,16 +41,28 @@ class PendulumReal:
         self.obs_dim, self.act_dim = self.env.obs_dim, self.env.act_dim
         self.grid = (tuple(mass_scales), tuple(damping_scales))
         self.episodes, self.horizon = episodes, horizon
-        self._explore = jax.jit(self._explore_jax, static_argnums=2)
+        self._explore = jax.jit(self._explore_jax, static_argnums=(2, 4))
 
     def explore(self, key: jax.Array, scales: np.ndarray, steps: int) -> dict[str, np.ndarray]:
         out = self._explore(key, jnp.asarray(scales, jnp.float32), steps)
         return jax.tree.map(np.asarray, out)
 
-    def _explore_jax(self, key: jax.Array, scales: jax.Array, steps: int):
+    def collect(self, key: jax.Array, actors, apply_fn, steps: int) -> dict[str, np.ndarray]:
+        n = jax.tree.leaves(actors)[0].shape[0]
+        out = self._explore(key, jnp.ones((n, 2), jnp.float32), steps, actors, apply_fn)
+        return jax.tree.map(np.asarray, out)
+
+    def _explore_jax(
+        self, key: jax.Array, scales: jax.Array, steps: int, actors=None, apply_fn=None
+    ):
         env, base, ad = self.env, self.base, self.act_dim
 
-        def one(k, scale):
+        def action(params, k, obs):
+            if apply_fn is None:
+                return jax.random.uniform(k, (ad,), minval=-1, maxval=1)
+            return sac_act(params, apply_fn, obs[None], k)[0]
+
+        def one(k, scale, params):
             p = base.replace(mass=base.mass * scale[0], damping=base.damping * scale[1])
             k0, ks = jax.random.split(k)
             obs, st = env.reset(k0, p)
@@ -54,7 +70,7 @@ class PendulumReal:
             def step(c, k):
                 obs, st = c
                 ka, ke, kr = jax.random.split(k, 3)
-                a = jax.random.uniform(ka, (ad,), minval=-1, maxval=1)
+                a = action(params, ka, obs)
                 nxt, st2, r, done, info = env.step(ke, st, a, p)
                 o0, s0 = env.reset(kr, p)
                 c = jax.tree.map(lambda x, y: jnp.where(done, x, y), (o0, s0), (nxt, st2))
@@ -68,7 +84,7 @@ class PendulumReal:
 
             return jax.lax.scan(step, (obs, st), jax.random.split(ks, steps))[1]
 
-        out = jax.vmap(one)(jax.random.split(key, scales.shape[0]), scales)
+        out = jax.vmap(one)(jax.random.split(key, scales.shape[0]), scales, actors)
         return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
     def evaluate(
@@ -101,6 +117,7 @@ class CheetahReal:
         self.grid = (tuple(mass_scales), tuple(damping_scales))
         self.episodes, self.horizon = episodes, horizon
         self._cells: list[Any] = []
+        self._act: dict[Any, Any] = {}
 
     def explore(self, key: jax.Array, scales: np.ndarray, steps: int) -> dict[str, np.ndarray]:
         from openended.worldmodels.mujoco_eval import random_dataset
@@ -111,6 +128,30 @@ class CheetahReal:
             self.env.set_dynamics(float(m), float(d))
             parts.append(random_dataset(self.env, steps, int(seed), horizon=self.max_steps))
         self.env.set_dynamics(1.0, 1.0)
+        return self._cat(parts)
+
+    def collect(self, key: jax.Array, actors, apply_fn, steps: int) -> dict[str, np.ndarray]:
+        from openended.worldmodels.mujoco_eval import policy_dataset
+
+        if apply_fn not in self._act:
+            # one compile per run: the step's key is folded in, not split on the host
+            self._act[apply_fn] = jax.jit(
+                lambda p, obs, k, t: sac_act(p, apply_fn, obs[None], jax.random.fold_in(k, t))[0]
+            )
+        policy = self._act[apply_fn]
+        self.env.set_dynamics(1.0, 1.0)
+        n = jax.tree.leaves(actors)[0].shape[0]
+        k_seed, k_act = jax.random.split(key)
+        seeds = np.asarray(jax.random.randint(k_seed, (n,), 0, 2**31 - 1))
+        parts = []
+        for i, (seed, k) in enumerate(zip(seeds, jax.random.split(k_act, n), strict=True)):
+            params = jax.tree.map(lambda x, i=i: x[i], actors)
+            act = lambda obs, t, p=params, k=k: np.asarray(policy(p, obs, k, t))
+            parts.append(policy_dataset(self.env, act, steps, int(seed), horizon=self.max_steps))
+        return self._cat(parts)
+
+    @staticmethod
+    def _cat(parts: list[dict]) -> dict[str, np.ndarray]:
         cat = lambda k: np.concatenate([p[k] for p in parts])
         return {
             "obs": cat("obs").astype(np.float32),
