@@ -1,7 +1,9 @@
 """The recipe (thesis 7.1, ``openended recipe``): what the loop counts, what the curriculum over
-contexts replays, and what PB2 is told. The run/resume/refusal/Ctrl-C/NaN contract is in
-test_all_commands.py; here one tiny run (ACCEL over contexts, PB2 over two agents) is made once
-and inspected through spies on the job's parts."""
+contexts replays, what PB2 is told, and what CASCADE's explorers optimise and never read. The
+run/resume/refusal/Ctrl-C/NaN contract is in test_all_commands.py; here one tiny run (ACCEL over
+contexts, PB2 over two agents) is made once and inspected through spies on the job's parts, and
+once more with CASCADE's explorers collecting round 2 (the whole recipe: every program but the
+explorers' is the first run's, so compiled once)."""
 
 from __future__ import annotations
 
@@ -15,8 +17,9 @@ import pytest
 from openended import driver
 from openended.autorl.schedulers import Scheduler
 from openended.rl.sac import SACConfig
+from openended.runs import MetricsLog, list_checkpoints, load_checkpoint
 from openended.ued import curriculum as cc
-from openended.worldmodels.ensemble import EnsembleConfig
+from openended.worldmodels.ensemble import EnsembleConfig, predict
 from openended.worldmodels.recipe import (
     RecipeConfig,
     RecipeEval,
@@ -26,6 +29,7 @@ from openended.worldmodels.recipe import (
     RecipeUED,
     preset_config,
 )
+from openended.worldmodels.recipe_explore import RecipeCascade
 
 ALL_FOUR = ("lr", "penalty", "entropy", "horizon")
 
@@ -51,14 +55,23 @@ TINY = RecipeConfig(
 )
 
 
+CASCADE = RecipeCascade(
+    lam=0.3,
+    horizon=2,
+    rollouts=2,
+    updates=4,
+    starts=4,
+    sac=SACConfig(hidden=(8,), batch_size=8, init_alpha=0.1),
+)
+TIMING = ("time_s", "chunk_s", "phase_seconds")
+
+
 @pytest.fixture(scope="module")
 def spied_run(tmp_path_factory):
     """One run of ACCEL over contexts with PB2 (two agents, tuning lr, lambda, the entropy
     target and the rollout length), with what the explorers returned, what went into and came
     out of each interval and what the scheduler was told recorded."""
-    tuning = dataclasses.replace(TINY.tuning, params=ALL_FOUR)
-    cfg = dataclasses.replace(TINY, curriculum="accel", tune="pb2", population=2, tuning=tuning)
-    job = RecipeJob(cfg)
+    job = RecipeJob(recipe_row(collect="random"))
     explored, intervals, told = [], [], []
     explore, interval, step = job.prog.real.explore, job.prog.interval, Scheduler.step
 
@@ -85,6 +98,52 @@ def spied_run(tmp_path_factory):
     finally:
         mp.undo()
     return job, res, explored, intervals, told
+
+
+def recipe_row(collect: str) -> RecipeConfig:
+    tuning = dataclasses.replace(TINY.tuning, params=ALL_FOUR)
+    return dataclasses.replace(
+        TINY,
+        curriculum="accel",
+        tune="pb2",
+        population=2,
+        tuning=tuning,
+        collect=collect,
+        cascade=CASCADE,
+    )
+
+
+@pytest.fixture(scope="module")
+def cascade_run(spied_run, tmp_path_factory):
+    """The spied run's config with CASCADE's explorers collecting (round 1 is random: there is
+    no model yet) and PBT, with every collection and every explorer training recorded (its
+    inputs and the explorers it returned)."""
+    # PBT in place of PB2: the scheduler runs on the host, so every program is the spied run's,
+    # and PB2's GP costs seconds a decision under the suite's XLA flags
+    job = RecipeJob(dataclasses.replace(recipe_row(collect="cascade"), tune="pbt"))
+    prog = job.prog
+    explored, collected, trained = [], [], []
+    explore, collect, train = prog.real.explore, prog.real.collect, prog.train_explorers
+
+    def spy_explore(key, scales, steps):
+        out = explore(key, scales, steps)
+        explored.append((np.asarray(scales), len(out["obs"])))
+        return out
+
+    def spy_collect(key, actors, apply_fn, steps):
+        out = collect(key, actors, apply_fn, steps)
+        collected.append((actors, out))
+        return out
+
+    def spy_train(key, model, data):
+        out = train(key, model, data)
+        trained.append((key, model, data, out))
+        return out
+
+    prog.real.explore, prog.real.collect, prog.train_explorers = spy_explore, spy_collect, spy_train
+    res = driver.run(job, tmp_path_factory.mktemp("cascade") / "run", progress=False)
+    # copies: a test below advances the job again
+    return job, res, list(explored), list(collected), list(trained)
 
 
 def test_every_real_step_is_counted(spied_run):
@@ -169,7 +228,7 @@ def test_plr_replays_the_highest_scoring_contexts():
 def test_bad_flags_are_refused_by_name():
     for kw, text in [
         ({"curriculum": "plr", "worlds": "augwm"}, "--curriculum plr needs --worlds per-episode"),
-        ({"collect": "cascade"}, "--collect cascade is not built yet"),
+        ({"collect": "greedy"}, "--collect 'greedy' is unknown; allowed: random, cascade"),
         ({"tune": "pb2"}, "--tune pb2 needs --population >= 2"),
         ({"worlds": "dreams"}, "--worlds 'dreams' is unknown; allowed: per-episode, augwm, none"),
         ({"collect_steps": 21}, "--collect-steps 21 must be a multiple of --explorers 2"),
@@ -301,3 +360,113 @@ def test_pvl_of_a_shorter_horizon_is_that_of_the_truncated_episode(spied_run):
     np.testing.assert_allclose(masked, cut, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(full_masked, full, rtol=1e-5, atol=1e-7)
     assert not np.allclose(masked, full, rtol=1e-3)
+
+
+def test_every_real_step_is_counted_with_cascade_collection(cascade_run):
+    """Round 1 collects at random, round 2 with the explorers trained that round in round 1's
+    model; the count is exactly what the two collections returned, and round 2's collection ran
+    the policies of the explorers trained for it."""
+    job, res, explored, collected, trained = cascade_run
+    rows = MetricsLog(res.run_dir).read()
+    assert [n for scales, n in explored if np.all(scales == 1.0)] == [TINY.collect_steps]
+    assert len(trained) == len(collected) == 1  # round 2
+    actors, new = collected[0]
+    (_, _, _, (sac, _)) = trained[0]
+    for a, b in zip(jax.tree.leaves(actors), jax.tree.leaves(sac.actor.params), strict=True):
+        assert a.shape[0] == TINY.explorers
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert len(new["obs"]) == TINY.collect_steps
+    assert np.array_equal(new["obs"][1:10], new["next_obs"][:9])  # explorer 1's episode
+    assert [r["real_steps"] for r in rows] == [20, 40] == [r["transitions"] for r in rows]
+    assert res.result["real_steps"] == 40
+    # the explorers' stats, round 2 only; the first explorer sees no one, so no PopDiv
+    assert "explore/popdiv" not in rows[0]
+    assert rows[1]["explore_each/popdiv"][0] == 0.0 < rows[1]["explore_each/popdiv"][1]
+
+
+def test_explorer_reward_is_eq_6_9_by_hand(cascade_run):
+    """On one imagined batch of round 2's trained explorers in the round's model (the
+    program's own path), the reward is (1 - lam) InfoGain + lam PopDiv: InfoGain the elites'
+    std of their predicted mean state change, mean over the state dimensions, and PopDiv the
+    mean distance of each reached state to its 5 nearest states (every step, the start
+    included) of the explorers before it, here in numpy."""
+    job, _, _, _, trained = cascade_run
+    _, model, data, (sac, _) = trained[0]
+    pool = jnp.asarray(data["obs"][:16])
+    box = (data["obs"].min(0) - 1.0, data["obs"].max(0) + 1.0)
+    trans, _ = jax.jit(job.prog.explorers.batch)(jax.random.key(5), sac, model, pool, box)
+    obs, act, nxt, reward = (
+        np.asarray(trans[k], np.float64) for k in ("obs", "action", "next_obs", "reward")
+    )
+    b, h, n, d = obs.shape
+    pred = predict(model, trans["obs"].reshape(-1, d), trans["action"].reshape(-1, job.prog.ad))
+    members = np.asarray(pred.mean, np.float64)[np.asarray(model.elites)]
+    info = members[..., 1:].std(0).mean(-1).reshape(b, h, n)  # column 0 is the reward
+    # with 4 starts (fewer than divwm's 10 sampled ones) every start's trajectory is a reference
+    states = np.concatenate([obs[:, :1], nxt], 1)  # [b, h + 1, n, d]
+    div = np.zeros((b, h, n))
+    for i in range(1, b):
+        ref = states[:i].reshape(-1, d)
+        dist = np.linalg.norm(nxt[i][:, :, None] - ref[None, None], axis=-1)  # [h, n, refs]
+        div[i] = np.sort(dist, -1)[..., :5].mean(-1)
+    lam = CASCADE.lam
+    assert div[1].min() > 0 and info.min() > 0
+    np.testing.assert_allclose(reward, (1 - lam) * info + lam * div, rtol=2e-4, atol=1e-6)
+    assert act.shape == (b, h, n, job.prog.ad) and np.all(np.abs(act) <= 1)
+
+
+def test_explorers_never_read_a_reward(cascade_run):
+    """The same key, model and states with the data's rewards scrambled and the model's
+    reward output (its mean and log-variance columns, bound and output scaling) changed
+    member by member give bit-identical explorers and stats."""
+    job, _, _, _, trained = cascade_run
+    key, model, data, (sac, stats) = trained[0]
+    rng = np.random.default_rng(0)
+    scrambled = {**data, "reward": -3.0 * rng.permutation(data["reward"]) + 1.0}
+    p = jax.tree.map(np.array, model.params)["params"]
+    last = max((k for k in p if k.startswith("Dense")), key=lambda k: int(k.split("_")[1]))
+    for col in (0, model.out_dim):  # the reward's mean and log-variance
+        kernel = p[last]["kernel"]
+        kernel[..., col] = rng.normal(size=kernel[..., col].shape)
+        p[last]["bias"][..., col] += rng.normal(size=kernel.shape[0])
+    p["max_logvar"][..., 0] += 1.0
+    norm = model.out_norm.replace(
+        mean=model.out_norm.mean.at[0].add(5.0), std=model.out_norm.std.at[0].multiply(3.0)
+    )
+    other = model.replace(params={"params": jax.tree.map(jnp.asarray, p)}, out_norm=norm)
+    reward = lambda m: np.asarray(predict(m, data["obs"][:4], data["action"][:4]).mean[..., 0])
+    assert not np.allclose(reward(other), reward(model))
+    got = job.prog.train_explorers(key, other, scrambled)
+    for a, b in zip(jax.tree.leaves((sac, stats)), jax.tree.leaves(got), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_resumed_round_equals_the_uninterrupted_one(cascade_run):
+    """Round 2 (the first CASCADE round) advanced again from round 1's checkpoint, restored
+    as a resume restores it: its explorers train in the restored model on the restored data,
+    so every logged number of the round equals the uninterrupted run's."""
+    job, res, _, _, _ = cascade_run
+    ckpt = [m for m in list_checkpoints(res.run_dir) if m.stem.endswith("_000000000001")]
+    _, tree, host = load_checkpoint(ckpt[0], None, job.host_types)
+    state = job.restore(job.init(), tree, host)
+    assert state.round == 1 and state.real_steps == 20
+    state, row = job.advance(state, 1)
+    logged = MetricsLog(res.run_dir).read()[1]
+    assert "explore/infogain" in row and state.real_steps == 40
+    for k, v in row.items():
+        if k not in TIMING:
+            assert logged[k] == v, k
+
+
+def test_bad_cascade_values_are_refused_by_name():
+    cfg = dataclasses.replace(TINY, collect="cascade", cascade=CASCADE)
+    for kw, text in [
+        ({"cascade": RecipeCascade(lam=1.5)}, "--cascade.lam 1.5 must be in [0, 1]"),
+        ({"cascade": RecipeCascade(horizon=0)}, "--cascade.horizon 0 must be >= 1"),
+        ({"cascade": RecipeCascade(updates=7, rollouts=2)}, "--cascade.updates 7 must be a"),
+        ({"cascade": RecipeCascade(horizon=1, starts=2)}, "give each explorer 4 reference"),
+        ({"explorers": 1}, "--collect cascade needs --explorers >= 2, got 1"),
+    ]:
+        with pytest.raises(ValueError, match=text.replace("[", r"\[").replace("]", r"\]")):
+            dataclasses.replace(cfg, **kw).validate()
+    dataclasses.replace(TINY, explorers=1).validate()  # random collection: any count
