@@ -1,15 +1,19 @@
 """The recipe's ladder (thesis 7.1 on table 6.2's protocol) at equal real transitions.
 
 Rows, each a set of ``openended recipe`` flags over the same preset, so every row collects the
-same real transitions (``rounds x collect_steps``, random explorers) and trains the same
-population of SAC agents for the same updates; the evaluated agent is always the one with the
-best validation score (the fixed validation contexts in imagination):
+same real transitions (``rounds x collect_steps``; random explorers, CASCADE's from round 2 in
+the recipe row) and trains the same population of SAC agents for the same updates; the
+evaluated agent is always the one with the best validation score (the fixed validation
+contexts in imagination):
 
     mopo         --worlds none                                  (z = 1, no context)
     augwm        --worlds augwm                                 (z per transition, the thesis)
     dr-worlds    --worlds per-episode --curriculum dr           (a world per episode, uniform)
     curriculum   --worlds per-episode --curriculum plr|accel    (--curriculum-row)
     tuning       the curriculum row with --tune pb2             (lr and MOPO's lambda)
+    recipe       the tuning row with --collect cascade          (CASCADE's explorers collect
+                                                                 from round 2; opt-in: name it
+                                                                 in --rows)
 
 The ``benchmark`` preset is HalfCheetah-v5 on thesis table 6.2's 7 x 7 mass x damping grid
 (``--preset tiny`` is the JAX Pendulum). Scores per test-grid cell are the zero-shot return
@@ -50,6 +54,8 @@ from openended.worldmodels.recipe import RecipeConfig, RecipeJob, preset_config 
 
 OUT = REPO / "benchmarks" / "results" / "recipe"
 ROWS = ("augwm", "mopo", "dr-worlds", "curriculum", "tuning")  # the reference row first
+# the stretch row, run only when named (--rows recipe): the first five are the default ladder
+ALL_ROWS = (*ROWS, "recipe")
 # The Pendulum's largest cost per step: angle pi, speed at the limit 8, torque 2.
 MAX_COST = math.pi**2 + 0.1 * 8.0**2 + 0.001 * 2.0**2
 # D4RL's reference returns for HalfCheetah (its normalised score: 0 random, 100 expert)
@@ -65,6 +71,12 @@ def row_config(base: RecipeConfig, row: str, curriculum: str, seed: int) -> Reci
         "dr-worlds": {"worlds": "per-episode", "curriculum": "dr"},
         "curriculum": {"worlds": "per-episode", "curriculum": curriculum},
         "tuning": {"worlds": "per-episode", "curriculum": curriculum, "tune": "pb2"},
+        "recipe": {
+            "worlds": "per-episode",
+            "curriculum": curriculum,
+            "tune": "pb2",
+            "collect": "cascade",
+        },
     }[row]
     return dataclasses.replace(base, seed=seed, **flags).validate()
 
@@ -225,7 +237,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--preset", default="benchmark", choices=("tiny", "benchmark"))
     ap.add_argument("--rounds", type=int, default=None, help="override the preset's rounds")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS)
+    ap.add_argument("--rows", nargs="+", default=list(ROWS), choices=ALL_ROWS)
     ap.add_argument("--curriculum", default="plr", choices=("plr", "accel"))
     ap.add_argument("--max-minutes", type=float, default=math.inf)
     ap.add_argument("--max-runs", type=int, default=10**9, help="runs to start in this call")
