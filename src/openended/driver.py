@@ -300,6 +300,34 @@ load_checkpoint = runs.load_checkpoint
 save_checkpoint = runs.save_checkpoint
 
 
+def strong_types(state: S) -> S:
+    """``state`` with every weakly typed JAX array made a strongly typed one of the same dtype,
+    values and placement (other leaves as they are).
+
+    A jitted function compiles once per input signature, and weak typing is part of it. A state
+    built under ``jit`` holds weak arrays where it was made from Python numbers (flax's
+    ``TrainState.step`` starts as ``0``), a state restored from a checkpoint holds strong ones,
+    and a chunk's output may hold either: a run and its resume then compiled their chunk
+    program twice (the maze trainer's chunk twice per train command; a group of seeds twice in
+    one run). Weakness only changes how a value's dtype combines with Python numbers and lower
+    precision arrays; the resumed runs, strong from their checkpoint, match the uninterrupted
+    ones bit for bit (test_all_commands.py). The arrays are copied through the host (a device
+    put, not a compiled program) and keep whether they were committed to their devices, which
+    is also part of the signature (a committed copy of an uncommitted leaf compiled the group's
+    chunk a third time)."""
+    import jax
+    import jax.numpy as jnp
+
+    def strong(x: Any) -> Any:
+        if not (isinstance(x, jax.Array) and jax.typeof(x).weak_type):
+            return x
+        if x.committed:
+            return jax.device_put(np.asarray(x), x.sharding)
+        return jnp.asarray(np.asarray(x))
+
+    return jax.tree.map(strong, state)
+
+
 # -- Ctrl-C ----------------------------------------------------------------------------------
 
 
@@ -468,13 +496,13 @@ def _run_locked(
         runs.write_config(run_dir, given, job.seed, job.spec.command)
 
     job.run_dir = run_dir
-    state = job.init()
+    state = strong_types(job.init())
     metrics = runs.MetricsLog(run_dir)
     done, elapsed, chunks = 0, 0.0, 0
     manifest = latest_checkpoint(run_dir) if resume else None
     if manifest is not None:
         meta, tree, host = load_checkpoint(manifest, job.template(state), job.host_types)
-        state = job.restore(state, tree, host)
+        state = strong_types(job.restore(state, tree, host))
         elapsed, chunks = float(meta.get("time_s", 0.0)), int(meta.get("chunks", 0))
     done = job.progress(state)
     if resume:
@@ -487,7 +515,7 @@ def _run_locked(
             saved_doc["config"] = given
             saved_doc.setdefault("resumed", []).append({"progress": done, budget_key(spec): budget})
             runs.write_json(run_dir / "config.json", saved_doc)
-        state = job.extend(state, budget)
+        state = strong_types(job.extend(state, budget))
         if manifest is not None:
             log(f"resuming {run_dir} at {done:,} / {budget:,} {spec.unit}")
     metrics.truncate_after(done, key="progress")

@@ -503,6 +503,10 @@ class RP1Job(driver.Job):
         policy = TrainState.create(
             apply_fn=self.net.apply, params=params, tx=make_optimizer(cfg.ppo)
         )
+        # flax starts the step at the Python int 0, which the jitted update sees as a weakly
+        # typed int32 and a restored checkpoint as a strong one: a resumed run compiled the
+        # update again. The same int32 either way, so the same numbers.
+        policy = policy.replace(step=jnp.zeros((), jnp.int32))
         data = self.uniform(self.k_init, cfg.init_samples)
         return RP1State(policy, None, data, np.zeros(len(cfg.lambdas)), [], [])
 
