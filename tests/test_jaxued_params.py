@@ -112,7 +112,11 @@ def test_minigrids_other_four_actions_take_a_step_and_do_nothing():
     _, moved, *_ = env.step(jax.random.PRNGKey(0), state, mz.ACTION_FORWARD, params)
     assert not np.array_equal(moved.agent_pos, state.agent_pos)
     assert make_domain(TrainConfig.from_preset("jaxued", algo="accel")).num_actions == 7
-    assert make_domain(TrainConfig.from_preset("thesis", algo="accel")).num_actions == 3
+    # the thesis' and minimax's mazes have MiniGrid's 7 too (dcd's and minimax's code); 3 stays
+    # the plain default, the action set of runs made before the field existed
+    assert make_domain(TrainConfig.from_preset("thesis", algo="accel")).num_actions == 7
+    assert make_domain(TrainConfig.from_preset("minimax", algo="dr")).num_actions == 7
+    assert make_domain(TrainConfig(algo="accel")).num_actions == 3
     with pytest.raises(ValueError, match="maze_actions=5 is invalid: allowed 3 | 7"):
         TrainConfig(maze_actions=5).validate()
     with pytest.raises(ValueError, match="maze_actions=7 is invalid: allowed 3 on env 'lava'"):

@@ -63,6 +63,38 @@ def test_reward_at_goal_and_timeout():
     assert all(r == 0.0 and not solved for _, r, _, solved in out)
 
 
+def test_minigrids_extra_actions_keep_position_and_direction_and_cost_a_step():
+    """``maze_actions=7`` (the thesis, jaxued and minimax presets): pickup, drop, toggle and
+    done change neither the agent's cell nor its direction, wherever it faces, but count as a
+    step towards the time limit, like any action; the three moves still act."""
+    step = jax.jit(jax.vmap(ENV.step, in_axes=(None, None, 0, None)), static_argnums=3)
+    actions = jnp.arange(7)
+    facing = {"open": ".....\n.>...\n...G.", "wall": "...\n.>#\n..G", "goal": "....\n.>G.\n...."}
+    for what, text in facing.items():
+        _, s0 = ENV.reset_to_level(jax.random.PRNGKey(0), mz.parse_level(text), P)
+        obs0 = ENV.get_obs(s0, P)
+        obs, s, r, d, info = step(jax.random.PRNGKey(0), s0, actions, P)
+        for a in range(3, 7):
+            assert s.agent_pos[a].tolist() == s0.agent_pos.tolist(), (what, a)
+            assert int(s.agent_dir[a]) == int(s0.agent_dir) and int(s.time[a]) == 1, (what, a)
+            assert float(r[a]) == 0.0 and not bool(d[a]) and not bool(info["solved"][a])
+            assert np.array_equal(obs.image[a], obs0.image), (what, a)
+        # the moves act (so the checks above can tell a no-op from a move)
+        assert [int(x) for x in s.agent_dir[:2]] == [3, 1]
+        moved = s.agent_pos[FWD].tolist() != s0.agent_pos.tolist()
+        assert (moved, bool(info["solved"][FWD])) == {
+            "open": (True, False),
+            "wall": (False, False),
+            "goal": (False, True),
+        }[what]
+    # one step left before the limit: a no-op ends the episode, unsolved and unrewarded
+    last = mz.MazeParams(max_steps=1)
+    _, s0 = ENV.reset_to_level(jax.random.PRNGKey(0), mz.parse_level(facing["open"]), last)
+    _, _, r, d, info = step(jax.random.PRNGKey(0), s0, actions, last)
+    assert d[3:].tolist() == [True] * 4 and not bool(info["solved"][3:].any())
+    assert float(jnp.abs(r[3:]).sum()) == 0.0
+
+
 def test_observation_orientation_for_each_direction():
     # A lone goal two cells from the agent in each compass direction.
     base = np.full((7, 7), ".")

@@ -24,6 +24,7 @@ from openended.ued.train import EDIT, NEW, REPLAY, UEDTrainer
 CFG = TrainConfig.from_preset(
     "thesis",
     algo="accel",
+    maze_actions=3,  # the student these tolerances were measured with
     num_envs=8,
     num_steps=8,
     maze_size=5,

@@ -3,6 +3,8 @@ budgets in updates that stop exactly, the presets against the tables they name, 
 JaxUED/minimax generator."""
 
 import dataclasses
+import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +14,14 @@ from flax import struct
 
 from openended.envs.maze_gen import sample_fixed
 from openended.rl.ppo import PPOConfig
-from openended.ued.config import PRESETS, TrainConfig, UEDConfig, preset_values
+from openended.ued.config import (
+    PRESETS,
+    TrainConfig,
+    UEDConfig,
+    config_from_dict,
+    config_to_dict,
+    preset_values,
+)
 from openended.ued.train import REPLAY, UEDTrainer, chunk_to_updates
 
 TINY = TrainConfig(
@@ -162,6 +171,30 @@ def test_peer_presets_are_their_published_configs():
     assert (m["accel"].ued.max_walls, m["accel"].ued.num_edits) == (0, 20)
     assert (m["accel"].ued.replay_prob, m["accel"].ued.staleness_coef) == (0.8, 0.5)
     assert all(c.ued.generator == "fixed" and c.ppo.gae_lambda == 0.98 for c in m.values())
+
+
+def test_maze_actions_per_preset_are_the_docs_table_on_the_maze_only():
+    """docs/architecture.md's ``maze_actions`` table is what each preset gives every algorithm
+    on the maze (and ``openended train``'s default); any other env keeps 3, and a config.json
+    written before the field existed loads as the 3 actions it trained with."""
+    from openended.cli import preset_default
+
+    doc = (Path(__file__).parents[1] / "docs" / "architecture.md").read_text()
+    table = {k: int(v) for k, v in re.findall(r"^\| `(\w+)` \| ([37]) \|", doc, re.M)}
+    assert set(table) == {*PRESETS, "custom"}
+    for preset, want in table.items():
+        algos = [a for a in PRESETS.get(preset, PRESETS["thesis"]) if a != "*"]
+        for algo in algos:
+            assert TrainConfig.from_preset(preset, algo=algo).maze_actions == want, (preset, algo)
+            for env in ("lava", "minigrid-fourrooms", "corridor"):
+                assert TrainConfig.from_preset(preset, algo=algo, env=env).maze_actions == 3
+    assert TrainConfig().maze_actions == table["custom"]
+    assert preset_default(["--algo", "dr"]).maze_actions == table["thesis"]
+    for env in ("lava", "minigrid-fourrooms"):
+        assert preset_default(["--algo", "accel"], env=env).validate().maze_actions == 3
+    old = config_to_dict(TrainConfig.from_preset("thesis", algo="accel"))
+    del old["maze_actions"]
+    assert config_from_dict(old).maze_actions == 3
 
 
 def test_explicit_fields_override_the_preset_and_bad_presets_are_named():

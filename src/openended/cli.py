@@ -14,16 +14,19 @@ from openended.ued.config import TrainConfig, apply_preset, preset_table
 USAGE = "usage: openended COMMAND [options]   (openended COMMAND --help: every flag and default)"
 
 
-def preset_default(args: list[str], preset: str = "thesis", algo: str = "accel") -> TrainConfig:
+def preset_default(
+    args: list[str], preset: str = "thesis", algo: str = "accel", env: str = "maze"
+) -> TrainConfig:
     """The defaults the flags start from: ``--preset``'s values for ``--algo`` (both read from
-    ``args`` first), so that every other flag overrides the preset and ``--help`` shows them."""
+    ``args`` first) on ``env`` (a preset's maze-only fields apply on the maze alone), so that
+    every other flag overrides the preset and ``--help`` shows them."""
     import argparse
 
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--preset", default=preset)
     pre.add_argument("--algo", default=algo)
     known, _ = pre.parse_known_args(args)
-    return apply_preset(TrainConfig(algo=known.algo), known.preset)
+    return apply_preset(TrainConfig(algo=known.algo, env=env), known.preset)
 
 
 def train_env(args: list[str]) -> str:
@@ -67,7 +70,7 @@ def _train(args: list[str]) -> int:
     # domains' do
     prog = "openended train" if env == "maze" else f"openended train --env {env}"
     try:
-        default = preset_default(args)
+        default = preset_default(args, env=env)
     except ValueError as e:
         return error_exit(prog, e)
     return run_command(prog, TrainConfig, default, doc, make_train_job, args)
@@ -206,9 +209,16 @@ def print_before_after(run_dir: Path, shipped: str | None = None) -> None:
         far = {k: v["solved_rate"] for k, v in played.items()}
         far["mean"] = float(np.mean(list(far.values())))  # as the curve's mean: over levels
     (s0, s1), (e0, e1) = first_last("train/solved_rate"), first_last("loss/entropy")
+    # the uniform policy's entropy is log of the run's own action count (3 or 7 in a maze)
+    uniform = ""
+    if (run_dir / "config.json").is_file():
+        from openended.ued.domain import make_domain
+        from openended.ued.experiment import load_run_config
+
+        uniform = f" (uniform: {np.log(make_domain(load_run_config(run_dir)).num_actions):.2f})"
     print(
         f"\n  training levels: solved rate {s0:.2f} in the first chunk, {s1:.2f} in the last;"
-        f" policy entropy {e0:.2f} -> {e1:.2f} (uniform: {np.log(3):.2f})"
+        f" policy entropy {e0:.2f} -> {e1:.2f}{uniform}"
     )
     width = max(len(n) for n in levels)
     print(f"  held-out levels, zero-shot solved rate ({run_dir.name}, trained from scratch here)")

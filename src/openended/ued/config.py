@@ -110,7 +110,10 @@ class TrainConfig:
     maze_actions: int = 3
     """The maze student's actions: 3 (turn left, turn right, forward) or 7, MiniGrid's set as
     JaxUED, minimax and dcd give it (pickup, drop, toggle and done as well, which do nothing in
-    a maze but take a step: a uniform policy moves forward 1/7 of the time, not 1/3)."""
+    a maze but take a step: a uniform policy moves forward 1/7 of the time, not 1/3). The
+    thesis, jaxued and minimax presets set 7 (the authors' code, which produced the thesis'
+    maze numbers, has 7; the thesis names no action set); 3 here, so a config.json written
+    before this field existed loads as it trained. Mazes only (3 on any other env)."""
     network: Literal["lstm", "mlp"] = "lstm"
     hidden_size: int = 256
     lstm_cell: Literal["hoisted-vjp", "hoisted", "fused", "flax", "flax-optimized"] = "hoisted"
@@ -155,10 +158,11 @@ class TrainConfig:
 
     @classmethod
     def from_preset(cls, preset: str = "thesis", **fields: Any) -> TrainConfig:
-        """A config with ``preset``'s values for ``fields["algo"]`` (default accel), then
-        ``fields`` on top (nested as ``ppo=PPOConfig(...)`` or ``ppo__lr=3e-4``)."""
-        algo = fields.get("algo", cls.algo)
-        return replace_fields(apply_preset(cls(algo=algo), preset), **fields)
+        """A config with ``preset``'s values for ``fields["algo"]`` (default accel) on
+        ``fields["env"]`` (default maze), then ``fields`` on top (nested as
+        ``ppo=PPOConfig(...)`` or ``ppo__lr=3e-4``)."""
+        algo, env = fields.get("algo", cls.algo), fields.get("env", cls.env)
+        return replace_fields(apply_preset(cls(algo=algo, env=env), preset), **fields)
 
     def validate(self, check_env: bool = True) -> TrainConfig:
         """Every field's allowed values, or a ValueError naming the field, the value and what is
@@ -315,6 +319,12 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
 # - thesis: table B.7 (MiniGrid column; line ~2355 of the thesis text). Robust PLR's replay rate
 #   0.5 and ACCEL's 0.8; ACCEL starts from empty rooms (the thesis' main maze result); the table
 #   lists no separate PLR column, so PLR takes Robust PLR's values. DR places U{0..60} walls.
+#   The student has MiniGrid's 7 actions (maze_actions=7): the table and the text name no action
+#   set, the text's maze is "based on MiniGrid", and the authors' code that produced the
+#   published maze numbers (dcd; minimax for its JAX reimplementation) gives the student
+#   MiniGrid's action space, pickup / drop / toggle / done doing nothing in a maze. The 3-action
+#   student (turn left, turn right, forward) stays available as maze_actions=3, and is what runs
+#   made before 2026-12-24 trained with (their config.json loads as 3).
 # - jaxued: the defaults of JaxUED's examples/maze_plr.py (and maze_dr.py): GAE 0.98, entropy
 #   1e-3, MaxMC, staleness 0.3, lr annealed per update over 30k updates, 25 walls drawn with
 #   replacement, ACCEL edits the whole replayed batch with 5 edits, MiniGrid's 7 actions (its
@@ -324,7 +334,8 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
 # - minimax: facebookresearch/minimax src/minimax/config/configs/maze/{dr,plr,accel}.json: DR at
 #   lr 1e-4 and discount 0.995; PLR/ACCEL at lr 3e-4, discount 0.999, entropy 0, MaxMC (both
 #   robust: no gradient on new levels); 60 walls drawn with replacement (ACCEL: 0, empty rooms,
-#   and 20 edits of the whole batch).
+#   and 20 edits of the whole batch); MiniGrid's 7 actions (its maze's action_set).
+# maze_actions is a maze field (MAZE_ONLY): on any other env a preset leaves it at 3.
 _PPO_B7 = preset_fields("thesis-b7")  # ppo__* and the rollout shape (ued/published.py)
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "thesis": {
@@ -340,6 +351,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             ued__editor="random",
             ued__edit_criterion="easy",
             ued__num_edits=5,
+            maze_actions=7,
         ),
         "dr": {},
         "plr": dict(ued__replay_prob=0.5),
@@ -382,6 +394,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "ued__min_fill": 0.5,
             "ued__generator": "fixed",
             "ued__max_walls": 60,
+            "maze_actions": 7,
         },
         "dr": dict(ppo__ent_coef=1e-3),
         "plr": dict(ppo__lr=3e-4, ppo__gamma=0.999, ued__replay_prob=0.5, ued__staleness_coef=0.3),
@@ -414,11 +427,19 @@ def preset_values(preset: str, algo: str) -> dict[str, Any]:
     return {k.replace("__", "."): v for k, v in values.items()}
 
 
+# Preset fields that only the maze has: another env keeps their dataclass default (validate()
+# refuses anything else there), so one preset serves lava, MiniGrid and a user's domain too.
+MAZE_ONLY = ("maze_actions",)
+
+
 def apply_preset(cfg: TrainConfig, preset: str) -> TrainConfig:
-    """``cfg`` with ``preset``'s values for ``cfg.algo`` and ``preset`` recorded."""
+    """``cfg`` with ``preset``'s values for ``cfg.algo`` (the :data:`MAZE_ONLY` ones only when
+    ``cfg.env`` is the maze) and ``preset`` recorded."""
     if preset == "custom":
         return dataclasses.replace(cfg, preset="custom")
     values = preset_values(preset, cfg.algo)
+    if cfg.env != "maze":
+        values = {k: v for k, v in values.items() if k not in MAZE_ONLY}
     return replace_fields(
         cfg, preset=preset, **{k.replace(".", "__"): v for k, v in values.items()}
     )
@@ -426,18 +447,17 @@ def apply_preset(cfg: TrainConfig, preset: str) -> TrainConfig:
 
 def preset_table() -> str:
     """Every preset's values per algorithm, for ``--help``."""
+
+    def item(k: str, v: Any) -> str:
+        return f"{k.replace('__', '.')}={v}" + (" (maze only)" if k in MAZE_ONLY else "")
+
     lines = []
     for name, table in PRESETS.items():
         lines.append(f"\n{name}:")
-        lines.append(
-            "  all: " + ", ".join(f"{k.replace('__', '.')}={v}" for k, v in table["*"].items())
-        )
+        lines.append("  all: " + ", ".join(item(k, v) for k, v in table["*"].items()))
         for algo, values in table.items():
             if algo != "*" and values:
-                lines.append(
-                    f"  {algo}: "
-                    + ", ".join(f"{k.replace('__', '.')}={v}" for k, v in values.items())
-                )
+                lines.append(f"  {algo}: " + ", ".join(item(k, v) for k, v in values.items()))
     return "\n".join(lines)
 
 
