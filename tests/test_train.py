@@ -203,7 +203,10 @@ def test_nan_loss_stops_the_run_naming_the_update(tmp_path, monkeypatch):
         return state, metrics
 
     monkeypatch.setattr(train_mod, "ppo_update", poisoned)
-    cfg = dataclasses.replace(SMALL, algo="dr")
+    # without the learning curve: its zero-shot evaluation of the whole suite at update 0 (a
+    # program per held-out maze size and ~180 small compiles, 12 of this test's 20 CPU seconds
+    # on a cold cache) is checked in test_all_commands.py's train run
+    cfg = dataclasses.replace(SMALL, algo="dr", curve_every=0)
     with pytest.raises(experiment.NonFiniteLossError, match=r"loss/value is nan at PPO update 2 "):
         experiment.train(cfg, tmp_path / "nan", progress=False, evaluate=False)
     # The checkpoint before the NaN is kept; nothing after it was written.
