@@ -399,7 +399,9 @@ def test_explorer_reward_is_eq_6_9_by_hand(cascade_run):
         np.asarray(trans[k], np.float64) for k in ("obs", "action", "next_obs", "reward")
     )
     b, h, n, d = obs.shape
-    pred = predict(model, trans["obs"].reshape(-1, d), trans["action"].reshape(-1, job.prog.ad))
+    pred = jax.jit(predict)(
+        model, trans["obs"].reshape(-1, d), trans["action"].reshape(-1, job.prog.ad)
+    )
     members = np.asarray(pred.mean, np.float64)[np.asarray(model.elites)]
     info = members[..., 1:].std(0).mean(-1).reshape(b, h, n)  # column 0 is the reward
     # with 4 starts (fewer than divwm's 10 sampled ones) every start's trajectory is a reference
@@ -434,7 +436,9 @@ def test_explorers_never_read_a_reward(cascade_run):
         mean=model.out_norm.mean.at[0].add(5.0), std=model.out_norm.std.at[0].multiply(3.0)
     )
     other = model.replace(params={"params": jax.tree.map(jnp.asarray, p)}, out_norm=norm)
-    reward = lambda m: np.asarray(predict(m, data["obs"][:4], data["action"][:4]).mean[..., 0])
+    reward = lambda m: np.asarray(
+        jax.jit(predict)(m, data["obs"][:4], data["action"][:4]).mean[..., 0]
+    )
     assert not np.allclose(reward(other), reward(model))
     got = job.prog.train_explorers(key, other, scrambled)
     for a, b in zip(jax.tree.leaves((sac, stats)), jax.tree.leaves(got), strict=True):
@@ -444,13 +448,17 @@ def test_explorers_never_read_a_reward(cascade_run):
 def test_a_resumed_round_equals_the_uninterrupted_one(cascade_run):
     """Round 2 (the first CASCADE round) advanced again from round 1's checkpoint, restored
     as a resume restores it: its explorers train in the restored model on the restored data,
-    so every logged number of the round equals the uninterrupted run's."""
+    so every logged number of the round equals the uninterrupted run's (and the restored
+    state's types are the run's: nothing is compiled again)."""
     job, res, _, _, _ = cascade_run
     ckpt = [m for m in list_checkpoints(res.run_dir) if m.stem.endswith("_000000000001")]
     _, tree, host = load_checkpoint(ckpt[0], None, job.host_types)
     state = job.restore(job.init(), tree, host)
     assert state.round == 1 and state.real_steps == 20
+    programs = [job.prog.interval, job.prog.explorers.train]
+    compiled = [p._cache_size() for p in programs]
     state, row = job.advance(state, 1)
+    assert [p._cache_size() for p in programs] == compiled
     logged = MetricsLog(res.run_dir).read()[1]
     assert "explore/infogain" in row and state.real_steps == 40
     for k, v in row.items():

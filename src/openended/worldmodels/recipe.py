@@ -53,6 +53,7 @@ uninterrupted one.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -397,7 +398,11 @@ def _with_lr_in_state(ts: TrainState, lr: float) -> TrainState:
     # SAC's optimizers take a fixed learning rate; a tuned one must live in the optimizer state
     # so that one compiled program serves every agent's value (optax.inject_hyperparams)
     tx = build_optimizer(lr, lr_in_state=True)
-    return TrainState.create(apply_fn=ts.apply_fn, params=ts.params, tx=tx)
+    ts = TrainState.create(apply_fn=ts.apply_fn, params=ts.params, tx=tx)
+    # create's step is a Python 0, a weakly typed leaf; a checkpoint restores a strong int32, and
+    # the mismatch made a resumed run trace and compile the population's program again (the
+    # lowered program is the same either way)
+    return ts.replace(step=jnp.zeros((), jnp.int32))
 
 
 def _set_lr(sac: SACState, lr: jax.Array) -> SACState:
@@ -530,8 +535,7 @@ class RecipeProgram:
         self.cur = cc.Curriculum.from_config(cfg.curriculum, cfg.ued)
         self.n_rows = cfg.worlds_per_epoch * cfg.episodes_per_world
         self.tuned = cfg.tuning.params if cfg.tune != "none" else ()
-        self.init_agents = jax.jit(lambda keys: jax.lax.map(self.agent_init, keys))
-        self.interval = jax.jit(jax.vmap(self._interval, (0, 0, None, None, None, None)))
+        self.init_agents, self.interval = _population_programs(self)
         self.explorers = None
         if cfg.collect == "cascade":
             self.explorers = CascadeExplorers(cfg.cascade, self.od, self.ad, cfg.explorers)
@@ -734,6 +738,23 @@ class RecipeProgram:
         return self.real.evaluate(
             key, sac, model, self.cfg.eval.context if self.cfg.contextual else None
         )
+
+
+_POPULATION_PROGRAMS: dict[RecipeConfig, tuple[Any, Any]] = {}
+
+
+def _population_programs(prog: RecipeProgram) -> tuple[Any, Any]:
+    """The population's jitted init and interval, shared by every program whose config differs
+    only in what they never read (seed, rounds, how data is collected), so that another run in
+    the same process (a benchmark's next seed, the CASCADE row after the tuning row, a test's
+    second run) traces and compiles them once. The first such program's bound methods serve."""
+    key = dataclasses.replace(prog.cfg, seed=0, rounds=1, collect="random", cascade=RecipeCascade())
+    if key not in _POPULATION_PROGRAMS:
+        _POPULATION_PROGRAMS[key] = (
+            jax.jit(lambda keys: jax.lax.map(prog.agent_init, keys)),
+            jax.jit(jax.vmap(prog._interval, (0, 0, None, None, None, None))),
+        )
+    return _POPULATION_PROGRAMS[key]
 
 
 def real_pool(key: jax.Array, data: dict[str, np.ndarray], size: int):
