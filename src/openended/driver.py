@@ -316,14 +316,12 @@ def strong_types(state: S) -> S:
     is also part of the signature (a committed copy of an uncommitted leaf compiled the group's
     chunk a third time)."""
     import jax
-    import jax.numpy as jnp
 
     def strong(x: Any) -> Any:
         if not (isinstance(x, jax.Array) and jax.typeof(x).weak_type):
             return x
-        if x.committed:
-            return jax.device_put(np.asarray(x), x.sharding)
-        return jnp.asarray(np.asarray(x))
+        # a numpy array is strongly typed; device_put without a target leaves it uncommitted
+        return jax.device_put(np.asarray(x), x.sharding if x.committed else None)
 
     return jax.tree.map(strong, state)
 

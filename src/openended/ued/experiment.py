@@ -150,7 +150,10 @@ class TrainJob(driver.Job):
         return self.trainer.init(jax.random.PRNGKey(self.cfg.seed))
 
     def restore(self, template: UEDState, tree: UEDState, host: Any) -> UEDState:
-        return jax.tree.map(jnp.asarray, tree)
+        # device_put, not jnp.asarray: JAX stages a numpy array through a compiled identity
+        # program, one per leaf shape (~25 tiny compiles a restore); a transfer gives the same
+        # arrays (dtype, weak type, placement)
+        return jax.device_put(tree)
 
     def progress(self, state: UEDState) -> int:
         if self.by_updates:

@@ -22,7 +22,6 @@ from typing import Any
 
 import flax.serialization
 import jax
-import jax.numpy as jnp
 
 from openended import driver, runs
 from openended.ued.config import TrainConfig
@@ -110,7 +109,7 @@ def load(name: str, root: Path = PRETRAINED_DIR) -> tuple[TrainConfig, Any, Any]
         lambda k: trainer.init(k).train_state.params, jax.random.PRNGKey(cfg.seed)
     )
     params = flax.serialization.from_bytes(template, blob)
-    return cfg, trainer, jax.tree.map(jnp.asarray, params)
+    return cfg, trainer, jax.device_put(params)  # as TrainJob.restore: no compile per leaf
 
 
 def describe(name: str, root: Path = PRETRAINED_DIR) -> str:

@@ -292,7 +292,7 @@ class SeedGroupJob(driver.Job):
         return state
 
     def restore(self, template: Any, tree: Any, host: Any) -> Any:
-        return jax.tree.map(jnp.asarray, tree)
+        return jax.device_put(tree)  # as TrainJob.restore: no compiled program per leaf
 
     def seed_progress(self, state: Any) -> np.ndarray:
         """Budget units done by each seed."""
