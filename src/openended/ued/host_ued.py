@@ -127,6 +127,22 @@ def _student_fns(net: Any, ppo: Any, act_fn: Any, loss_fn: Any) -> tuple[Any, An
     return act, act_det, update
 
 
+@functools.cache
+def _student_init(net: Any, ppo: Any) -> Any:
+    """``init(key, example_obs) -> TrainState``: one compiled program, not op-by-op compiles of
+    the initialisers (the same bits), shared by every trainer of the same network and PPO
+    settings. The step is an int32 array, not flax's Python 0: the update compiled for the
+    weakly typed step of a fresh run compiled again for the strong one of a resumed run."""
+    tx = make_optimizer(ppo)
+
+    @jax.jit
+    def init_state(k: jax.Array, example_obs: jax.Array) -> TrainState:
+        ts = TrainState.create(apply_fn=net.apply, params=net.init(k, example_obs), tx=tx)
+        return ts.replace(step=jnp.zeros((), jnp.int32))
+
+    return init_state
+
+
 class HostLearner:
     """The student side every host loop shares: the numpy and JAX random streams (seeded by
     ``cfg.seed``), a flat-batch PPO student with its jitted policy and update, the curator's
@@ -142,14 +158,7 @@ class HostLearner:
         self.key = jax.random.PRNGKey(cfg.seed)
         self.net = net
         self.key, k = jax.random.split(self.key)
-        tx = make_optimizer(cfg.ppo)
-
-        # one compiled program, not op-by-op compiles of the initialisers (the same bits)
-        @jax.jit
-        def init_state(k: jax.Array) -> TrainState:
-            return TrainState.create(apply_fn=net.apply, params=net.init(k, example_obs), tx=tx)
-
-        self.state = init_state(k)
+        self.state = _student_init(net, cfg.ppo)(k, example_obs)
         self._act, self._act_det, self._update = _student_fns(net, cfg.ppo, act_fn, loss_fn)
         self.env_steps = 0
         self.updates = 0
