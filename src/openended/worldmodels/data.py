@@ -263,6 +263,8 @@ class SACCollector:
         self.env, self.params, self.cfg = env, params, cfg
         self.k_sac, self.k_init, self.k_train, self.k_eval, self.k_data = jax.random.split(key, 5)
         self.n_chunks = cfg.total_steps // cfg.snapshot_every
+        self._evals: dict[Any, Any] = {}  # policy -> its compiled evaluation (see _eval_of)
+        self.stochastic: Any = None
         per_chunk = cfg.snapshot_every // cfg.num_envs
         self._chunk = jax.jit(
             lambda k, c: online_chunk(
@@ -290,10 +292,22 @@ class SACCollector:
         }
         buffer = replay_init(example, cfg.total_steps + cfg.num_envs)
         self.apply_fn = sac.actor.apply_fn
-        self.stochastic = _sac_policy(self.apply_fn)
-        self.evaluate = _make_eval(env, self.params, self.stochastic, cfg.eval_episodes)
+        # the first init's policy for every later init of this collector (a resumed or repeated
+        # run): the new actor's apply_fn computes the same, but is a new key to the caches of
+        # compiled rollouts and evaluations
+        if self.stochastic is None:
+            self.stochastic = _sac_policy(self.apply_fn)
+        self.evaluate = self._eval_of(self.stochastic)
         carry = online_init(self.k_init, env, self.params, sac, buffer, cfg.num_envs)
         return CollectState(carry, [], [], [])
+
+    def _eval_of(self, policy: Any) -> Any:
+        """The compiled evaluation of ``policy`` (a cached policy function: _sac_policy,
+        _uniform_policy), built once per collector: each init and each datasets call built and
+        compiled it again (the data collect command's run, its resume and its NaN run)."""
+        if policy not in self._evals:
+            self._evals[policy] = _make_eval(self.env, self.params, policy, self.cfg.eval_episodes)
+        return self._evals[policy]
 
     def advance(self, st: CollectState) -> tuple[CollectState, dict[str, Any]]:
         """One chunk: ``snapshot_every`` env steps of SAC, then a snapshot and its return."""
@@ -316,7 +330,7 @@ class SACCollector:
             raise ValueError(f"dataset kinds {bad} are unknown; allowed: {', '.join(KINDS)}")
         snapshots, returns, sizes, carry = st.snapshots, st.returns, st.sizes, st.carry
         uniform = _uniform_policy(env.act_dim)
-        random_ret = _make_eval(env, params, uniform, cfg.eval_episodes)(self.k_eval, None)
+        random_ret = self._eval_of(uniform)(self.k_eval, None)
         expert_ret = returns[-1]
         threshold = random_ret + cfg.medium_fraction * (expert_ret - random_ret)
         medium_i = next(i for i, r in enumerate(returns) if r >= threshold)
