@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _shared_trainers import shared_trainers
 from openended import commands, driver, runs
 from openended.cli import main
 from openended.driver import TIMING_KEYS
@@ -469,7 +470,9 @@ def dataset(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def job_cache():
-    """Reuse each command's job across the runs of one config (see the module docstring)."""
+    """Reuse each command's job across the runs of one config (see the module docstring), and
+    the maze trainer of a config across the jobs that eval, report and compare build from a run
+    directory (tests/_shared_trainers.py): each built and compiled a trainer of its own."""
     real = commands.run_command
     jobs: dict = {}
 
@@ -484,7 +487,8 @@ def job_cache():
 
     mp = pytest.MonkeyPatch()
     mp.setattr(commands, "run_command", cached)
-    yield jobs
+    with shared_trainers({}):
+        yield jobs
     mp.undo()
 
 
