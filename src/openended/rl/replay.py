@@ -27,6 +27,19 @@ class ReplayBuffer:
         return jax.tree.leaves(self.data)[0].shape[0]
 
 
+def transition_example(obs_dim: int, act_dim: int, **extra: jax.Array) -> dict[str, jax.Array]:
+    """One zero transition (obs, action, reward, next_obs, done, plus ``extra`` fields) of the
+    layout every off-policy learner here stores, as `replay_init`'s ``example``."""
+    return {
+        "obs": jnp.zeros(obs_dim),
+        "action": jnp.zeros(act_dim),
+        "reward": jnp.float32(0),
+        "next_obs": jnp.zeros(obs_dim),
+        "done": jnp.bool_(False),
+        **extra,
+    }
+
+
 def replay_init(example: Any, capacity: int) -> ReplayBuffer:
     """An empty buffer for transitions shaped like `example` (one transition, no batch axis)."""
     if capacity < 1:

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from openended.atomic import atomic_write_bytes
-from openended.rl.replay import replay_init
+from openended.rl.replay import replay_init, transition_example
 from openended.rl.sac import SACConfig, online_chunk, online_init, sac_act, sac_init
 
 KINDS = ("random", "medium", "mixed", "medium-expert")
@@ -283,13 +283,7 @@ class SACCollector:
     def init(self) -> CollectState:
         env, cfg = self.env, self.cfg
         sac = sac_init(self.k_sac, env.obs_dim, env.act_dim, cfg.sac)
-        example = {
-            "obs": jnp.zeros(env.obs_dim),
-            "action": jnp.zeros(env.act_dim),
-            "reward": jnp.float32(0),
-            "next_obs": jnp.zeros(env.obs_dim),
-            "done": jnp.bool_(False),
-        }
+        example = transition_example(env.obs_dim, env.act_dim)
         buffer = replay_init(example, cfg.total_steps + cfg.num_envs)
         self.apply_fn = sac.actor.apply_fn
         # the first init's policy for every later init of this collector (a resumed or repeated

@@ -27,7 +27,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from openended.rl.replay import ReplayBuffer, replay_add, replay_init, replay_sample
+from openended.rl.replay import (
+    ReplayBuffer,
+    replay_add,
+    replay_init,
+    replay_sample,
+    transition_example,
+)
 from openended.rl.sac import SACConfig, SACState, sac_act, sac_init, sac_update
 from openended.worldmodels.augment import (
     augment,
@@ -96,13 +102,7 @@ def offline_init(key: jax.Array, obs_dim: int, act_dim: int, cfg: OfflineConfig)
     cfg.validate()
     k_sac, k_state = jax.random.split(key)
     sac = sac_init(k_sac, policy_obs_dim(obs_dim, cfg), act_dim, cfg.sac)
-    example = {
-        "obs": jnp.zeros(obs_dim),
-        "action": jnp.zeros(act_dim),
-        "reward": jnp.float32(0),
-        "next_obs": jnp.zeros(obs_dim),
-        "done": jnp.bool_(False),
-    }
+    example = transition_example(obs_dim, act_dim)
     cap = cfg.rollout_batch * cfg.horizon * cfg.model_retain_epochs
     return OfflineState(
         sac=sac,

@@ -72,7 +72,13 @@ from openended.autorl.schedulers import Scheduler, SchedulerConfig, SchedulerSta
 from openended.autorl.space import Continuous, SearchSpace
 from openended.rl.gae import gae
 from openended.rl.optim import build_optimizer
-from openended.rl.replay import ReplayBuffer, replay_add, replay_init, replay_sample
+from openended.rl.replay import (
+    ReplayBuffer,
+    replay_add,
+    replay_init,
+    replay_sample,
+    transition_example,
+)
 from openended.rl.sac import SACConfig, SACState, sac_act, sac_init, sac_update
 from openended.runs import MetricsLog, RunDirError
 from openended.ued import buffer as lb
@@ -582,14 +588,7 @@ class RecipeProgram:
             critic=_with_lr_in_state(sac.critic, cfg.sac.critic_lr),
         )
         vec = jnp.zeros(self.od)
-        example = {
-            "obs": vec,
-            "action": jnp.zeros(self.ad),
-            "reward": jnp.float32(0),
-            "next_obs": vec,
-            "done": jnp.bool_(False),
-            "z": vec,
-        }
+        example = transition_example(self.od, self.ad, z=vec)
         cap = self.n_rows * cfg.horizon * cfg.retain_epochs
         return Agent(
             sac=sac,

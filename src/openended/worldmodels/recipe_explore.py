@@ -49,7 +49,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from openended.rl.replay import ReplayBuffer, replay_add, replay_init, replay_sample
+from openended.rl.replay import (
+    ReplayBuffer,
+    replay_add,
+    replay_init,
+    replay_sample,
+    transition_example,
+)
 from openended.rl.sac import SACConfig, SACState, sac_act, sac_init, sac_update
 from openended.worldmodels.cascade import (
     DIVWM_K,
@@ -158,14 +164,7 @@ class CascadeExplorers:
 
     def init(self, key: jax.Array) -> tuple[SACState, ReplayBuffer]:
         c = self.cfg
-        vec = jnp.zeros(self.od)
-        example = {
-            "obs": vec,
-            "action": jnp.zeros(self.ad),
-            "reward": jnp.float32(0),
-            "next_obs": vec,
-            "done": jnp.bool_(False),
-        }
+        example = transition_example(self.od, self.ad)
 
         def one(k):
             return sac_init(k, self.od, self.ad, c.sac), replay_init(

@@ -34,7 +34,7 @@ import numpy as np
 
 from openended.atomic import atomic_write_bytes, atomic_write_text
 from openended.envs import dmc
-from openended.rl.replay import replay_add, replay_init, replay_sample
+from openended.rl.replay import replay_add, replay_init, replay_sample, transition_example
 from openended.rl.sac import SACConfig, sac_act, sac_init, sac_update
 
 TRAIN_TASK = "walk"
@@ -109,13 +109,7 @@ def train_sac(cfg: WalkerSACConfig, out: str | Path, log=print) -> list[dict[str
     done_steps = saved["evals"][-1]["steps"] if saved["evals"] else 0
     if done_steps >= cfg.steps:
         return saved["evals"]
-    example = {
-        "obs": jnp.zeros(dmc.OBS_DIM),
-        "action": jnp.zeros(dmc.ACT_DIM),
-        "reward": jnp.float32(0),
-        "next_obs": jnp.zeros(dmc.OBS_DIM),
-        "done": jnp.bool_(False),
-    }
+    example = transition_example(dmc.OBS_DIM, dmc.ACT_DIM)
     buffer = replay_init(example, cfg.buffer)
     if done_steps:
         # the snapshot holds the learner; the replay buffer restarts empty and refills from the
