@@ -30,7 +30,7 @@ from openended.evaluate.stats import (
     summarize_run_eval,
 )
 
-__all__ = ["write_report", "write_comparison_report"]
+__all__ = ["write_report", "write_comparison_report", "write_milestone_report"]
 
 _METRIC_LABELS = plots.METRIC_LABELS
 _GALLERY = "buffer_gallery.png"
@@ -519,3 +519,182 @@ def write_comparison_report(
         for info in run_info[a]:
             lines.append(f"- {a}, seed {info['seed']}: `{info['path']}`")
     return atomic_write_text(out / "comparison.md", "\n".join(lines) + "\n")
+
+
+# --------------------------------------------------------------------------- at given updates
+
+
+def _curve_rows(run: Path) -> tuple[dict[int, dict[str, float]], dict[str, np.ndarray]]:
+    """A run's learning-curve points by PPO update (level -> solved rate, without the suite
+    mean) and its metrics columns; both empty for a run that has logged nothing yet."""
+    if not (run / "metrics.jsonl").is_file():
+        return {}, {}
+    metrics = plots.read_metrics(run)
+    updates, levels = plots.curve_points(metrics)
+    names = [n for n in levels if n != "mean"]
+    points = {}
+    for i, u in enumerate(updates):
+        row = {n: float(levels[n][i]) for n in names if math.isfinite(levels[n][i])}
+        if len(row) == len(names):
+            points[int(u)] = row
+    return points, metrics
+
+
+def _value_at(metrics: Mapping[str, np.ndarray], key: str, update: int) -> float | None:
+    """``key``'s last logged value at or before PPO update ``update`` (None if never logged)."""
+    x, y = plots.complexity_series(metrics, key)
+    y = y[x <= update]
+    return float(y[-1]) if len(y) else None
+
+
+_AT_MEASURES = ("complexity/buffer_walls", "complexity/train_walls")
+
+
+def write_milestone_report(
+    runs: Mapping[str, Sequence[str | os.PathLike[str]]],
+    out_dir: str | os.PathLike[str],
+    milestones: Sequence[int],
+    pairs: Sequence[tuple[str, str]] | None = None,
+    reps: int = 2000,
+    seed: int = 0,
+    figures: bool = True,
+) -> Path:
+    """Zero-shot aggregates (IQM, mean, median, optimality gap) and probability of improvement,
+    each with bootstrap CIs, at the PPO updates ``milestones``, from the runs' learning curves.
+
+    A run counts at a milestone where its ``metrics.jsonl`` has a curve point at exactly that
+    update, so runs still training (and copies of them) can be reported on the points they
+    have; every run without the point is listed as missing, with its last curve update. The
+    score matrix at a milestone is [runs, held-out levels] of the curve's solved rates (its
+    ``curve_episodes`` per level), so these are not the final ``eval.json`` numbers.
+
+    Writes ``milestones.json`` and ``milestones.md`` to ``out_dir``, and with ``figures`` the
+    curves of every run so far (mean with a 95% bootstrap band) in ``plots/learning_curves.png``
+    and the wall counts of the buffer and of the levels trained on against PPO updates in
+    ``plots/complexity.png``. ``pairs``: ``(x, y)`` for P(x > y); default each algorithm
+    against ``dr`` where there is one, else every pair. Returns the path of ``milestones.md``.
+    """
+    if not isinstance(runs, Mapping) or not runs:
+        raise ValueError("runs is empty: pass {algorithm: [run_dir, ...]}")
+    bad = [m for m in milestones if isinstance(m, bool) or not isinstance(m, int) or m < 0]
+    if not milestones or bad:
+        raise ValueError(f"milestones={list(milestones)} is invalid: allowed PPO updates >= 0")
+    out = Path(out_dir)
+    algos = [str(a) for a in runs]
+    if pairs is None:
+        others = [a for a in algos if a != "dr"]
+        pairs = [(a, "dr") for a in others] if "dr" in algos else []
+        pairs = pairs or list(itertools.combinations(algos, 2))
+    level_names: list[str] | None = None
+    loaded: dict[str, list[tuple[Path, Any, dict[int, dict[str, float]], Any]]] = {}
+    for algo, dirs in runs.items():
+        loaded[str(algo)] = []
+        for path in map(Path, dirs):
+            points, metrics = _curve_rows(path)
+            cfg = _read_json(path / "config.json")
+            run_seed = _find(cfg.get("config", cfg), "seed") if isinstance(cfg, Mapping) else None
+            for row in points.values():
+                if level_names is None:
+                    level_names = sorted(row)
+                elif sorted(row) != level_names:
+                    raise ValueError(
+                        f"run {path} of {algo!r} has curve levels {sorted(row)}, the others "
+                        f"{level_names}: its curve evaluates another suite"
+                    )
+            loaded[str(algo)].append((path, run_seed, points, metrics))
+
+    at: dict[str, Any] = {}
+    lines_at: list[str] = []
+    for m in milestones:
+        scores, missing, seeds, measures = {}, {}, {}, {}
+        for algo, entries in loaded.items():
+            rows, reached = [], []
+            for path, run_seed, points, metrics in entries:
+                if m in points:
+                    rows.append([points[m][n] for n in level_names or []])
+                    reached.append(metrics)
+                    seeds.setdefault(algo, []).append(run_seed)
+                else:
+                    last = max(points) if points else None
+                    missing.setdefault(algo, []).append(
+                        {"run": str(path), "seed": run_seed, "last_curve_update": last}
+                    )
+            if rows:
+                scores[algo] = np.asarray(rows, np.float64)
+                vals = {k: [_value_at(mt, k, m) for mt in reached] for k in _AT_MEASURES}
+                measures[algo] = {
+                    k: float(np.mean(v)) for k, v in vals.items() if v and None not in v
+                }
+        agg = aggregate_scores(scores, reps=reps, seed=seed) if scores else {}
+        have = [(x, y) for x, y in pairs if x in scores and y in scores]
+        poi = probability_of_improvement(scores, have, reps=reps, seed=seed) if have else {}
+        at[str(m)] = {
+            "runs": {a: int(len(s)) for a, s in scores.items()},
+            "seeds": seeds,
+            "aggregate": agg,
+            "probability_of_improvement": [{"x": x, "y": y, **e} for (x, y), e in poi.items()],
+            "complexity": measures,
+            "missing": missing,
+        }
+        lines_at += [f"## At {m:,} PPO updates", ""]
+        if not scores:
+            lines_at += ["No run has a curve point here yet.", ""]
+        else:
+            lines_at += _table(
+                ["algorithm", "runs (seeds)", "IQM [95% CI]", "mean [95% CI]", "buffer walls"],
+                [
+                    [
+                        a,
+                        f"{len(scores[a])} ({', '.join(map(str, seeds[a]))})",
+                        _est(agg[a]["iqm"]),
+                        _est(agg[a]["mean"]),
+                        _num(measures[a].get("complexity/buffer_walls"), 1),
+                    ]
+                    for a in scores
+                ],
+            )
+            lines_at.append("")
+            for (x, y), e in poi.items():
+                lines_at.append(f"- P({x} > {y}) {_est(e)} ({e['ci_method']})")
+            lines_at.append("")
+        for algo, gone in missing.items():
+            for g in gone:
+                last = g["last_curve_update"]
+                where = "no curve point yet" if last is None else f"last curve point {last:,}"
+                lines_at.append(f"- missing: {algo} seed {g['seed']} ({where}; `{g['run']}`)")
+        if missing:
+            lines_at.append("")
+
+    result = {
+        "score": "solved_rate (learning-curve points)",
+        "milestones": [int(m) for m in milestones],
+        "levels": level_names or [],
+        "pairs": [list(p) for p in pairs],
+        "reps": int(reps),
+        "seed": int(seed),
+        "confidence": CONFIDENCE,
+        "at": at,
+    }
+    atomic_write_text(out / "milestones.json", json.dumps(result, indent=2) + "\n")
+    lines = [
+        f"# Zero-shot solved rate at {', '.join(f'{m:,}' for m in milestones)} PPO updates",
+        "",
+        f"From the runs' learning-curve points on {len(level_names or [])} held-out levels "
+        f"({', '.join(level_names or [])}); {CONFIDENCE:.0%} CIs from {reps} bootstrap "
+        f"resamples (seed {seed}). Runs still training count at the points they have reached. "
+        f"Written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.",
+        "",
+        *lines_at,
+    ]
+    if figures:
+        metrics = {a: [e[3] for e in es if e[3]] for a, es in loaded.items()}
+        metrics = {a: ms for a, ms in metrics.items() if ms}
+        if any(e[2] for es in loaded.values() for e in es):
+            plots.plot_curve_comparison(
+                metrics, out / "plots" / "learning_curves.png", level_names, reps, seed
+            )
+            lines += ["![Learning curves](plots/learning_curves.png)", ""]
+        if any(k.startswith("complexity/") for ms in metrics.values() for mt in ms for k in mt):
+            plots.plot_complexity_comparison(metrics, out / "plots" / "complexity.png", reps, seed)
+            lines += ["![Walls and shortest paths over PPO updates](plots/complexity.png)", ""]
+    return atomic_write_text(out / "milestones.md", "\n".join(lines) + "\n")
