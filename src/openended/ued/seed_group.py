@@ -356,7 +356,7 @@ class SeedGroupJob(driver.Job):
 
     def checkpoint(self, state: Any) -> tuple[Any, Any]:
         # the driver has appended this chunk's lines: the seeds' files follow the group's
-        self._write_seed_metrics()
+        self.write_seed_metrics()
         return state, None
 
     def postfix(self, row: dict[str, Any]) -> dict[str, str]:
@@ -368,7 +368,7 @@ class SeedGroupJob(driver.Job):
     def finish(self, run_dir: Path, state: Any) -> dict[str, Any]:
         from openended.ued.report import write_comparison_report
 
-        self._write_seed_metrics()
+        self.write_seed_metrics()
         per_seed = {}
         for i, (s, view, d) in enumerate(zip(self.seeds, self.views, self.seed_dirs)):
             st = unstack(state, i)
@@ -416,10 +416,12 @@ class SeedGroupJob(driver.Job):
                     entry = {"progress": int(done[i]), driver.budget_key(view.spec): self.budget}
                     doc.setdefault("resumed", []).append(entry)
                     runs.write_json(path, doc)
-        self._write_seed_metrics()
+        self.write_seed_metrics()
 
-    def _write_seed_metrics(self) -> None:
-        """Every seed's metrics.jsonl, as a single run of it writes it, from the group's."""
+    def write_seed_metrics(self) -> None:
+        """Every seed's metrics.jsonl, as a single run of it writes it, from the group's (at
+        every checkpoint and at the end; a caller copying the seeds' files mid-run calls it
+        first, as ``benchmarks/bench_maze_equal_updates.py`` does at each curve point)."""
         lines = runs.MetricsLog(self.run_dir).read()
         for s, d in zip(self.seeds, self.seed_dirs):
             out = []
