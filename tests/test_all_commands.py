@@ -502,7 +502,7 @@ def test_command_runs_resumes_and_refuses(name, tmp_path, dataset, job_cache, mo
     if name == "demo":  # the shipped agent's table has its own tests (test_train.py)
         from openended.ued import pretrained
 
-        monkeypatch.setattr(pretrained, "DEMO_AGENT", None)
+        monkeypatch.setattr(pretrained, "demo_agents", lambda: [])
     if name in ("mopo", "augwm"):
         flags = [*flags, "--dataset", str(dataset)]
     full, cut = tmp_path / "full", tmp_path / "cut"

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -269,7 +270,8 @@ def test_config_diff_names_every_nested_difference():
     assert config_diff(saved, dict(saved)) == []
 
 
-def test_a_shipped_agent_is_its_runs_student_and_reproduces_its_eval(tmp_path):
+def test_a_shipped_agent_is_its_runs_student_and_reproduces_its_eval(tmp_path, capsys):
+    from openended import cli
     from openended.ued import pretrained
 
     cfg = dataclasses.replace(SMALL, eval_suite=("SixteenRooms",), curve_every=0)
@@ -296,6 +298,30 @@ def test_a_shipped_agent_is_its_runs_student_and_reproduces_its_eval(tmp_path):
         pretrained.load("a", root=ship)
     with pytest.raises(FileNotFoundError, match="available: a"):
         pretrained.load("b", root=ship)
+    assert pretrained.demo_agents() == [pretrained.DEMO_AGENT]  # what the package ships now
+
+    # a second agent: the demo's table gains its column, played for real with the run's key
+    blob[-1] ^= 1
+    (ship / "a" / pretrained.PARAMS_FILE).write_bytes(bytes(blob))
+    with shared_trainers(TRAINERS):
+        pretrained.export(run, "b", root=ship)
+        assert pretrained.demo_agents(ship) == ["a", "b"]
+        shutil.copytree(pretrained.PRETRAINED_DIR / pretrained.DEMO_AGENT, ship / "dr")
+        (ship / "dr" / "config.json").write_text('{"config": {"env": "lava"}}')
+        assert pretrained.demo_agents(ship) == ["a", "b"]  # a lava agent is not the demo's
+        rows = [
+            {"progress": u, "curve/update": u, "curve/SixteenRooms": r, "curve/mean": r}
+            for u, r in [(0, 0.0), (2, 0.5)]
+        ]
+        (tmp_path / "demo").mkdir()
+        (tmp_path / "demo" / "metrics.jsonl").write_text(
+            "".join(json.dumps(r) + "\n" for r in rows)
+        )
+        cli.print_before_after(tmp_path / "demo", shipped=["a", "b"], root=ship)
+    cells = {ln.split()[0]: ln.split()[1:] for ln in capsys.readouterr().out.splitlines() if ln}
+    want = f"{recorded['SixteenRooms']['solved_rate']:.2f}"
+    assert cells["level"][-2:] == ["a", "b"]
+    assert cells["SixteenRooms"] == ["0.00", "0.50", want, want]
 
 
 def test_the_demos_shipped_agent_reproduces_its_recorded_evaluation():
@@ -322,16 +348,55 @@ def test_the_demos_table_puts_the_shipped_agent_beside_the_run(tmp_path, monkeyp
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     asked = []
 
-    def fake_evaluate(name, names):
-        asked.append((name, names))
-        return {"A": {"solved_rate": 0.75}, "B": {"solved_rate": 0.25}}
+    played = {"x": (0.75, 0.25), "maze-accel-u5000-s1": (1.0, 0.5)}
+
+    def fake_evaluate(name, names, root):
+        asked.append((name, names, root))
+        return {"A": {"solved_rate": played[name][0]}, "B": {"solved_rate": played[name][1]}}
 
     monkeypatch.setattr(pretrained, "evaluate", fake_evaluate)
-    monkeypatch.setattr(pretrained, "describe", lambda name: f"agent {name}")
-    cli.print_before_after(tmp_path, shipped="x")
-    assert asked == [("x", ["A", "B"])]  # the run's levels, without the curve's mean
-    table = {ln.split()[0]: ln.split()[1:] for ln in capsys.readouterr().out.splitlines() if ln}
-    assert table["A"] == ["0.00", "0.50", "0.75"]
-    assert table["B"] == ["0.10", "0.25", "0.25"]
-    assert table["mean"] == ["0.05", "0.38", "0.50"]
-    assert table["shipped:"][:2] == ["agent", "x,"]
+    monkeypatch.setattr(pretrained, "describe", lambda name, root: f"agent {name}")
+    cli.print_before_after(tmp_path, shipped=["x", "maze-accel-u5000-s1"], root=tmp_path)
+    # each agent on the run's levels, without the curve's mean
+    assert asked == [(n, ["A", "B"], tmp_path) for n in played]
+    out = capsys.readouterr().out
+    table = {ln.split()[0]: ln.split()[1:] for ln in out.splitlines() if ln}
+    assert table["level"][-2:] == ["x", "maze-accel-u5000-s1"]  # one column per agent
+    assert table["A"] == ["0.00", "0.50", "0.75", "1.00"]
+    assert table["B"] == ["0.10", "0.25", "0.25", "0.50"]
+    assert table["mean"] == ["0.05", "0.38", "0.50", "0.75"]
+    assert "shipped maze-accel-u5000-s1: agent maze-accel-u5000-s1" in out
+
+
+def test_shipping_picks_the_best_training_levels_not_the_held_out_suite(tmp_path):
+    from openended.ued import pretrained
+
+    # seed 1 solves its training levels best over the last tenth (updates 91-100) though seed 0
+    # did better before and seed 2 holds the best held-out score: only training counts
+    last = {0: 0.6, 1: 0.8, 2: 0.7}
+    dirs = []
+    for seed, final in last.items():
+        d = tmp_path / f"seed-{seed}"
+        d.mkdir()
+        rows = [{"progress": 0, "curve/update": 0, "curve/mean": 0.0}]
+        rows += [
+            {
+                "grad_updates": u,
+                "train/solved_rate": 0.9 - seed / 10 if u <= 90 else final,
+                "train/return": final / 2,
+            }
+            for u in range(10, 101, 10)
+        ]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        (d / "config.json").write_text(json.dumps({"config": {"seed": seed}}))
+        held_out = 0.9 if seed == 2 else 0.1
+        (d / "eval.json").write_text(json.dumps({"aggregate": {"iqm": {"point": held_out}}}))
+        dirs.append(d)
+    ranked = pretrained.choose_for_shipping(dirs)
+    assert [r["seed"] for r in ranked] == [1, 2, 0]
+    assert ranked[0]["updates"] == [90, 100] and ranked[0]["chunks"] == 1
+    assert ranked[0]["train_solved_rate"] == pytest.approx(0.8)
+    whole = pretrained.choose_for_shipping(dirs, last=1.0)  # every chunk: seed 0 leads
+    assert whole[0]["seed"] == 0
+    with pytest.raises(ValueError, match=r"last=0 is invalid"):
+        pretrained.choose_for_shipping(dirs, last=0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -175,16 +176,19 @@ def _demo(args: list[str]) -> int:
 
         pre = argparse.ArgumentParser(add_help=False)
         pre.add_argument("--out", type=Path, default=out)
-        from openended.ued.pretrained import DEMO_AGENT
+        from openended.ued.pretrained import demo_agents
 
-        print_before_after(pre.parse_known_args(args)[0].out, shipped=DEMO_AGENT)
+        print_before_after(pre.parse_known_args(args)[0].out, shipped=demo_agents())
     return code
 
 
-def print_before_after(run_dir: Path, shipped: str | None = None) -> None:
+def print_before_after(
+    run_dir: Path, shipped: Sequence[str] = (), root: Path | None = None
+) -> None:
     """The demo's closing table: solved rate per held-out level before training (update 0) and
-    at the end, from the run's learning curve; beside it, with ``shipped``, the same levels
-    played by an agent the project trained for longer (:mod:`openended.ued.pretrained`)."""
+    at the end, from the run's learning curve; beside them, one column per name in
+    ``shipped``, the same levels played by agents the project trained for longer
+    (:mod:`openended.ued.pretrained`, from ``root``, default the package's own)."""
     from openended.evaluate.plots import curve_points, read_metrics
 
     if not (run_dir / "metrics.jsonl").is_file():
@@ -203,11 +207,13 @@ def print_before_after(run_dir: Path, shipped: str | None = None) -> None:
 
     from openended.ued import pretrained
 
-    far: dict[str, float] = {}
-    if shipped is not None:
-        played = pretrained.evaluate(shipped, [n for n in levels if n != "mean"])
-        far = {k: v["solved_rate"] for k, v in played.items()}
-        far["mean"] = float(np.mean(list(far.values())))  # as the curve's mean: over levels
+    root = Path(root) if root is not None else pretrained.PRETRAINED_DIR
+    shipped = [shipped] if isinstance(shipped, str) else list(shipped)  # one name, not letters
+    far: dict[str, dict[str, float]] = {}  # agent -> level -> solved rate
+    for name in shipped:
+        played = pretrained.evaluate(name, [n for n in levels if n != "mean"], root=root)
+        far[name] = {k: v["solved_rate"] for k, v in played.items()}
+        far[name]["mean"] = float(np.mean(list(far[name].values())))  # as the curve's: levels
     (s0, s1), (e0, e1) = first_last("train/solved_rate"), first_last("loss/entropy")
     # the uniform policy's entropy is log of the run's own action count (3 or 7 in a maze)
     uniform = ""
@@ -223,15 +229,15 @@ def print_before_after(run_dir: Path, shipped: str | None = None) -> None:
     width = max(len(n) for n in levels)
     print(f"  held-out levels, zero-shot solved rate ({run_dir.name}, trained from scratch here)")
     head = f"  {'level':<{width}}  update {int(updates[0]):>4}  update {int(updates[-1]):>4}"
-    print(head + ("   shipped" if far else ""))
+    print(head + "".join(f"  {a:>{max(8, len(a))}}" for a in far))
     for name, v in levels.items():
         line = f"  {name:<{width}}  {v[0]:>11.2f}  {v[-1]:>11.2f}"
-        print(line + (f"  {far[name]:>8.2f}" if far else ""))
+        print(line + "".join(f"  {r[name]:>{max(8, len(a))}.2f}" for a, r in far.items()))
     print("  (a run this short learns its training levels, not the held-out mazes)")
-    if far:
+    where = "src/openended/data/pretrained" if root == pretrained.PRETRAINED_DIR else root
+    for a in far:
         print(
-            f"  shipped: {pretrained.describe(shipped)}, trained by the project"
-            f" (src/openended/data/pretrained/{shipped})"
+            f"  shipped {a}: {pretrained.describe(a, root)}, trained by the project ({where}/{a})"
         )
     print(
         f"  pictures: {run_dir}/plots/learning_curves.png, buffer_gallery.png, episode.gif;"

@@ -10,6 +10,15 @@ run's ``config.json`` and ``eval.json`` as the run wrote them, and ``source.json
 came from, its budget, the parameters' SHA-256). Export one from a finished run directory::
 
     python -m openended.ued.pretrained export RUN_DIR NAME
+
+The demo plays every shipped maze agent (:func:`demo_agents`), one column each. Which run of
+a group is shipped is decided by its training-level performance, never by the held-out suite
+the demo and the benchmarks report (that would select on the test set)::
+
+    python -m openended.ued.pretrained choose RUN_DIR [RUN_DIR ...]
+
+prints each run's mean solved rate on its own training levels over the last tenth of its PPO
+updates and names the best (:func:`choose_for_shipping`).
 """
 
 from __future__ import annotations
@@ -40,6 +49,53 @@ def available(root: Path = PRETRAINED_DIR) -> list[str]:
     if not root.is_dir():
         return []
     return sorted(p.name for p in root.iterdir() if (p / PARAMS_FILE).is_file())
+
+
+def demo_agents(root: Path = PRETRAINED_DIR) -> list[str]:
+    """The shipped agents trained on mazes, the ones the demo plays: :data:`DEMO_AGENT` first,
+    then the others by name."""
+    names = [n for n in available(root) if _env(Path(root) / n) == "maze"]
+    return sorted(names, key=lambda n: (n != DEMO_AGENT, n))
+
+
+def _env(folder: Path) -> str:
+    # config.json as the run wrote it; runs saved before `env` existed were mazes
+    return runs.read_json(folder / "config.json")["config"].get("env", "maze")
+
+
+def training_performance(run_dir: str | Path, last: float = 0.1) -> dict[str, Any]:
+    """A run's mean solved rate and return on its own training levels (``train/solved_rate``,
+    ``train/return`` of metrics.jsonl) over the chunks that end in the last ``last`` fraction
+    of its PPO updates: the quantity a shipped agent is chosen by."""
+    if not 0 < last <= 1:
+        raise ValueError(f"last={last!r} is invalid: allowed a fraction in (0, 1]")
+    rows = [
+        r
+        for r in runs.MetricsLog(Path(run_dir)).read()
+        if "train/solved_rate" in r and "grad_updates" in r
+    ]
+    if not rows:
+        raise runs.RunDirError(f"{run_dir} has no training metrics (metrics.jsonl's train/*)")
+    end = max(int(r["grad_updates"]) for r in rows)
+    start = end - max(1, round(last * end))
+    window = [r for r in rows if int(r["grad_updates"]) > start] or rows[-1:]
+    return {
+        "run": str(run_dir),
+        "seed": runs.read_json(Path(run_dir) / "config.json")["config"].get("seed"),
+        "updates": [start, end],
+        "chunks": len(window),
+        "train_solved_rate": sum(r["train/solved_rate"] for r in window) / len(window),
+        "train_return": sum(r.get("train/return", 0.0) for r in window) / len(window),
+    }
+
+
+def choose_for_shipping(run_dirs: list[str | Path], last: float = 0.1) -> list[dict[str, Any]]:
+    """The runs ranked for shipping by :func:`training_performance` (best first; a tie keeps
+    the order given). The held-out suite is not looked at."""
+    if not run_dirs:
+        raise ValueError("run_dirs is empty: pass the finished runs to choose among")
+    rated = [training_performance(d, last) for d in run_dirs]
+    return sorted(rated, key=lambda r: -r["train_solved_rate"])
 
 
 def _folder(name: str, root: Path) -> Path:
@@ -137,13 +193,29 @@ def evaluate(
     return trainer.domain.evaluate(trainer.net, params, key, names, episodes or cfg.eval_episodes)
 
 
+USAGE = (
+    "usage: python -m openended.ued.pretrained export RUN_DIR NAME\n"
+    "       python -m openended.ued.pretrained choose RUN_DIR [RUN_DIR ...]"
+)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 3 or argv[0] != "export":
-        print("usage: python -m openended.ued.pretrained export RUN_DIR NAME", file=sys.stderr)
-        return 2
-    print(export(argv[1], argv[2]))
-    return 0
+    if len(argv) == 3 and argv[0] == "export":
+        print(export(argv[1], argv[2]))
+        return 0
+    if len(argv) >= 2 and argv[0] == "choose":
+        ranked = choose_for_shipping(argv[1:])
+        for r in ranked:
+            print(
+                f"{r['run']}: seed {r['seed']}, training levels solved {r['train_solved_rate']:.3f}"
+                f", return {r['train_return']:.3f} (mean of {r['chunks']} chunks, PPO updates "
+                f"{r['updates'][0]:,}-{r['updates'][1]:,})"
+            )
+        print(f"ship: {ranked[0]['run']} (by training levels; the held-out suite is not used)")
+        return 0
+    print(USAGE, file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":
