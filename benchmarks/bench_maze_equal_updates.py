@@ -10,8 +10,10 @@ Each (algorithm, seed) is an ordinary run directory, trained under ``--work`` (i
 and copied, once finished, without its checkpoints to ``--root`` (committed). A run complete in
 ``--root`` is skipped; a run with a checkpoint under ``--work`` is resumed; a run whose
 checkpoint is gone (a fresh work tree) starts again. So the comparison is built up over
-sittings: rerun the same command. It then writes ``ROOT/comparison/`` (IQM, probability of
-improvement, bootstrap CIs, learning curves with bands) from the runs complete so far, and
+sittings: rerun the same command. It then writes ``ROOT/comparison-u<updates>/`` (IQM,
+probability of improvement, bootstrap CIs, learning curves with bands; ``ROOT/comparison/`` where
+that folder already compares runs of this budget, as the 500-update one does) from the runs of
+this budget complete so far, of every algorithm found in ``--root``, not only ``--algos``, and
 prints the aggregate.
 
     .venv/bin/python benchmarks/bench_maze_equal_updates.py --total-updates 500 --seeds 0 1 2
@@ -36,8 +38,8 @@ files (``config.json``, ``metrics.jsonl`` with the curve and the buffer's wall c
 group trains; the finished seed's copy replaces it. A partial copy only moves forward: a group
 restarted from scratch (its checkpoints went with a lost work tree) overwrites it once it has
 passed it, with the same numbers (same seed, same result). ``--max-minutes`` ends a sitting,
-checkpointed, after the chunk that passes it. The comparison step then writes, besides
-``ROOT/comparison[-u<updates>]/`` from the finished runs, ``ROOT/progress-u<updates>/``: IQM
+checkpointed, after the chunk that passes it. The comparison step then writes, besides the
+comparison of the finished runs, ``ROOT/progress-u<updates>/``: IQM
 and probability of improvement with bootstrap CIs at ``--milestones`` (default a fifth, half
 and all of the budget) from the curves of finished and partial runs alike, naming the points
 still missing, with the curves and the wall counts over PPO updates.
@@ -217,29 +219,31 @@ def comparison_dir(root: Path, updates: int) -> Path:
     return root / f"comparison-u{updates}"
 
 
-def report(args: argparse.Namespace, groups: dict[str, list[Path]]) -> None:
-    """The comparison of the finished runs and the report at the milestones over finished
-    and partial runs alike."""
+def report(args: argparse.Namespace) -> None:
+    """The comparison of the finished runs and the report at the milestones over finished and
+    partial runs alike, of every algorithm with runs of this budget and these seeds in
+    ``--root`` (``--algos`` first): a sitting of one group keeps the others in both."""
     from openended.ued.report import write_comparison_report, write_milestone_report
 
-    so_far = {}
-    for algo in args.algos:
-        dirs = []
+    finished: dict[str, list[Path]] = {}
+    so_far: dict[str, list[Path]] = {}
+    for algo in dict.fromkeys([*args.algos, *ALGOS, *VARIANTS]):
         for seed in args.seeds:
             done = run_dir(args.root, algo, seed, args.total_updates)
             part = partial_dir(args.root, algo, seed, args.total_updates)
-            dirs += [done] if (done / "eval.json").exists() else [part] if part.is_dir() else []
-        if dirs:
-            so_far[algo] = dirs
+            if (done / "eval.json").exists():
+                finished.setdefault(algo, []).append(done)
+                so_far.setdefault(algo, []).append(done)
+            elif part.is_dir():
+                so_far.setdefault(algo, []).append(part)
     if so_far:
         out = args.root / f"progress-u{args.total_updates}"
         print(f"progress: {write_milestone_report(so_far, out, args.milestones)}")
-    groups = {a: rs for a, rs in groups.items() if rs}
-    if not groups:
+    if not finished:
         print("no complete runs yet")
         return
     cmp_dir = comparison_dir(args.root, args.total_updates)
-    out = write_comparison_report(groups, cmp_dir)
+    out = write_comparison_report(finished, cmp_dir)
     summary = json.loads((cmp_dir / "comparison.json").read_text())
     print(f"comparison: {out}")
     print(json.dumps(summary["aggregate"], indent=1)[:3000])
@@ -303,29 +307,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    groups: dict[str, list[Path]] = {a: [] for a in args.algos}
     if not args.one_by_one:
         for algo in args.algos:
             todo = []
             for seed in args.seeds:
                 done = run_dir(args.root, algo, seed, args.total_updates)
                 if (done / "eval.json").exists():
-                    groups[algo].append(done)
                     print(f"[skip] {done} is complete", flush=True)
                 else:
                     todo.append(seed)
-            if todo and not args.report_only:
-                finished = train_group(args, algo, todo)
-                if finished is None:
-                    report(args, groups)  # what the sitting reached, in the progress report
-                    return 130
-                groups[algo] += finished
+            if todo and not args.report_only and train_group(args, algo, todo) is None:
+                report(args)  # what the sitting reached, in the progress report
+                return 130
     for seed in args.seeds if args.one_by_one else []:  # seed-major: every algorithm per sitting
         for algo in args.algos:
             done = run_dir(args.root, algo, seed, args.total_updates)
             run = run_dir(args.work, algo, seed, args.total_updates)
             if (done / "eval.json").exists():
-                groups[algo].append(done)
                 print(f"[skip] {done} is complete", flush=True)
                 continue
             if args.report_only:
@@ -338,8 +336,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[stopped] {run}; rerun the same command to resume", flush=True)
                 return 130
             print(f"[done] {run} in {time.time() - t:.0f}s", flush=True)
-            groups[algo].append(copy_finished(run, done))
-    report(args, groups)
+            copy_finished(run, done)
+    report(args)
     return 0
 
 

@@ -28,8 +28,8 @@ class FakeGroup:
     """What copy_partial reads of a SeedGroupJob: its seeds, their directories and the
     metrics each seed's file holds once ``write_seed_metrics`` has run."""
 
-    def __init__(self, work: Path, seeds: tuple[int, ...]):
-        self.run_dir, self.seeds = work, seeds
+    def __init__(self, work: Path, seeds: tuple[int, ...], algo: str = "accel"):
+        self.run_dir, self.seeds, self.algo = work, seeds, algo
         self.seed_dirs = [work / f"seed-{s}" for s in seeds]
         self.updates = 0
         self.synced = 0
@@ -41,7 +41,7 @@ class FakeGroup:
         self.synced += 1
         for s, d in zip(self.seeds, self.seed_dirs, strict=True):
             d.mkdir(parents=True, exist_ok=True)
-            (d / "config.json").write_text(json.dumps({"config": {"algo": "accel", "seed": s}}))
+            (d / "config.json").write_text(json.dumps({"config": {"algo": self.algo, "seed": s}}))
             rows = []
             for u in range(0, self.updates + 1, 10):
                 rows.append(
@@ -105,17 +105,27 @@ def test_partial_copies_move_forward_and_the_finished_copy_replaces_them(bench, 
     note = json.loads((part / "partial.json").read_text())
     assert (note["status"], note["grad_updates"]) == ("stopped", 60)
 
+    # DR's group, not in this sitting's --algos, has a partial copy too: the report keeps it
+    dr = FakeGroup(tmp_path / "work" / "dr-g0-u100", (0,), "dr")
+    dr.train_to(40)
+    bench.copy_partial(dr, root, "dr", 100, "stopped")
+
     # the progress report reads the partial copies: 20 (a fifth) is there, 50 and 100 not yet
     args = _args(bench, root)
     assert args.milestones == [20, 100]  # half of 100 is no curve point at --curve-every 20
-    bench.report(args, {"accel": []})
+    bench.report(args)
     progress = json.loads((root / "progress-u100" / "milestones.json").read_text())
     at20 = progress["at"]["20"]
-    assert at20["runs"] == {"accel": 2}
+    assert at20["runs"] == {"accel": 2, "dr": 1}
     # the two seeds' rates at update 20: 0.2 and 0.3 on both levels -> IQM of (.2 .2 .3 .3)
     assert at20["aggregate"]["accel"]["iqm"]["point"] == pytest.approx(0.25)
+    # DR's one seed 0.2: per level ACCEL ties (.2) and beats it (.3) -> P(ACCEL > DR) 0.75
+    (poi,) = at20["probability_of_improvement"]
+    assert (poi["x"], poi["y"], poi["point"]) == ("accel", "dr", pytest.approx(0.75))
     assert at20["complexity"]["accel"]["complexity/buffer_walls"] == pytest.approx(3.0)
-    assert [g["last_curve_update"] for g in progress["at"]["100"]["missing"]["accel"]] == [60, 60]
+    missing = progress["at"]["100"]["missing"]
+    assert [g["last_curve_update"] for g in missing["accel"]] == [60, 60]
+    assert [g["last_curve_update"] for g in missing["dr"]] == [40]
     assert (root / "progress-u100" / "plots" / "complexity.png").is_file()
 
     # the finished seed: its directory without checkpoints, and the partial copy gone
