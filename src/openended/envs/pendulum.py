@@ -85,6 +85,15 @@ class Pendulum:
     obs_dim: int = 3
     act_dim: int = 1
 
+    # Every instance is the same environment (all of it is in ``params``), so equal ones: jitted
+    # evaluations that take the environment as a static argument compile once for all of them,
+    # not once per run that builds its own.
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self)
+
+    def __hash__(self) -> int:
+        return hash(type(self))
+
     def default_params(self, **overrides: Any) -> PendulumParams:
         return make_params(**overrides)
 

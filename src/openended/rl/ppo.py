@@ -7,6 +7,7 @@ minibatches split across environments so that recurrent policies see whole seque
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,9 +75,12 @@ class PPOConfig:
             )
 
 
+@functools.cache
 def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
     # The learning rate lives in the optimizer state so that annealing (and, later, population
-    # schedulers) can set it as an array inside jit without recompiling.
+    # schedulers) can set it as an array inside jit without recompiling. One per config: a
+    # TrainState's ``tx`` is static metadata of the jitted functions it enters, compared by
+    # identity, so each new one (a resumed run's init) compiled them again.
     return build_optimizer(
         cfg.lr, max_grad_norm=cfg.max_grad_norm, eps=cfg.adam_eps, lr_in_state=True
     )

@@ -12,6 +12,7 @@ replay buffer (:mod:`openended.rl.replay`) and automatic resets.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -111,22 +112,35 @@ def _actor(cfg: SACConfig, act_dim: int) -> Actor:
     return Actor(tuple(cfg.hidden), act_dim, cfg.log_std_min, cfg.log_std_max)
 
 
+@functools.cache
+def _parts(cfg: SACConfig, act_dim: int) -> tuple[Actor, DoubleQ, Any, Any]:
+    """The actor, the critic and their optimizers for one configuration, built once. A
+    ``TrainState``'s ``apply_fn`` and ``tx`` are static metadata of every jitted function the
+    state enters, and flax modules and optax transformations compare by identity: a second
+    init with new ones (a resumed run, a collector's next dataset, another run in the process)
+    traced and compiled each of those functions again."""
+    actor_tx, critic_tx = build_optimizer(cfg.actor_lr), build_optimizer(cfg.critic_lr)
+    return _actor(cfg, act_dim), DoubleQ(tuple(cfg.hidden)), actor_tx, critic_tx
+
+
+def _train_state(module: nn.Module, params: Any, tx: Any) -> TrainState:
+    # flax starts the step at the Python int 0, which a jitted function sees as a weakly typed
+    # int32 and a restored checkpoint as a strong one (a compile each); the same int32 either way
+    ts = TrainState.create(apply_fn=module.apply, params=params, tx=tx)
+    return ts.replace(step=jnp.zeros((), jnp.int32))
+
+
 def sac_init(key: jax.Array, obs_dim: int, act_dim: int, cfg: SACConfig) -> SACState:
     cfg.validate()
     k_a, k_c = jax.random.split(key)
-    actor = _actor(cfg, act_dim)
-    critic = DoubleQ(tuple(cfg.hidden))
+    actor, critic, actor_tx, critic_tx = _parts(cfg, act_dim)
     obs, act = jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim))
     a_params = actor.init(k_a, obs)
     c_params = critic.init(k_c, obs, act)
     log_alpha = jnp.log(jnp.asarray(cfg.init_alpha, jnp.float32))
     return SACState(
-        actor=TrainState.create(
-            apply_fn=actor.apply, params=a_params, tx=build_optimizer(cfg.actor_lr)
-        ),
-        critic=TrainState.create(
-            apply_fn=critic.apply, params=c_params, tx=build_optimizer(cfg.critic_lr)
-        ),
+        actor=_train_state(actor, a_params, actor_tx),
+        critic=_train_state(critic, c_params, critic_tx),
         # a copy, so that donating the state never hands XLA the same buffer twice
         target_critic=jax.tree.map(jnp.copy, c_params),
         log_alpha=log_alpha,
