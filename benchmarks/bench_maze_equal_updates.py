@@ -70,7 +70,7 @@ ALGOS = ("dr", "plr", "robust-plr", "accel")
 # accel-dr: ACCEL at the thesis preset but editing DR levels instead of empty rooms (is its
 # place down to its levels' complexity at this budget?).
 VARIANTS = {"accel-dr": ("accel", {"ued__generator": "dr"})}
-LOG_EVERY = 10  # PPO updates per chunk (a metrics line; checkpoints every CHECKPOINT_EVERY)
+LOG_EVERY = 10  # training steps per chunk (one metrics line), DR's 10 PPO updates, ACCEL's fewer
 CHECKPOINT_EVERY = 2
 # --smoke: a size at which the whole pipeline (group, curves, copies, evaluation, reports) runs
 # in about a minute; the numbers mean nothing
@@ -238,7 +238,10 @@ def report(args: argparse.Namespace) -> None:
                 so_far.setdefault(algo, []).append(part)
     if so_far:
         out = args.root / f"progress-u{args.total_updates}"
-        print(f"progress: {write_milestone_report(so_far, out, args.milestones)}")
+        # ACCEL's and Robust PLR's chunks end where their updates have got to, so a curve
+        # point comes up to a chunk after its multiple of curve_every
+        tol = args.curve_every - 1
+        print(f"progress: {write_milestone_report(so_far, out, args.milestones, tolerance=tol)}")
     if not finished:
         print("no complete runs yet")
         return
@@ -286,10 +289,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         f"{where}results" if where else f"benchmarks/results/{args.env}_equal_updates"
     )
     args.work = args.work or Path(f"{where}work" if where else f"runs/{args.env}_equal_updates")
-    chunk = SMOKE_LOG_EVERY if args.smoke else LOG_EVERY
 
-    def on_curve(m: int) -> bool:  # where a chunk of `chunk` updates passes a curve_every
-        return m == args.total_updates or (m % args.curve_every == 0 and m % chunk == 0)
+    def on_curve(m: int) -> bool:  # a curve point is taken at the chunk that passes m
+        return m == args.total_updates or m % args.curve_every == 0
 
     if args.milestones is None:
         half = [args.total_updates // 5, args.total_updates // 2, args.total_updates]
@@ -299,8 +301,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if off:
             ap.error(
                 f"--milestones {off} are not curve points: allowed multiples of --curve-every "
-                f"{args.curve_every} and of the {chunk}-update chunk, up to --total-updates "
-                f"{args.total_updates}, or --total-updates itself"
+                f"{args.curve_every} up to --total-updates {args.total_updates}, and "
+                "--total-updates itself"
             )
     return args
 

@@ -10,7 +10,8 @@ import pytest
 from openended.ued.report import write_milestone_report
 
 LEVELS = ("A", "B", "C", "D")
-# algo -> seed -> update -> solved rate per level; DR seed 1 stops before 2,500 updates
+# algo -> seed -> update -> solved rate per level; DR seed 1 stops before 2,500 updates; ACCEL
+# seed 1's chunk passed 1,000 at 1,004 (its chunks end where its updates have got to)
 CURVES = {
     "dr": {
         0: {0: [0, 0, 0, 0], 1000: [0.1, 0.2, 0.3, 0.9], 2500: [0, 0, 1, 1]},
@@ -18,7 +19,7 @@ CURVES = {
     },
     "accel": {
         0: {0: [0, 0, 0, 0], 1000: [0.5, 0.5, 0.5, 0.5], 2500: [1, 1, 1, 0]},
-        1: {0: [0, 0, 0, 0], 1000: [1.0, 1.0, 0.0, 0.0], 2500: [1, 1, 1, 1]},
+        1: {0: [0, 0, 0, 0], 1004: [1.0, 1.0, 0.0, 0.0], 2500: [1, 1, 1, 1]},
     },
 }
 WALLS = {"accel": {0: 4.0, 1: 6.0}}  # the buffer's mean wall count, logged at every chunk
@@ -53,8 +54,12 @@ def report(tmp_path_factory):
         a: [_write_run(root / f"{a}-s{s}", a, s, pts) for s, pts in seeds.items()]
         for a, seeds in CURVES.items()
     }
-    write_milestone_report(runs, root / "out", [1000, 2500, 5000], reps=50, figures=False)
-    return json.loads((root / "out" / "milestones.json").read_text()), root / "out"
+    out = root / "out"
+    write_milestone_report(runs, out, [1000, 2500, 5000], reps=50, figures=False, tolerance=99)
+    exact = root / "exact"
+    write_milestone_report(runs, exact, [1000], reps=50, figures=False)
+    exact = json.loads((exact / "milestones.json").read_text())["at"]["1000"]
+    return json.loads((out / "milestones.json").read_text()), out, exact
 
 
 def test_iqm_at_each_update_is_the_middle_half_of_runs_by_levels(report):
@@ -67,6 +72,10 @@ def test_iqm_at_each_update_is_the_middle_half_of_runs_by_levels(report):
     assert at["2500"]["aggregate"]["dr"]["iqm"]["point"] == pytest.approx(0.5)
     assert at["2500"]["aggregate"]["accel"]["iqm"]["point"] == pytest.approx(1.0)
     assert at["2500"]["runs"] == {"dr": 1, "accel": 2}
+    assert at["1000"]["read_at"] == {"dr": [1000, 1000], "accel": [1000, 1004]}
+    exact = report[2]  # without the tolerance ACCEL seed 1 has no point at 1,000
+    assert exact["runs"] == {"dr": 2, "accel": 1}
+    assert exact["missing"]["accel"][0]["seed"] == 1
     for m in ("1000", "2500"):
         for est in at[m]["aggregate"].values():
             lo, hi = est["iqm"]["ci"]
@@ -83,7 +92,7 @@ def test_probability_of_improvement_is_accel_over_dr_per_level(report):
 
 
 def test_missing_points_are_named_and_walls_read_at_the_update(report):
-    result, out = report
+    result, out, _ = report
     at = result["at"]
     (gone,) = at["2500"]["missing"]["dr"]
     assert (gone["seed"], gone["last_curve_update"]) == (1, 1000)
@@ -99,6 +108,8 @@ def test_bad_milestones_and_other_suites_are_refused(tmp_path):
     a = _write_run(tmp_path / "a", "dr", 0, {1000: [0, 0, 0, 0]})
     with pytest.raises(ValueError, match=r"milestones=\[-5\] is invalid"):
         write_milestone_report({"dr": [a]}, tmp_path / "o", [-5], figures=False)
+    with pytest.raises(ValueError, match=r"tolerance=-1 is invalid"):
+        write_milestone_report({"dr": [a]}, tmp_path / "o", [1000], figures=False, tolerance=-1)
     b = tmp_path / "b"
     b.mkdir()
     (b / "metrics.jsonl").write_text(json.dumps({"curve/update": 1000, "curve/Z": 0.5}) + "\n")

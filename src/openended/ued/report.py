@@ -558,15 +558,20 @@ def write_milestone_report(
     reps: int = 2000,
     seed: int = 0,
     figures: bool = True,
+    tolerance: int = 0,
 ) -> Path:
     """Zero-shot aggregates (IQM, mean, median, optimality gap) and probability of improvement,
     each with bootstrap CIs, at the PPO updates ``milestones``, from the runs' learning curves.
 
-    A run counts at a milestone where its ``metrics.jsonl`` has a curve point at exactly that
-    update, so runs still training (and copies of them) can be reported on the points they
-    have; every run without the point is listed as missing, with its last curve update. The
-    score matrix at a milestone is [runs, held-out levels] of the curve's solved rates (its
-    ``curve_episodes`` per level), so these are not the final ``eval.json`` numbers.
+    A run counts at a milestone ``m`` with its first curve point in ``[m, m + tolerance]``, so
+    runs still training (and copies of them) can be reported on the points they have; every
+    run without one is listed as missing, with its last curve update. A curve point is taken
+    at the end of the chunk that passes a multiple of ``curve_every``, and a chunk of Robust
+    PLR's or ACCEL's training steps ends wherever their updates have got to (at 1,003, say), so
+    give ``tolerance`` as ``curve_every - 1`` for those; the update each run was read at is in
+    ``milestones.json`` (``read_at``). The score matrix at a milestone is [runs, held-out levels]
+    of the curve's solved rates (its ``curve_episodes`` per level), so these are not the final
+    ``eval.json`` numbers.
 
     Writes ``milestones.json`` and ``milestones.md`` to ``out_dir``, and with ``figures`` the
     curves of every run so far (mean with a 95% bootstrap band) in ``plots/learning_curves.png``
@@ -579,6 +584,8 @@ def write_milestone_report(
     bad = [m for m in milestones if isinstance(m, bool) or not isinstance(m, int) or m < 0]
     if not milestones or bad:
         raise ValueError(f"milestones={list(milestones)} is invalid: allowed PPO updates >= 0")
+    if isinstance(tolerance, bool) or not isinstance(tolerance, int) or tolerance < 0:
+        raise ValueError(f"tolerance={tolerance!r} is invalid: allowed PPO updates >= 0")
     out = Path(out_dir)
     algos = [str(a) for a in runs]
     if pairs is None:
@@ -606,14 +613,16 @@ def write_milestone_report(
     at: dict[str, Any] = {}
     lines_at: list[str] = []
     for m in milestones:
-        scores, missing, seeds, measures = {}, {}, {}, {}
+        scores, missing, seeds, measures, read_at = {}, {}, {}, {}, {}
         for algo, entries in loaded.items():
             rows, reached = [], []
             for path, run_seed, points, metrics in entries:
-                if m in points:
-                    rows.append([points[m][n] for n in level_names or []])
-                    reached.append(metrics)
+                u = min((u for u in points if m <= u <= m + tolerance), default=None)
+                if u is not None:
+                    rows.append([points[u][n] for n in level_names or []])
+                    reached.append((metrics, u))
                     seeds.setdefault(algo, []).append(run_seed)
+                    read_at.setdefault(algo, []).append(u)
                 else:
                     last = max(points) if points else None
                     missing.setdefault(algo, []).append(
@@ -621,7 +630,7 @@ def write_milestone_report(
                     )
             if rows:
                 scores[algo] = np.asarray(rows, np.float64)
-                vals = {k: [_value_at(mt, k, m) for mt in reached] for k in _AT_MEASURES}
+                vals = {k: [_value_at(mt, k, u) for mt, u in reached] for k in _AT_MEASURES}
                 measures[algo] = {
                     k: float(np.mean(v)) for k, v in vals.items() if v and None not in v
                 }
@@ -631,6 +640,7 @@ def write_milestone_report(
         at[str(m)] = {
             "runs": {a: int(len(s)) for a, s in scores.items()},
             "seeds": seeds,
+            "read_at": read_at,
             "aggregate": agg,
             "probability_of_improvement": [{"x": x, "y": y, **e} for (x, y), e in poi.items()],
             "complexity": measures,
@@ -641,11 +651,13 @@ def write_milestone_report(
             lines_at += ["No run has a curve point here yet.", ""]
         else:
             lines_at += _table(
-                ["algorithm", "runs (seeds)", "IQM [95% CI]", "mean [95% CI]", "buffer walls"],
+                ["algorithm", "runs (seeds)", "read at", "IQM [95% CI]", "mean [95% CI]"]
+                + ["buffer walls"],
                 [
                     [
                         a,
                         f"{len(scores[a])} ({', '.join(map(str, seeds[a]))})",
+                        ", ".join(f"{u:,}" for u in read_at[a]),
                         _est(agg[a]["iqm"]),
                         _est(agg[a]["mean"]),
                         _num(measures[a].get("complexity/buffer_walls"), 1),
@@ -681,7 +693,9 @@ def write_milestone_report(
         "",
         f"From the runs' learning-curve points on {len(level_names or [])} held-out levels "
         f"({', '.join(level_names or [])}); {CONFIDENCE:.0%} CIs from {reps} bootstrap "
-        f"resamples (seed {seed}). Runs still training count at the points they have reached. "
+        f"resamples (seed {seed}). Runs still training count at the points they have reached; "
+        f"a run is read at its first curve point from the milestone to {tolerance} updates "
+        "after it (read at: the update of each run's point). "
         f"Written {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC.",
         "",
         *lines_at,
