@@ -37,8 +37,9 @@ from openended.ued.config import TrainConfig
 
 PRETRAINED_DIR = Path(__file__).resolve().parent.parent / "data" / "pretrained"
 DEMO_AGENT = "maze-dr-u500-s0"
-"""The agent the demo evaluates: the equal-updates comparison's DR run, seed 0, 500 updates
-(``benchmarks/bench_maze_equal_updates.py``); seed 0 was taken, not the best seed."""
+"""The demo's first shipped agent (its other maze agents follow, :func:`demo_agents`): the
+equal-updates comparison's DR run, seed 0, 500 updates (``benchmarks/bench_maze_equal_updates.py``);
+seed 0 was taken, not the best seed (it predates :func:`choose_for_shipping`)."""
 
 PARAMS_FILE = "params.msgpack"
 SOURCE_FILE = "source.json"
