@@ -12,6 +12,8 @@ and reductions in another order than one seed's).
 
 from __future__ import annotations
 
+import copy
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -102,3 +104,16 @@ def test_group_seeds_differ(default_group):
     states = default_group[-1]
     p3, p7 = (jax.tree.leaves(unstack(states, i).train_state.params)[0] for i in (0, 1))
     assert not np.allclose(p3, p7)
+
+
+def test_a_copied_trainer_inits_with_the_same_compiled_program(runs_7):
+    """A copy of a trainer (a group's per-seed job views copy their job, trainer included)
+    starts the same state from a key and compiles nothing again."""
+    trainer = runs_7[0]
+    key = jax.random.PRNGKey(11)
+    a = jax.device_get(trainer.init(key))
+    compiled = trainer._compiled_init._cache_size()
+    b = jax.device_get(copy.copy(trainer).init(key))
+    assert trainer._compiled_init._cache_size() == compiled == 1
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(x, y)

@@ -116,7 +116,7 @@ class PAIREDTrainer:
 
     def init(self, key: jax.Array) -> TeacherState:
         # one compiled program, not op-by-op compiles of three networks' initialisers (as
-        # UEDTrainer.init)
+        # UEDTrainer's, built in __init__ in the same way)
         return self._compiled_init(key)
 
     def _init(self, key: jax.Array) -> TeacherState:

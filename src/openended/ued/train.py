@@ -165,7 +165,11 @@ class UEDTrainer:
             cell=cfg.lstm_cell,
         )
         self.tx = make_optimizer(cfg.ppo)
-        self._compiled_init: Any = None
+        # One compiled program: run op by op, the network's, optimiser's and buffer's
+        # initialisers compile ~150 tiny programs (9.4 CPU s against 5.4 at a test's size on a
+        # cold cache), and the compiled init gives the same bits. Built here, as PAIREDTrainer
+        # does: a copy of the trainer shares it, and so the program compiled once.
+        self._compiled_init = jax.jit(self._init)
         self.curriculum = Curriculum.from_config(cfg.algo, cfg.ued)
         self.uses_buffer = self.curriculum.uses_buffer
         self.train_on_new = self.curriculum.train_on_new
@@ -203,11 +207,6 @@ class UEDTrainer:
     # -- state ------------------------------------------------------------------------------
 
     def init(self, key: jax.Array) -> UEDState:
-        # One compiled program: run op by op, the network's, optimiser's and buffer's
-        # initialisers compile ~150 tiny programs (9.4 CPU s against 5.4 at a test's size on a
-        # cold cache), and the compiled init gives the same bits.
-        if self._compiled_init is None:
-            self._compiled_init = jax.jit(self._init)
         return self._compiled_init(key)
 
     def _init(self, key: jax.Array) -> UEDState:
