@@ -72,6 +72,14 @@ def unstack(states: Any, i: int) -> Any:
     return jax.tree.map(lambda x: x[i], states)
 
 
+# The job's host side builds the group from its seeds' states and takes each seed's state out
+# of it every chunk: as one compiled program each (the seed index an argument), not op by op,
+# which compiled a stack, dynamic_slice and squeeze per leaf shape (~60 small programs for a
+# maze trainer's state). The same arrays.
+_stack_seeds = jax.jit(lambda *states: stack(list(states)))
+_seed_state = jax.jit(unstack)
+
+
 class SeedGroupTrainer:
     """``trainer``'s chunk functions over the seeds' stacked states, in one program.
 
@@ -156,7 +164,7 @@ class SeedGroupTrainer:
     def init(self) -> Any:
         # one seed at a time, as a single run initialises (a vmapped flax init with orthogonal
         # initialisers can hang XLA on CPU: README, "Known problem")
-        return stack([self.trainer.init(jax.random.PRNGKey(s)) for s in self.seeds])
+        return _stack_seeds(*[self.trainer.init(jax.random.PRNGKey(s)) for s in self.seeds])
 
 
 def shared_schedule_step(
@@ -312,11 +320,11 @@ class SeedGroupJob(driver.Job):
         before = self.seed_progress(state)
         active = [i for i in range(len(self.seeds)) if before[i] < budget]
         # the curves' first points read the states before the chunk (which donates them)
-        first = {i: self.views[i].first_rows(unstack(state, i)) for i in active}
+        first = {i: self.views[i].first_rows(_seed_state(state, i)) for i in active}
         filled = {}
         t0 = time.perf_counter()
         if self.base.by_updates:
-            filled = {i: _buffer_fill(unstack(state, i)) for i in active}
+            filled = {i: _buffer_fill(_seed_state(state, i)) for i in active}
             targets = [int(u) + min(self.chunk, budget - int(u)) for u in ups]
             targets = jnp.asarray([max(t, int(u)) for t, u in zip(targets, ups)], jnp.int32)
             state, m = self.group.train_chunk_to(state, self.cfg.log_every, targets)
@@ -329,7 +337,7 @@ class SeedGroupJob(driver.Job):
         lines: list[dict[str, Any]] = [{"seeds": {}}] if any(first.values()) else []
         chunk_rows: dict[str, Any] = {}
         for i in active:
-            s, view, st = self.seeds[i], self.views[i], unstack(state, i)
+            s, view, st = self.seeds[i], self.views[i], _seed_state(state, i)
             try:
                 if self.base.by_updates:
                     view._check_stall(st, int(ups[i]), filled.get(i))
@@ -371,7 +379,7 @@ class SeedGroupJob(driver.Job):
         self.write_seed_metrics()
         per_seed = {}
         for i, (s, view, d) in enumerate(zip(self.seeds, self.views, self.seed_dirs)):
-            st = unstack(state, i)
+            st = _seed_state(state, i)
             done = view.progress(st)
             res = view.finish(d, st)
             res = {"primary_metric": SPEC.primary, driver.budget_key(view.spec): done, **res}
