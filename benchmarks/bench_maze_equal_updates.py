@@ -189,10 +189,13 @@ def train_group(args: argparse.Namespace, algo: str, seeds: list[int]) -> list[P
     cfg = dataclasses.replace(run_config(args, algo, seeds[0]), seeds=tuple(seeds))
     job = SeedGroupJob(cfg)
 
+    sitting = [0]  # chunks this sitting (the driver's count goes on from the checkpoint's)
+
     def on_chunk(chunks: int, row: dict) -> bool:
+        sitting[0] += 1
         if any("curve/update" in r for r in row.get("seeds", {}).values()):
             copy_partial(job, args.root, algo, args.total_updates, "training")
-        return args.stop_after_chunks is not None and chunks >= args.stop_after_chunks
+        return args.stop_after_chunks is not None and sitting[0] >= args.stop_after_chunks
 
     max_s = args.max_minutes * 60 if args.max_minutes is not None else None
     driver.run(job, work, resume, args.progress, max_seconds=max_s, on_chunk=on_chunk)
