@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from _shared_trainers import shared_trainers
 from openended.envs import lava as lv
 from openended.ued import experiment
 from openended.ued.config import TrainConfig, UEDConfig
@@ -222,7 +223,11 @@ LAVA = TrainConfig(
 
 
 def test_accel_on_lava_end_to_end(tmp_path):
-    run = experiment.train(LAVA, tmp_path / "lava", progress=False)
+    # the restore below gets the run's trainer, not a new one that compiles its init and
+    # evaluation programs again
+    with shared_trainers({}):
+        run = experiment.train(LAVA, tmp_path / "lava", progress=False)
+        _, tr, state = experiment.restore_run(run)
     curve, *rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     # the learning curve's point before training, then one line per chunk (and its last point)
     assert curve["curve/update"] == 0 and set(curve) >= {"curve/LavaGapS7", "curve/mean"}
@@ -234,7 +239,6 @@ def test_accel_on_lava_end_to_end(tmp_path):
     ev = json.loads((run / "eval.json").read_text())
     assert set(ev["levels"]) == {"LavaGapS7", "DiagonalEscape"}
     assert (run / "buffer_gallery.png").exists() and (run / "episode.gif").exists()
-    _, tr, state = experiment.restore_run(run)
     buf = jax.device_get(state.buffer)
     levels = jax.tree.map(lambda x: jnp.asarray(x[buf.filled]), buf.levels)
     assert bool(jnp.all(jax.vmap(lv.is_valid)(levels)))
