@@ -244,9 +244,9 @@ def _decode(x: Any, arrays: Any, types: dict[str, type]) -> Any:
     if "__array__" in x:
         a = arrays[f"a{x['__array__']}"]
         if "key" in x:
-            return jax.random.wrap_key_data(jnp.asarray(a), impl=x["key"])
-        if x.get("jax"):
-            return jnp.asarray(a)
+            return jax.random.wrap_key_data(jax.device_put(a), impl=x["key"])
+        if x.get("jax"):  # device_put, not jnp.asarray: no compiled program per leaf shape
+            return jax.device_put(a)
         return a[()] if x.get("scalar") else a
     if "__bigint__" in x:
         return int(x["__bigint__"])

@@ -209,7 +209,7 @@ def population_from_host(blob: dict, template: Any) -> tuple[Any, SchedulerState
         raise runs.RunDirError("the population checkpoint does not match this run's configuration")
     out = []
     for a, t in zip(leaves, leaves_t):
-        a = a if runs.is_prng_key(a) else jnp.asarray(a)
+        a = a if runs.is_prng_key(a) else jax.device_put(a)  # no compiled program per leaf
         if a.shape != t.shape or a.dtype != t.dtype:
             raise runs.RunDirError(
                 "the population checkpoint does not match this run's configuration "

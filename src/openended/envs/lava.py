@@ -429,7 +429,7 @@ class LavaSuiteEntry:
 
 
 def _fixed(text: str) -> Callable[[jax.Array], LavaLevel]:
-    level = jax.tree.map(jnp.asarray, parse_level(text))
+    level = jax.device_put(parse_level(text))  # as HeldOutEntry.fixed: no compile per leaf
     return lambda key: level
 
 

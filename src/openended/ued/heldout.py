@@ -42,7 +42,9 @@ class HeldOutEntry:
     @classmethod
     def fixed(cls, level: Any, max_steps: int) -> HeldOutEntry:
         """One fixed level (every draw is ``level``)."""
-        level = jax.tree.map(jnp.asarray, level)
+        # device_put, not jnp.asarray: JAX stages each numpy leaf through a compiled identity
+        # program (one per leaf shape); a transfer gives the same arrays
+        level = jax.device_put(level)
         return cls(lambda key: level, max_steps)
 
 
