@@ -146,13 +146,16 @@ def main() -> None:
 
         atomic_write_text(path, json.dumps(row, indent=2) + "\n")
         print(f"{preset} {mode} x{n}: {row['env_steps_per_s']:,.0f} env steps/s", flush=True)
-    summarize(a.presets)
+    # every preset measured so far, not only this sitting's: the summary is the whole table
+    summarize(list(PRESETS))
 
 
 def summarize(presets: list[str]) -> None:
     rows = {}
     for path in sorted(OUT.glob("*_*_*.json")):
-        if path.name == "summary.json":
+        # a measurement kept beside its re-measurement (NAME_loaded.json: taken on a loaded
+        # machine) is history, not a row of the table
+        if path.name == "summary.json" or path.stem.endswith("_loaded"):
             continue
         r = json.loads(path.read_text())
         rows[(r["preset"], r["mode"], r["seeds"])] = r
