@@ -293,6 +293,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     args.work = args.work or Path(f"{where}work" if where else f"runs/{args.env}_equal_updates")
 
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        ap.error(f"--max-minutes {args.max_minutes} is invalid: allowed minutes > 0")
+    if args.stop_after_chunks is not None and args.stop_after_chunks < 1:
+        ap.error(f"--stop-after-chunks {args.stop_after_chunks} is invalid: allowed chunks >= 1")
+
     def on_curve(m: int) -> bool:  # a curve point is taken at the chunk that passes m
         return m == args.total_updates or m % args.curve_every == 0
 
