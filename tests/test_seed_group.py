@@ -1,9 +1,10 @@
 """Seeds in one program: a seed trained inside a group trains as that seed alone.
 
 ACCEL (all three kinds of step: new levels, replays, edits) at a tiny size, 20 PPO updates: the
-group's seeds 3 and 7 against seed 7 alone (the single run's ``lax.switch`` step). The group's
-default step on a CPU (every seed's own step written out in the one program) gives the single
-run's numbers bit for bit. The vmapped merged step (the default on an accelerator,
+group's seeds 3 and 7 against seed 7 alone, stepped by ``switched_step`` (one ``lax.switch`` over
+whole steps). The group's default step on a CPU (every seed's own ``train_step``, its levels
+picked, one rollout and one update, written out in the one program) gives the single run's
+numbers bit for bit. The vmapped merged step (the default on an accelerator,
 :meth:`UEDTrainer.merged_step` under ``vmap``) takes the same kinds of step and keeps the same
 levels; its losses of every step and its parameters after 20 updates agree to :data:`RTOL` /
 :data:`ATOL`, the tolerance measured on this machine (XLA computes the seeds' batched matmuls
@@ -13,6 +14,7 @@ and reductions in another order than one seed's).
 from __future__ import annotations
 
 import copy
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +23,7 @@ import pytest
 
 from openended.ued.config import TrainConfig
 from openended.ued.seed_group import SeedGroupTrainer, unstack
-from openended.ued.train import EDIT, NEW, REPLAY, UEDTrainer
+from openended.ued.train import EDIT, NEW, REPLAY, UEDTrainer, chunk_to_updates
 
 CFG = TrainConfig.from_preset(
     "thesis",
@@ -48,9 +50,13 @@ RTOL, ATOL = 1e-5, 1e-6
 
 @pytest.fixture(scope="module")
 def runs_7():
+    """Seed 7 alone, stepped by ``switched_step`` (one ``lax.switch`` over whole steps), not by
+    the ``train_step`` that the group writes out per seed: the bit-for-bit test below then also
+    checks that ``train_step``'s pick / one rollout / finish is the switch over whole steps."""
     trainer = UEDTrainer(CFG)
     target = jnp.asarray(UPDATES, jnp.int32)
-    alone, m_alone = trainer.train_chunk_to(trainer.init(jax.random.PRNGKey(7)), STEPS, target)
+    chunk = jax.jit(partial(chunk_to_updates, trainer.switched_step), static_argnums=1)
+    alone, m_alone = chunk(trainer.init(jax.random.PRNGKey(7)), STEPS, target)
     return trainer, jax.device_get((alone, m_alone))
 
 
@@ -72,6 +78,8 @@ def test_group_seed_is_the_seed_alone_bit_for_bit(runs_7, default_group):
     """The default step on a CPU: each seed's own operations, so the same floats."""
     alone, m_alone = runs_7[1]
     in_group, m_group, _ = default_group
+    branch = np.asarray(m_alone["branch"]).astype(int)
+    assert {NEW, REPLAY, EDIT} <= set(branch[m_alone["active"] > 0].tolist())  # every kind
     assert set(m_group) == set(m_alone)
     for k in m_alone:
         np.testing.assert_array_equal(m_group[k], m_alone[k], err_msg=k)

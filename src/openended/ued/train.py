@@ -12,9 +12,12 @@ is one of three kinds:
   rolled out without training, scored, and inserted like new levels.
 
 The choice between NEW and REPLAY is a Bernoulli(replay_prob) draw once the buffer holds
-``min_fill`` of its capacity. All three branches live inside one ``lax.switch``, so the whole
-loop (sample or replay or edit, rollout, score, buffer update, PPO update) is a single jitted
-function; ``train_chunk`` scans it for ``log_every`` steps.
+``min_fill`` of its capacity. The kinds differ in the levels they play and in what they do with
+the rollout, so a step is a ``lax.switch`` that picks the levels, one rollout, one PPO update
+(under ``lax.cond`` where some kinds do not train) and a ``lax.switch`` that scores and curates:
+the whole loop (sample or replay or edit, rollout, PPO update, score, buffer update) is a single
+jitted function with one rollout and one update in it, and ``train_chunk`` scans it for
+``log_every`` steps.
 """
 
 from __future__ import annotations
@@ -279,22 +282,25 @@ class UEDTrainer:
             return max_mc(traj.value, max_return)
         return true_regret(optimal, mean_return)
 
-    def _step_on(
-        self,
-        state: UEDState,
-        key: jax.Array,
-        levels: Any,
-        train: bool,
-        known: dict | None,
-        ppo: PPOConfig,
-    ):
-        """Roll out on ``levels``, train if asked, and score. ``known`` holds buffer extras of
-        replayed levels (so their complexity need not be recomputed)."""
-        k_roll, k_upd = jax.random.split(key)
-        hidden0, traj, adv, targets = self._rollout(state.train_state.params, levels, k_roll, ppo)
+    def _play_and_learn(
+        self, state: UEDState, plan: dict[str, Any], train: Any, ppo: PPOConfig
+    ) -> tuple[TrainState, Any, jax.Array, dict]:
+        """The rollout on ``plan``'s levels and, where ``train`` (a bool, or a traced one), the
+        PPO update on it: ``(train state, trajectory, advantages, losses)``."""
+        k_roll, k_upd = jax.random.split(plan["key"])
+        hidden0, traj, adv, targets = self._rollout(
+            state.train_state.params, plan["levels"], k_roll, ppo
+        )
         batch = (hidden0, traj, adv, targets)
-        ts, losses = (self._update if train else self._no_update)(state, k_upd, batch, ppo)
-        return (ts, *self._outcome(levels, traj, adv, known, None, train, losses))
+        if isinstance(train, bool):
+            ts, losses = (self._update if train else self._no_update)(state, k_upd, batch, ppo)
+        else:
+            ts, losses = jax.lax.cond(
+                train,
+                lambda: self._update(state, k_upd, batch, ppo),
+                lambda: self._no_update(state, k_upd, batch, ppo),
+            )
+        return ts, traj, adv, losses
 
     def _outcome(
         self,
@@ -344,27 +350,6 @@ class UEDTrainer:
         ts_metrics = {"trained": jnp.asarray(train, jnp.float32)}
         return scores, mean_return, extras, {**metrics, **ts_metrics}
 
-    def _branch_new(self, state: UEDState, key: jax.Array, ppo: PPOConfig):
-        k_gen, k_step = jax.random.split(key)
-        levels = self.generate(k_gen)
-        ts, scores, _, extras, m = self._step_on(
-            state, k_step, levels, self.train_on_new, None, ppo
-        )
-        buffer = state.buffer
-        if self.uses_buffer:
-            buffer = offer(buffer, levels, scores, extras, self.cfg.ued.refresh_duplicates)
-        return state.replace(train_state=ts, buffer=buffer), m
-
-    def _branch_replay(self, state: UEDState, key: jax.Array, ppo: PPOConfig):
-        k_sample, k_step = jax.random.split(key)
-        buffer, idx, levels = self.curriculum.sample(state.buffer, k_sample, self.cfg.num_envs)
-        known = jax.tree.map(lambda x: x[idx], buffer.extras)
-        ts, scores, mean_return, extras, m = self._step_on(state, k_step, levels, True, known, ppo)
-        buffer = rescore(buffer, idx, scores, {"max_return": extras["max_return"]})
-        # "Easy" levels: high return and low estimated regret (thesis line 866, table B.4).
-        state = state.replace(replay_levels=levels, replay_easy=mean_return - scores)
-        return state.replace(train_state=ts, buffer=buffer), m
-
     def edit_parents(self, easy: jax.Array) -> jax.Array:
         """Which replayed level each of the ``num_envs`` children is edited from."""
         n, u = self.cfg.num_envs, self.cfg.ued
@@ -405,26 +390,85 @@ class UEDTrainer:
         }
         return ts, metrics
 
-    def _branch_edit(self, state: UEDState, key: jax.Array, ppo: PPOConfig):
+    # -- the three kinds of step, each as the levels it plays and what it does with the rollout:
+    # a pick (levels, the step's key, the buffer after sampling, the sampled slots) and a finish
+    # (scores, buffer update). `train_step` switches on the pick and on the finish around one
+    # rollout and one PPO update; `_kind_step` is one kind's whole step, for the learned editor
+    # (whose edit step trains the editor too) and the seed groups that vmap each kind.
+
+    def _pick_new(self, state: UEDState, key: jax.Array) -> dict[str, Any]:
+        k_gen, k_step = jax.random.split(key)
+        idx = jnp.zeros((self.cfg.num_envs,), jnp.int32)
+        return {"levels": self.generate(k_gen), "key": k_step, "buffer": state.buffer, "idx": idx}
+
+    def _pick_replay(self, state: UEDState, key: jax.Array) -> dict[str, Any]:
+        k_sample, k_step = jax.random.split(key)
+        buffer, idx, levels = self.curriculum.sample(state.buffer, k_sample, self.cfg.num_envs)
+        return {"levels": levels, "key": k_step, "buffer": buffer, "idx": idx.astype(jnp.int32)}
+
+    def _pick_edit(self, state: UEDState, key: jax.Array) -> dict[str, Any]:
         k_edit, k_step, k_upd = jax.random.split(key, 3)
         parents = jax.tree.map(
             lambda x: x[self.edit_parents(state.replay_easy)], state.replay_levels
         )
         editor = self.cfg.ued.editor
+        idx = jnp.zeros((self.cfg.num_envs,), jnp.int32)
+        plan = {"key": k_step, "buffer": state.buffer, "idx": idx}
         if editor == "none":  # the ablation: as many fresh generator levels instead
-            children = self.generate(k_edit)
+            plan["levels"] = self.generate(k_edit)
         elif editor == "learned":
-            children, e_traj = self.learned_edit(state.editor.params, parents, k_edit)
+            plan["levels"], plan["editor_traj"] = self.learned_edit(
+                state.editor.params, parents, k_edit
+            )
+            plan["editor_key"] = k_upd
         else:
-            children = self.domain.mutate(k_edit, parents, self.cfg.ued.num_edits)
-        ts, scores, _, extras, m = self._step_on(state, k_step, children, False, None, ppo)
-        buffer = offer(state.buffer, children, scores, extras, self.cfg.ued.refresh_duplicates)
-        state = state.replace(train_state=ts, buffer=buffer)
-        if editor == "learned":
-            e_ts, e_metrics = self._update_editor(state, k_upd, e_traj, scores)
-            state = state.replace(editor=e_ts)
-            m.update(e_metrics)
-        return state, m
+            plan["levels"] = self.domain.mutate(k_edit, parents, self.cfg.ued.num_edits)
+        return plan
+
+    def _finish_offer(self, train: bool) -> Any:
+        """NEW's and EDIT's finish: score the levels and offer them to the buffer."""
+
+        def finish(state, plan, ts, traj, adv, losses):
+            levels = plan["levels"]
+            scores, _, extras, m = self._outcome(levels, traj, adv, None, None, train, losses)
+            buffer = state.buffer
+            if self.uses_buffer:
+                buffer = offer(buffer, levels, scores, extras, self.cfg.ued.refresh_duplicates)
+            state = state.replace(train_state=ts, buffer=buffer)
+            if "editor_traj" in plan:
+                e_ts, e_metrics = self._update_editor(
+                    state, plan["editor_key"], plan["editor_traj"], scores
+                )
+                state = state.replace(editor=e_ts)
+                m.update(e_metrics)
+            return state, m
+
+        return finish
+
+    def _finish_replay(self, state, plan, ts, traj, adv, losses):
+        """REPLAY's finish: rescore the replayed slots (their measures are the buffer's)."""
+        levels, buffer, idx = plan["levels"], plan["buffer"], plan["idx"]
+        known = jax.tree.map(lambda x: x[idx], buffer.extras)
+        scores, mean_return, extras, m = self._outcome(levels, traj, adv, known, None, True, losses)
+        buffer = rescore(buffer, idx, scores, {"max_return": extras["max_return"]})
+        # "Easy" levels: high return and low estimated regret (thesis line 866, table B.4).
+        state = state.replace(replay_levels=levels, replay_easy=mean_return - scores)
+        return state.replace(train_state=ts, buffer=buffer), m
+
+    def _kinds(self) -> list[tuple[Any, bool, Any]]:
+        """``(pick, trains, finish)`` per kind of step, in the order of NEW, REPLAY, EDIT."""
+        kinds = [(self._pick_new, self.train_on_new, self._finish_offer(self.train_on_new))]
+        if self.uses_buffer:
+            kinds.append((self._pick_replay, True, self._finish_replay))
+        if self.edits:
+            kinds.append((self._pick_edit, False, self._finish_offer(False)))
+        return kinds
+
+    def _kind_step(self, kind: int, state: UEDState, key: jax.Array, ppo: PPOConfig):
+        pick, train, finish = self._kinds()[kind]
+        plan = pick(state, key)
+        ts, traj, adv, losses = self._play_and_learn(state, plan, train, ppo)
+        return finish(state, plan, ts, traj, adv, losses)
 
     @staticmethod
     def _with_editor_metrics(fn: Any) -> Any:
@@ -448,7 +492,40 @@ class UEDTrainer:
         self, state: UEDState, ppo: PPOConfig | None = None
     ) -> tuple[UEDState, dict[str, jax.Array]]:
         """One step; ``ppo`` (default ``cfg.ppo``) are the student's PPO hyperparameters, whose
-        fields may be traced arrays (the learned editor keeps its own)."""
+        fields may be traced arrays (the learned editor keeps its own).
+
+        The kinds of step differ in the levels they play and in what they do with the rollout,
+        not in the rollout: one ``lax.switch`` picks the levels, one rollout and one PPO update
+        (under ``lax.cond`` where some kinds do not train) follow, and another ``lax.switch``
+        scores and curates. The same operations in the same order as a switch over whole steps
+        (:meth:`switched_step`), so the same bits, with one rollout and one update in the
+        program instead of one per kind: with the test suite's fast-compile XLA flags, ACCEL's
+        step compiles 1.24x and PLR's 2.0x as fast; with XLA's defaults at the thesis preset,
+        about as fast (``benchmarks/bench_step_compile.py``)."""
+        ppo = self.cfg.ppo if ppo is None else ppo
+        if self.learned_editor:  # the editor's episode and update live in the EDIT step
+            return self.switched_step(state, ppo)
+        key, k_branch, k_step = jax.random.split(state.key, 3)
+        branch = self.choose_branch(state, k_branch)
+        kinds = self._kinds()
+        picks, trains, finishes = zip(*kinds, strict=True)
+        if len(kinds) == 1:
+            plan = picks[0](state, k_step)
+        else:
+            plan = jax.lax.switch(branch, picks, state, k_step)
+        train = trains[0] if len(set(trains)) == 1 else jnp.asarray(trains)[branch]
+        out = self._play_and_learn(state, plan, train, ppo)
+        if len(kinds) == 1:
+            new_state, m = finishes[0](state, plan, *out)
+        else:
+            new_state, m = jax.lax.switch(branch, [partial(f, state, plan, *out) for f in finishes])
+        return self._step_tail(state, new_state, branch, key, m)
+
+    def switched_step(
+        self, state: UEDState, ppo: PPOConfig | None = None
+    ) -> tuple[UEDState, dict[str, jax.Array]]:
+        """:meth:`train_step` as one ``lax.switch`` over whole steps (:meth:`branches`): the
+        same bits, a rollout and update per kind in the program. The learned editor's step."""
         ppo = self.cfg.ppo if ppo is None else ppo
         key, k_branch, k_step = jax.random.split(state.key, 3)
         branch = self.choose_branch(state, k_branch)
@@ -456,14 +533,9 @@ class UEDTrainer:
         return self._step_tail(state, new_state, branch, key, m)
 
     def branches(self, ppo: PPOConfig) -> list:
-        """The kinds of step this curriculum takes, as ``(state, key) -> (state, metrics)``
-        in the order of NEW, REPLAY, EDIT."""
-        branches = [self._branch_new]
-        if self.uses_buffer:
-            branches.append(self._branch_replay)
-        if self.edits:
-            branches.append(self._branch_edit)
-        branches = [partial(b, ppo=ppo) for b in branches]
+        """The kinds of step this curriculum takes, each a whole step, as
+        ``(state, key) -> (state, metrics)`` in the order of NEW, REPLAY, EDIT."""
+        branches = [partial(self._kind_step, k, ppo=ppo) for k in range(len(self._kinds()))]
         if self.learned_editor:  # every branch reports the editor's metrics (0 off EDIT)
             branches = [self._with_editor_metrics(b) for b in branches]
         return branches
