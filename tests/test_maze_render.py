@@ -167,6 +167,12 @@ def test_save_gif_round_trip(tmp_path) -> None:
     assert back.shape[1:3] == frames[0].shape[:2]
     np.testing.assert_array_equal(back[2][..., :3], frames[2])  # palette keeps these colours
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episode.gif"]
+    # More colours than a GIF palette holds (CarRacing's pictures): Pillow quantizes instead.
+    noise = np.random.default_rng(0).integers(0, 256, (3, 24, 24, 3), dtype=np.uint8)
+    assert mr._indexed(noise) is None and mr._indexed(np.stack(frames)) is not None
+    mr.save_gif(list(noise), tmp_path / "noise.gif")
+    assert iio.imread(tmp_path / "noise.gif", index=None).shape[:3] == (3, 24, 24)
+    (tmp_path / "noise.gif").unlink()
     with pytest.raises(ValueError, match="one shape"):
         mr.save_gif([frames[0], frames[0][:-1]], tmp_path / "bad.gif")
     with pytest.raises(ValueError, match="at least one"):

@@ -172,11 +172,58 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float =
             f"frames must be uint8 [H, W, 3] images, got {stack.dtype} {stack.shape[1:]}"
         )
     duration_ms = 1000.0 / fps
+    indexed = _indexed(stack)
+    if indexed is None:  # more than a GIF palette's 256 colours: Pillow quantizes each frame
+        atomic_write(
+            path,
+            lambda tmp: iio.imwrite(tmp, stack, extension=".gif", duration=duration_ms, loop=0),
+            ".gif",
+        )
+        return
+    from PIL import Image
+
+    index, palette = indexed
+    images = [Image.fromarray(f) for f in index]
+    for im in images:
+        im.putpalette(palette.ravel().tolist())
     atomic_write(
         path,
-        lambda tmp: iio.imwrite(tmp, stack, extension=".gif", duration=duration_ms, loop=0),
+        lambda tmp: images[0].save(
+            tmp,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=duration_ms,
+            loop=0,
+        ),
         ".gif",
     )
+
+
+def _indexed(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``[T, H, W, 3]`` frames as palette indices ``[T, H, W]`` and their ``[K, 3]`` palette,
+    exactly, when they hold at most 256 colours (else None). Maze and lava pictures hold a
+    handful: given their palette, the GIF is written without Pillow's per-frame colour
+    quantization, which took 2.4 ms a frame (0.6 s for a 250-step episode on a 2-core EPYC) and
+    three quarters of the GIF's time."""
+    packed = (
+        (stack[..., 0].astype(np.uint32) << 16)
+        | (stack[..., 1].astype(np.uint32) << 8)
+        | stack[..., 2].astype(np.uint32)
+    )
+    colours = np.unique(packed[0])
+    if colours.size > 256:
+        return None
+    # An episode's consecutive frames differ in a few pixels: the first frame's colours and the
+    # changed pixels' are all of them.
+    changed = packed[1:][packed[1:] != packed[:-1]]
+    colours = np.union1d(colours, changed)
+    if colours.size > 256:
+        return None
+    lut = np.zeros(1 << 24, np.uint8)
+    lut[colours] = np.arange(colours.size, dtype=np.uint8)
+    palette = np.stack([colours >> 16, (colours >> 8) & 255, colours & 255], -1).astype(np.uint8)
+    return lut[packed], palette
 
 
 def _as_level_list(levels: MazeLevel | Sequence[MazeLevel]) -> list[MazeLevel]:
