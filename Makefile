@@ -30,21 +30,13 @@ demo: $(STAMP)
 # deals the units of work (a test file, or one command of test_all_commands.py) to the parts by
 # their cost in tests/durations.json, heaviest first, and each part runs on two pytest-xdist
 # workers a unit at a time (compiles are single-threaded: two workers use both cores), each with
-# its own JAX cache folder. Beside them, from the start, a third process runs the files that
-# mostly wait (conftest.py's BACKGROUND: the Ray Tune runs), its output printed at the end; the
-# parts run niced so that it gets the CPU whenever it wants it and leaves it to them otherwise.
-# --durations lists each part's slowest tests, so a CI log shows where the time goes;
-# OPENENDED_COMPILE_PROFILE=FILE records compile time per test (tests/compile_profile.py
-# summarises it and rewrites tests/durations.json).
+# its own JAX cache folder. --durations lists each part's slowest tests, so a CI log shows where
+# the time goes; OPENENDED_COMPILE_PROFILE=FILE records compile time per test
+# (tests/compile_profile.py summarises it and rewrites tests/durations.json).
 TEST_PARTS := 1/2 2/2
-PYTEST_PART := $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=10
 
 test: $(STAMP)
-	@rc=0; bg=$$(mktemp); \
-	OPENENDED_TEST_PART=background $(PY) -m pytest -q --durations=5 tests > $$bg 2>&1 & pid=$$!; \
-	for p in $(TEST_PARTS); do OPENENDED_TEST_PART=$$p nice -n 5 $(PYTEST_PART) tests || rc=1; done; \
-	wait $$pid || rc=1; echo "== the background part (tests that mostly wait):"; cat $$bg; \
-	rm -f $$bg; exit $$rc
+	@rc=0; for p in $(TEST_PARTS); do OPENENDED_TEST_PART=$$p $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=10 tests || rc=1; done; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

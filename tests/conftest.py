@@ -33,8 +33,6 @@ _CACHE = os.environ.get(
 # size limit is set, whose eviction then scans every entry on each write: the same tests took 1.5
 # times as long with one), so two workers must never write one entry at once.
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1" under xdist, else unset
-if not _WORKER and os.environ.get("OPENENDED_TEST_PART") == "background":
-    _WORKER = "background"  # beside the parts' workers (see BACKGROUND below)
 if _WORKER:
     _CACHE = os.path.join(_CACHE, _WORKER)
 
@@ -151,12 +149,6 @@ if _PROFILE:
 # waits on one long unit at the end.
 SPLIT_BY_PARAM = ("tests/test_all_commands.py",)
 DEFAULT_UNIT_S = 5.0
-# Files that mostly wait: Ray Tune's trials start up, sleep in scripted saves and steps, and
-# hand checkpoints between processes; of their 60 s on a worker about 45 s left its core idle
-# (cold cache, 2026-12-24). `make test` runs them as OPENENDED_TEST_PART=background, one pytest
-# process beside the parts (which it runs niced, so that the trials, whose timing some tests
-# script, get the CPU the moment they want it), and the parts' workers never wait on them.
-BACKGROUND = ("tests/test_autorl_ray.py",)
 # Units that build the same programs are one unit, run by one worker one after the other: the
 # later ones find the programs in that worker's JAX cache (each worker has its own) and in the
 # in-memory caches of functions jitted once per process. The three maze commands share the
@@ -197,24 +189,10 @@ def _costs() -> dict[str, float]:
 
 
 def _part(spec: str) -> tuple[int, int]:
-    """``k/n`` as ``(k, n)``; ``background`` as ``(0, 0)``."""
-    if spec == "background":
-        return 0, 0
     k, _, n = spec.partition("/")
     if not (k.isdigit() and n.isdigit() and 1 <= int(k) <= int(n)):
-        raise ValueError(
-            f"OPENENDED_TEST_PART={spec!r}: expected k/n with 1 <= k <= n (e.g. 1/3) or background"
-        )
+        raise ValueError(f"OPENENDED_TEST_PART={spec!r}: expected k/n with 1 <= k <= n, e.g. 1/3")
     return int(k), int(n)
-
-
-def _in_part(unit: str, spec: str) -> bool:
-    """Whether OPENENDED_TEST_PART=``spec`` runs ``unit``: the background part runs the
-    BACKGROUND files, part k of n the units dealt to it."""
-    k, n = _part(spec)
-    if unit in BACKGROUND or n == 0:
-        return unit in BACKGROUND and n == 0
-    return _place(unit, _deal(n), n) == k - 1
 
 
 def _planned_units(cost: dict[str, float]) -> list[str]:
@@ -223,7 +201,7 @@ def _planned_units(cost: dict[str, float]) -> list[str]:
     from pathlib import Path
 
     files = sorted(f"tests/{f.name}" for f in Path(__file__).parent.glob("test_*.py"))
-    units = [f for f in files if f not in SPLIT_BY_PARAM and f not in BACKGROUND]
+    units = [f for f in files if f not in SPLIT_BY_PARAM]
     for path in SPLIT_BY_PARAM:
         units += [u for u in cost if u.startswith(f"{path}[")]
     return units
@@ -260,11 +238,10 @@ def pytest_ignore_collect(collection_path, config):
         rel = collection_path.relative_to(config.rootpath).as_posix()
     except ValueError:
         return None
-    if not collection_path.name.startswith("test_"):
+    if rel in SPLIT_BY_PARAM or not collection_path.name.startswith("test_"):
         return None
-    if rel in SPLIT_BY_PARAM:  # split by parametrisation: no part but the background skips it
-        return True if _part(spec)[1] == 0 else None
-    return None if _in_part(rel, spec) else True
+    k, n = _part(spec)
+    return True if _place(rel, _deal(n), n) != k - 1 else None
 
 
 def pytest_collection_modifyitems(config, items):
@@ -280,7 +257,9 @@ def pytest_collection_modifyitems(config, items):
 
     spec = os.environ.get("OPENENDED_TEST_PART")
     if spec:
-        mine = {u for u in order if _in_part(u, spec)}
+        k, n = _part(spec)
+        deal = _deal(n)
+        mine = {u for u in order if _place(u, deal, n) == k - 1}
         drop = [it for it in items if _unit(it.nodeid) not in mine]
         items[:] = [it for it in items if _unit(it.nodeid) in mine]
         config.hook.pytest_deselected(items=drop)
