@@ -48,15 +48,25 @@ def trainable(config: dict) -> None:
             )
 
 
+BARRIER_TIMEOUT_S = 120.0
+
+
 def _wait_for_the_others(config: dict) -> None:
     """With ``config["barrier"]`` (a folder), a trial's first start waits until ``population``
     trials have started, so that the paced run below does not depend on how long Ray takes to
-    start each actor."""
+    start each actor. A trial that waits :data:`BARRIER_TIMEOUT_S` raises, naming how many
+    started: a run where Ray cannot place every trial at once fails instead of hanging."""
     folder = config.get("barrier")
     if folder is None or tune.get_checkpoint() is not None:
         return
     open(os.path.join(folder, tune.get_context().get_trial_id()), "w").close()
-    while len(os.listdir(folder)) < config["population"]:
+    deadline = time.monotonic() + BARRIER_TIMEOUT_S
+    while (started := len(os.listdir(folder))) < config["population"]:
+        if time.monotonic() > deadline:
+            raise RuntimeError(
+                f"only {started} of {config['population']} trials started within "
+                f"{BARRIER_TIMEOUT_S:.0f} s: Ray could not place them all at once"
+            )
         time.sleep(0.02)
 
 

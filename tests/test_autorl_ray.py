@@ -38,7 +38,13 @@ def local_ray():
     src = os.path.join(os.path.dirname(here), "src")
     path = os.pathsep.join([here, src, os.environ.get("PYTHONPATH", "")])
     ray.init(
-        num_cpus=2,
+        # Logical CPUs, for placement only (the machine has 2): four trials of 0.5 CPU fit with
+        # room to spare. With num_cpus=2 a cold-cache suite run (2026-12-24 10:46 UTC) hung in
+        # the paced test below: 0.5 CPU of the previous Tuner run was still held after its
+        # placement groups were removed (16 created, 12 removed, 7 bundle removals answered),
+        # so the fourth trial's group stayed pending and the three started trials waited at the
+        # barrier for it.
+        num_cpus=4,
         include_dashboard=False,
         log_to_driver=False,
         runtime_env={"env_vars": {"PYTHONPATH": path, "JAX_PLATFORMS": "cpu"}},
@@ -79,7 +85,7 @@ def _fit(
 ):
     history = _History()
     tuner = tune.Tuner(
-        # All four trials at once on 2 CPUs: no pausing and resuming between them.
+        # All four trials at once (the fixture's 4 logical CPUs): no pausing and resuming.
         tune.with_resources(fn, {"cpu": 0.5}),
         # Ray domains in the param space; "mom" is left out: the scheduler fills it in.
         param_space=space or {"lr": tune.loguniform(1e-4, 1e-1), "opt": tune.choice(["a", "b"])},
