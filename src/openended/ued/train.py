@@ -568,36 +568,23 @@ class UEDTrainer:
         if not self.can_merge:
             raise ValueError("merged_step does not run ued.editor='learned': use train_step")
         ppo = self.cfg.ppo if ppo is None else ppo
-        n, u = self.cfg.num_envs, self.cfg.ued
         key, k_branch, k_step = jax.random.split(state.key, 3)
         branch = self.choose_branch(state, k_branch)
-        is_replay, is_edit = branch == REPLAY, branch == EDIT
-        # NEW splits its key into (generator, step), REPLAY into (sampler, step), EDIT into
-        # (editor, step, editor's update): the same draws as the branches make
-        k_first, step_key = jax.random.split(k_step)
-        levels = self.generate(k_first)
-        plan: dict[str, Any] = {"key": key, "branch": branch}
-        plan["train"] = jnp.asarray(self.train_on_new) & (branch == NEW)
+        # every kind's pick from the same key (the draws train_step's pick makes), then the
+        # step's own kind's levels and step key
+        kinds = self._kinds()
+        picks = [pick(state, k_step) for pick, _, _ in kinds]
+        chosen = picks[0]
+        for kind in range(1, len(picks)):
+            chosen = _pick(branch == kind, picks[kind], chosen)
+        plan: dict[str, Any] = {"key": key, "branch": branch, "levels": chosen["levels"]}
+        plan["train"] = jnp.asarray([trains for _, trains, _ in kinds])[branch]
         if self.uses_buffer:
-            replayed, idx, sampled = self.curriculum.sample(state.buffer, k_first, n)
+            replayed, idx = picks[REPLAY]["buffer"], picks[REPLAY]["idx"]
             known = jax.tree.map(lambda x: x[idx], replayed.extras)
-            levels = _pick(is_replay, sampled, levels)
             plan.update(replayed=replayed, idx=idx, known=known)
-            plan["train"] = plan["train"] | is_replay
-        if self.edits:
-            k_edit, k_edit_step, _ = jax.random.split(k_step, 3)
-            if u.editor == "none":
-                children = self.generate(k_edit)
-            else:
-                parents = jax.tree.map(
-                    lambda x: x[self.edit_parents(state.replay_easy)], state.replay_levels
-                )
-                children = self.domain.mutate(k_edit, parents, u.num_edits)
-            levels = _pick(is_edit, children, levels)
-            step_key = jnp.where(is_edit, k_edit_step, step_key)
-        k_roll, plan["k_upd"] = jax.random.split(step_key)
-        plan["levels"] = levels
-        plan["batch"] = self._rollout(state.train_state.params, levels, k_roll, ppo)
+        k_roll, plan["k_upd"] = jax.random.split(chosen["key"])
+        plan["batch"] = self._rollout(state.train_state.params, plan["levels"], k_roll, ppo)
         return plan
 
     def merged_finish(
