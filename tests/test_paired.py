@@ -135,7 +135,8 @@ def test_design_params_are_checked():
 
 def test_teacher_return_sits_on_the_last_design_step():
     tr = PAIREDTrainer(SMALL)
-    state = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    # tr.init is compiled already: a jit around it would compile a program of its own
+    state = tr.init(jax.random.PRNGKey(0))
     levels, traj = jax.jit(tr.design_levels)(state.teacher.params, jax.random.PRNGKey(1))
     assert bool(jnp.all(jax.vmap(mz.is_valid)(levels)))
     assert traj.done.shape == (tr.design_params.num_steps, SMALL.num_envs)
