@@ -14,8 +14,10 @@ XLA flags from tests/conftest.py) and ``thesis`` (the thesis preset, XLA's defau
 user compiles it).
 
     .venv/bin/python benchmarks/bench_step_compile.py [--sizes test thesis] [--repeats 3]
+        [--buffer-size N] [--steps 24]
 
-Writes ``benchmarks/results/step_compile/<size>.json``.
+Writes ``benchmarks/results/step_compile/<size>.json`` (``<size>-buffer<N>.json`` with
+``--buffer-size``).
 """
 
 from __future__ import annotations
@@ -40,7 +42,15 @@ FAST_XLA = (
 FORMS = ("train_step", "switched_step")
 
 
-def _config(size: str, algo: str):
+def _config(size: str, algo: str, buffer_size: int = 0):
+
+    cfg = _base_config(size, algo)
+    if buffer_size:
+        cfg = dataclasses.replace(cfg, ued=dataclasses.replace(cfg.ued, buffer_size=buffer_size))
+    return cfg
+
+
+def _base_config(size: str, algo: str):
     from openended.ued.config import TrainConfig, UEDConfig
 
     if size == "test":
@@ -56,13 +66,13 @@ def _config(size: str, algo: str):
     return TrainConfig.from_preset("thesis", algo=algo)
 
 
-def child(size: str, algo: str, form: str, steps: int, out: str) -> None:
+def child(size: str, algo: str, form: str, steps: int, out: str, buffer_size: int) -> None:
     import jax
     import numpy as np
 
     from openended.ued.train import UEDTrainer
 
-    tr = UEDTrainer(_config(size, algo))
+    tr = UEDTrainer(_config(size, algo, buffer_size))
     state = jax.block_until_ready(tr.init(jax.random.PRNGKey(0)))
     step = getattr(tr, form)
 
@@ -83,12 +93,12 @@ def child(size: str, algo: str, form: str, steps: int, out: str) -> None:
     print("BENCH_JSON " + json.dumps(row), flush=True)
 
 
-def _run_child(size: str, algo: str, form: str, steps: int, out: str) -> dict:
+def _run_child(size: str, algo: str, form: str, steps: int, out: str, buffer_size: int) -> dict:
     env = dict(os.environ)
     if size == "test":
         env["XLA_FLAGS"] = f"{FAST_XLA} {env.get('XLA_FLAGS', '')}".strip()
     env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
-    cmd = [sys.executable, __file__, "--child", size, algo, form, str(steps), out]
+    cmd = [sys.executable, __file__, "--child", size, algo, form, str(steps), out, str(buffer_size)]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     for line in proc.stdout.splitlines():
         if line.startswith("BENCH_JSON "):
@@ -109,9 +119,20 @@ def main() -> None:
     ap.add_argument("--algos", nargs="+", default=["accel", "plr", "robust-plr"])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--steps", type=int, default=24, help="steps in the scanned chunk")
+    ap.add_argument(
+        "--buffer-size",
+        type=int,
+        default=0,
+        help="override the level buffer's size (the thesis' 4,000 levels take 63 NEW steps "
+        "before the first replay; 64 replays and edits from the second step); writes "
+        "<size>-buffer<N>.json",
+    )
     args = ap.parse_args()
-    if args.repeats < 1 or args.steps < 1:
-        ap.error(f"--repeats={args.repeats} and --steps={args.steps} must be positive")
+    if args.repeats < 1 or args.steps < 1 or args.buffer_size < 0:
+        ap.error(
+            f"--repeats={args.repeats} and --steps={args.steps} must be positive, "
+            f"--buffer-size={args.buffer_size} not negative"
+        )
     import jax
 
     OUT.mkdir(parents=True, exist_ok=True)
@@ -126,7 +147,10 @@ def main() -> None:
                     files = {}
                     for form in order:
                         files[form] = str(Path(tmp) / f"{form}-{rep}.npz")
-                        runs[form].append(_run_child(size, algo, form, args.steps, files[form]))
+                        row = _run_child(
+                            size, algo, form, args.steps, files[form], args.buffer_size
+                        )
+                        runs[form].append(row)
                     identical &= _same_bits(*files.values())
             med = {
                 f: {
@@ -162,16 +186,17 @@ def main() -> None:
             date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             machine=f"{os.cpu_count()} CPUs, {os.uname().machine}",
             xla_flags=FAST_XLA if size == "test" else "(defaults)",
-            config=dataclasses.asdict(_config(size, args.algos[0])),
+            config=dataclasses.asdict(_config(size, args.algos[0], args.buffer_size)),
         )
-        tmp = OUT / f".{size}.json.tmp"
+        name = f"{size}-buffer{args.buffer_size}" if args.buffer_size else size
+        tmp = OUT / f".{name}.json.tmp"
         tmp.write_text(json.dumps({**meta, "rows": rows}, indent=1, default=str))
-        tmp.replace(OUT / f"{size}.json")
+        tmp.replace(OUT / f"{name}.json")
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
-        size, algo, form, steps, out = sys.argv[2:7]
-        child(size, algo, form, int(steps), out)
+        size, algo, form, steps, out, buffer_size = sys.argv[2:8]
+        child(size, algo, form, int(steps), out, int(buffer_size))
     else:
         main()
