@@ -184,8 +184,9 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float =
 
     index, palette = indexed
     images = [Image.fromarray(f) for f in index]
+    colours = palette.ravel().tolist()
     for im in images:
-        im.putpalette(palette.ravel().tolist())
+        im.putpalette(colours)
     atomic_write(
         path,
         lambda tmp: images[0].save(
