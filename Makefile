@@ -24,16 +24,20 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/openended demo
 
-# Two pytest processes, one after the other: XLA's CPU runtime has crashed (a segfault in
-# libgcc_s while unwinding) late in single-process runs that had compiled several hundred
-# programs; a fresh process per half of the suite keeps that count down. tests/conftest.py
-# deals the units of work (a test file, or one command of test_all_commands.py) to the parts by
-# their cost in tests/durations.json, heaviest first, and each part runs on two pytest-xdist
-# workers a unit at a time (compiles are single-threaded: two workers use both cores), each with
-# its own JAX cache folder. --durations lists each part's slowest tests, so a CI log shows where
-# the time goes; OPENENDED_COMPILE_PROFILE=FILE records compile time per test
-# (tests/compile_profile.py summarises it and rewrites tests/durations.json).
-TEST_PARTS := 1/2 2/2
+# One pytest process on two pytest-xdist workers (compiles are single-threaded: two workers use
+# both cores), each with its own JAX cache folder. tests/conftest.py hands the workers the units
+# of work (a test file, or one command of test_all_commands.py) heaviest first by their cost in
+# tests/durations.json. TEST_PARTS splits the suite into processes run one after the other
+# (`make test TEST_PARTS="1/2 2/2"`: the units dealt to the parts by cost): the suite ran as two
+# parts from 2026-12-23, after XLA's CPU runtime had crashed (a segfault in libgcc_s while
+# unwinding) late in a single-process run without workers on 2026-12-17, the day its persistent
+# cache also crashed runs before each worker had its own folder. One process saves a second
+# start-up and collection, and its workers keep compiled functions across more files: 482 s
+# instead of 539 s for the install and the suite, fresh clone, cold cache, 2026-12-24 (README).
+# --durations lists the slowest tests, so a CI log shows where the time goes;
+# OPENENDED_COMPILE_PROFILE=FILE records compile time per test (tests/compile_profile.py
+# summarises it and rewrites tests/durations.json; the profile itself costs about a tenth).
+TEST_PARTS := 1/1
 
 test: $(STAMP)
 	@rc=0; for p in $(TEST_PARTS); do OPENENDED_TEST_PART=$$p $(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder --durations=10 tests || rc=1; done; exit $$rc

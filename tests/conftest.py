@@ -19,9 +19,13 @@ import os
 # JAX starts its CPU backend; flags the user already passes in XLA_FLAGS win (the last
 # occurrence of a flag counts), and OPENENDED_TEST_FAST_COMPILE=0 leaves XLA's defaults. JAX's
 # cache key includes the flags, so cache entries from other flag settings are never reused.
+# One LLVM module per program instead of XLA's split into pieces compiled on a thread pool: both
+# cores already run a worker each, and the split's own cost went (test_train.py and
+# test_paired.py, cold, one process: 78.1 and 76.9 CPU s against 81.6 and 79.8 without it,
+# 2026-12-24; a PLR step alone 1.84-1.97 s against 2.18-2.31 s).
 _FAST_COMPILE = (
     "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-    " --xla_cpu_use_fusion_emitters=false"
+    " --xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1"
 )
 if os.environ.get("OPENENDED_TEST_FAST_COMPILE", "1") != "0":
     os.environ["XLA_FLAGS"] = f"{_FAST_COMPILE} {os.environ.get('XLA_FLAGS', '')}".strip()
@@ -137,8 +141,8 @@ if _PROFILE:
 
 
 # -- scheduling: parts of the suite, and units across the two xdist workers ---------------------
-# `make test` runs the suite as several pytest processes (OPENENDED_TEST_PART=k/n: part k), each
-# on two workers with --dist loadgroup. A unit of work is a file, as with --dist loadfile (a file's
+# `make test` runs the suite in one pytest process on two workers with --dist loadgroup
+# (OPENENDED_TEST_PART=k/n runs part k of n, a process per part: see the Makefile). A unit of work is a file, as with --dist loadfile (a file's
 # tests share compiled functions and module fixtures), except the files in SPLIT_BY_PARAM, whose
 # tests are grouped by their parametrisation id: test_all_commands.py holds one test pair per
 # command, and as one unit it was the critical path of its process (570 s of 604 s on a cold
