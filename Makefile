@@ -32,8 +32,9 @@ demo: $(STAMP)
 # parts from 2026-12-23, after XLA's CPU runtime had crashed (a segfault in libgcc_s while
 # unwinding) late in a single-process run without workers on 2026-12-17, the day its persistent
 # cache also crashed runs before each worker had its own folder. One process saves a second
-# start-up and collection, and its workers keep compiled functions across more files: 482 s
-# instead of 539 s for the install and the suite, fresh clone, cold cache, 2026-12-24 (README).
+# start-up and collection, and its workers keep compiled functions across more files: the
+# install and the suite took 15 + 467 s instead of 18 + 518 s (fresh clone, cold cache,
+# 2026-12-24; README).
 # --durations lists the slowest tests, so a CI log shows where the time goes;
 # OPENENDED_COMPILE_PROFILE=FILE records compile time per test (tests/compile_profile.py
 # summarises it and rewrites tests/durations.json; the profile itself costs about a tenth).
