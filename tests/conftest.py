@@ -142,11 +142,12 @@ if _PROFILE:
 
 # -- scheduling: parts of the suite, and units across the two xdist workers ---------------------
 # `make test` runs the suite in one pytest process on two workers with --dist loadgroup
-# (OPENENDED_TEST_PART=k/n runs part k of n, a process per part: see the Makefile). A unit of work is a file, as with --dist loadfile (a file's
-# tests share compiled functions and module fixtures), except the files in SPLIT_BY_PARAM, whose
-# tests are grouped by their parametrisation id: test_all_commands.py holds one test pair per
-# command, and as one unit it was the critical path of its process (570 s of 604 s on a cold
-# cache, 2026-12-23). Units are costed by tests/durations.json (seconds per unit, written by
+# (OPENENDED_TEST_PART=k/n runs part k of n, a process per part: see the Makefile). A unit of
+# work is a file, as with --dist loadfile (a file's tests share compiled functions and module
+# fixtures), except the files in SPLIT_BY_PARAM, whose tests are grouped by their
+# parametrisation id: test_all_commands.py holds one test pair per command, and as one unit it
+# was the critical path of its process (570 s of 604 s on a cold cache, 2026-12-23). Units are
+# costed by tests/durations.json (seconds per unit, written by
 # `python tests/compile_profile.py PROFILE --write-durations`; a unit not in it counts
 # DEFAULT_UNIT_S), dealt to the parts heaviest first, each to the part with the least so far, and
 # handed to the workers heaviest first (longest processing time first), so that no part or worker
