@@ -37,7 +37,7 @@ demo: $(STAMP)
 # 2026-12-24; README).
 # --durations lists the slowest tests, so a CI log shows where the time goes;
 # OPENENDED_COMPILE_PROFILE=FILE records compile time per test (tests/compile_profile.py
-# summarises it and rewrites tests/durations.json; the profile itself costs about a tenth).
+# summarises it and rewrites tests/durations.json).
 TEST_PARTS := 1/1
 
 test: $(STAMP)
