@@ -15,13 +15,26 @@ difference of the final IQMs (ours minus JaxUED, over seeds x levels) has a 95% 
 and the two are *equivalent* if that CI lies inside [-MARGIN, MARGIN], *different* if it lies
 wholly outside, and *undecided* otherwise (with 3 seeds a side the CI is often that wide).
 
+At 500 updates both sides solve almost none of the held-out mazes (DR: IQM 0 on both), so the
+held-out verdict cannot tell a bug from a budget there. A second measure, added on 2026-12-24
+after the DR runs and before any PLR or ACCEL run (the held-out verdict above stays the
+primary one, its margin unchanged), compares where both sides do learn: the solved rate on
+:data:`TRAIN_LEVELS` levels of the training generator both sides use (JaxUED's: 25 walls drawn
+with replacement), the same levels for every run, played by our evaluator at the 250-step
+horizon (``train_levels.json`` beside each run's ``eval.json``; also among the solvable levels
+only). Its difference of means over runs gets the same CI, margin and verdict words.
+
 Units, each resumable and skipped when its results are in ``--root`` (committed):
 
 - ``ours:ALGO``: the 3 seeds as one seed group under ``--work`` (resumes from its checkpoint),
-  copied without checkpoints to ``ROOT/ours/ALGO-sN/``, and ``ROOT/ours/ALGO-timing.json``.
+  copied without checkpoints to ``ROOT/ours/ALGO-sN/`` (with ``train_levels.json``), and
+  ``ROOT/ours/ALGO-timing.json``.
 - ``jaxued:ALGO:SEED``: ``benchmarks/peers/jaxued_maze_run.py`` in JaxUED's venv (a run that
   stopped part-way starts again), then our evaluator on its saved parameters:
-  ``ROOT/jaxued/ALGO-sN/{curve.json, eval.json, agreement.json, jaxued_eval.json, run.json}``.
+  ``ROOT/jaxued/ALGO-sN/{curve.json, eval.json, agreement.json, jaxued_eval.json, run.json,
+  train_levels.json}``.
+- ``levels:ALGO``: ``train_levels.json`` for the finished runs that lack it, from the
+  parameters still in ``--work`` (runs finished before the measure existed).
 
 Each unit runs as its own process under ``flock --lock`` (the machine's heavy-job lock), so
 other benchmarks interleave between units. Units go algorithm by algorithm (``--algos``, DR
@@ -59,6 +72,11 @@ OURS = {"dr": "dr", "plr": "robust-plr", "accel": "accel"}  # JaxUED's name -> o
 # exactly on the curve points; PLR/ACCEL stop up to this many steps past a point.
 WINDOW = {"dr": 50, "plr": 10, "accel": 10}
 SALT_CURVE = 7_919  # ours: experiment.TrainJob.curve's key, fold_in(seed, SALT_CURVE + updates)
+TRAIN_LEVELS = 1000
+"""Levels of the training generator in the second measure (one draw, shared by every run)."""
+TRAIN_LEVEL_KEY = 20_261_224  # the draw's key; each run plays them with fold_in(seed, SALT)
+SALT_TRAIN_PLAY = 3_301
+LEVELS_FILE = "train_levels.json"
 
 
 def our_config(args: argparse.Namespace, algo: str, seed: int = 0):
@@ -93,6 +111,95 @@ def ours_done(args: argparse.Namespace, algo: str) -> bool:
 def jaxued_done(args: argparse.Namespace, algo: str, seed: int) -> bool:
     d = args.root / "jaxued" / f"{algo}-s{seed}"
     return all((d / f).exists() for f in ("curve.json", "eval.json", "agreement.json"))
+
+
+def training_levels(args: argparse.Namespace) -> tuple[Any, np.ndarray]:
+    """The second measure's levels (the jaxued preset's generator, as both sides train on it)
+    and which of them are solvable (a path from agent to goal)."""
+    import jax
+
+    from openended.ued.experiment import make_trainer
+
+    domain = make_trainer(our_config(args, "dr")).domain
+    levels = domain.sample(jax.random.PRNGKey(TRAIN_LEVEL_KEY), TRAIN_LEVELS)
+    solvable = np.asarray(domain.measures(levels)["shortest_path"]) >= 0
+    return levels, solvable
+
+
+def train_level_eval(args: argparse.Namespace, algo: str, seed: int, params: Any) -> dict:
+    """One run's final parameters on the shared training-generator levels."""
+    import jax
+
+    from openended.ued.experiment import make_trainer
+    from openended.ued.heldout import episode_fn
+
+    cfg = our_config(args, algo, seed)
+    trainer = make_trainer(cfg)
+    levels, solvable = training_levels(args)
+    domain = trainer.domain
+    play = episode_fn(trainer.net, domain.env, domain.env_params, cfg.max_episode_steps, False)
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), SALT_TRAIN_PLAY)
+    res = jax.device_get(play(params, levels, key)[0])
+    solved = np.asarray(res["solved"], bool)
+    return {
+        "levels": TRAIN_LEVELS,
+        "generator": f"{cfg.ued.generator}, {cfg.ued.max_walls} walls, side {cfg.maze_size}",
+        "level_key": TRAIN_LEVEL_KEY,
+        "horizon": cfg.max_episode_steps,
+        "solvable": int(solvable.sum()),
+        "solved_rate": float(solved.mean()),
+        "solved_rate_solvable": float(solved[solvable].mean()),
+        "return_mean": float(np.mean(res["return"])),
+        "evaluator": "ours (openended.ued.heldout.episode_fn), one episode a level",
+    }
+
+
+def levels_missing(args: argparse.Namespace, algo: str) -> list[tuple[str, int]]:
+    """(side, seed) of the finished runs without ``train_levels.json``."""
+    out = []
+    for s in args.seeds:
+        if (args.root / "ours" / f"{algo}-s{s}" / "eval.json").exists():
+            out.append(("ours", s))
+        if jaxued_done(args, algo, s):
+            out.append(("jaxued", s))
+    return [
+        (side, s) for side, s in out if not (_run_root(args, side, algo, s) / LEVELS_FILE).exists()
+    ]
+
+
+def _run_root(args: argparse.Namespace, side: str, algo: str, seed: int) -> Path:
+    return args.root / side / f"{algo}-s{seed}"
+
+
+def final_params(args: argparse.Namespace, side: str, algo: str, seed: int) -> Any:
+    """A finished run's last parameters from ``--work`` (ours: the group's checkpoint of that
+    seed; JaxUED's: its last saved file)."""
+    from openended import runs
+
+    if side == "ours":
+        from openended.ued.experiment import restore_run
+        from openended.ued.seed_group import seed_dir
+
+        _, _, state = restore_run(seed_dir(group_work(args, algo), seed))
+        return state.train_state.params
+    work = args.work / "jaxued" / f"{algo}-s{seed}"
+    run = runs.read_json(work / "run.json")
+    return load_jaxued(work / run["saved"][-1]["file"], our_config(args, algo, seed).lstm_cell)
+
+
+def write_train_levels(args: argparse.Namespace, algo: str) -> None:
+    """The ``levels:ALGO`` unit: the second measure for finished runs that lack it."""
+    from openended import runs
+
+    for side, s in levels_missing(args, algo):
+        try:
+            params = final_params(args, side, algo, s)
+        except (FileNotFoundError, runs.RunDirError) as e:
+            print(f"[levels] {side} {algo} s{s}: parameters gone from --work ({e})", flush=True)
+            continue
+        result = train_level_eval(args, algo, s, params)
+        runs.write_json(_run_root(args, side, algo, s) / LEVELS_FILE, result)
+        print(f"[levels] {side} {algo} s{s}: {result['solved_rate']:.3f}", flush=True)
 
 
 # -- our side ------------------------------------------------------------------------------------
@@ -147,6 +254,7 @@ def run_ours(args: argparse.Namespace, algo: str) -> None:
             seed_dir(work, seed), root / f"{algo}-s{seed}", ignore=ignore, dirs_exist_ok=True
         )
     runs.write_json(root / f"{algo}-timing.json", group_timing(work, list(args.seeds)))
+    write_train_levels(args, algo)
 
 
 # -- JaxUED's side, evaluated by ours -------------------------------------------------------------
@@ -219,6 +327,7 @@ def evaluate_jaxued(args: argparse.Namespace, algo: str, seed: int) -> None:
     runs.write_json(out / "agreement.json", agreement)
     runs.write_json(out / "eval.json", result)
     runs.write_json(out / "curve.json", {"levels": list(LEVELS), "points": curve})
+    runs.write_json(out / LEVELS_FILE, train_level_eval(args, algo, seed, final))
     a = agreement["solved_rate"]
     print(
         f"[agreement] jaxued {algo} s{seed}: ours {a['mean_ours']:.3f} vs its evaluate_rnn "
@@ -279,6 +388,38 @@ def curves(args: argparse.Namespace, algo: str) -> dict[str, list[tuple[list, li
         if c.exists():
             pts = runs.read_json(c)["points"]
             out["jaxued"].append(([p["update"] for p in pts], [p["mean"] for p in pts]))
+    return out
+
+
+def train_level_summary(args: argparse.Namespace, algo: str) -> dict[str, Any]:
+    """The second measure of both sides: per-seed solved rates, the difference of the means
+    over runs with its CI (runs resampled, as the primary one), its verdict, and Welch's t."""
+    from scipy import stats
+
+    from openended import runs
+    from openended.evaluate.stats import aggregate_difference
+
+    out: dict[str, Any] = {"levels": TRAIN_LEVELS}
+    for side in ("ours", "jaxued"):
+        rows = {}
+        for s in args.seeds:
+            f = _run_root(args, side, algo, s) / LEVELS_FILE
+            if f.exists():
+                rows[s] = runs.read_json(f)
+        out[side] = {
+            k: {s: r[k] for s, r in rows.items()} for k in ("solved_rate", "solved_rate_solvable")
+        }
+        if rows:
+            out["solvable"] = next(iter(rows.values()))["solvable"]
+    for k in ("solved_rate", "solved_rate_solvable"):
+        x = np.array(list(out["ours"][k].values()))[:, None]
+        y = np.array(list(out["jaxued"][k].values()))[:, None]
+        if min(len(x), len(y)) >= 2:
+            d = aggregate_difference(x, y, "mean", key=f"{algo} train levels {k}: ours - jaxued")
+            t = stats.ttest_ind(x[:, 0], y[:, 0], equal_var=False)
+            out[f"{k}_difference"] = d
+            out[f"{k}_verdict"] = verdict(*d["ci"])
+            out[f"{k}_welch"] = {"t": float(t.statistic), "p": float(t.pvalue)}
     return out
 
 
@@ -384,6 +525,7 @@ def report(args: argparse.Namespace) -> dict[str, Any]:
             entry["probability_of_improvement"] = poi[("ours", "jaxued")]
             if min(len(v) for v in sc.values()) < len(args.seeds):
                 entry["verdict"] += f" (partial: {entry['seeds_done']} seeds)"
+        entry["training_levels"] = train_level_summary(args, algo)
         summary["algos"][algo] = entry
     from common import machine_info
 
@@ -440,6 +582,8 @@ def main() -> int:
         side, algo, *seed = args.unit.split(":")
         if side == "ours":
             run_ours(args, algo)
+        elif side == "levels":
+            write_train_levels(args, algo)
         else:
             run_jaxued(args, algo, int(seed[0]))
         return 0
@@ -447,6 +591,8 @@ def main() -> int:
         for algo in args.algos:
             units = [] if ours_done(args, algo) else [f"ours:{algo}"]
             units += [f"jaxued:{algo}:{s}" for s in args.seeds if not jaxued_done(args, algo, s)]
+            if not units and levels_missing(args, algo):
+                units = [f"levels:{algo}"]
             for unit in units:
                 passed = [a for a in sys.argv[1:] if a != "--report-only"]
                 cmd = [sys.executable, __file__, *passed, "--unit", unit]
@@ -463,6 +609,11 @@ def main() -> int:
         if d:
             line += f", IQM ours - jaxued {d['point']:+.3f} [{d['ci'][0]:+.3f}, {d['ci'][1]:+.3f}]"
             line += f" -> {e['verdict']}"
+        tl = e["training_levels"]
+        if "solved_rate_difference" in tl:
+            d = tl["solved_rate_difference"]
+            line += f"; training levels ours - jaxued {d['point']:+.3f} [{d['ci'][0]:+.3f}, "
+            line += f"{d['ci'][1]:+.3f}] -> {tl['solved_rate_verdict']}"
         r = e["throughput"].get("ratio_group_vs_jaxued_runs")
         if r:
             line += f"; group vs JaxUED's runs {r:.2f}x"
