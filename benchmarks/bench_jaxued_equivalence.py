@@ -419,6 +419,8 @@ def train_level_summary(args: argparse.Namespace, algo: str) -> dict[str, Any]:
             t = stats.ttest_ind(x[:, 0], y[:, 0], equal_var=False)
             out[f"{k}_difference"] = d
             out[f"{k}_verdict"] = verdict(*d["ci"])
+            if min(len(x), len(y)) < len(args.seeds):
+                out[f"{k}_verdict"] += f" (partial: ours {len(x)}, jaxued {len(y)} seeds)"
             out[f"{k}_welch"] = {"t": float(t.statistic), "p": float(t.pvalue)}
     return out
 
