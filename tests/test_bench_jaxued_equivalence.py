@@ -5,22 +5,18 @@ which finished runs still lack the second measure."""
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_jaxued_equivalence.py"
+from _scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_jaxued_equivalence", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/bench_jaxued_equivalence.py")
 
 
 def _args(root: Path, seeds=(0, 1, 2)) -> argparse.Namespace:

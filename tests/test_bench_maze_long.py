@@ -6,22 +6,19 @@ docs/benchmarks.md)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_maze_equal_updates.py"
+from _scripts import load_script
+
 LEVELS = ("SixteenRooms", "FourRooms")
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_maze_equal_updates", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/bench_maze_equal_updates.py")
 
 
 class FakeGroup:

@@ -1,19 +1,13 @@
 """The escape-fraction statistics of benchmarks/bench_dvd_es.py against published values."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_dvd_es.py"
+from _scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_dvd_es", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/bench_dvd_es.py")
 
 
 def test_newcombe_interval_matches_the_published_example(bench):
