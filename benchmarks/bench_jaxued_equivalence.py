@@ -113,31 +113,26 @@ def jaxued_done(args: argparse.Namespace, algo: str, seed: int) -> bool:
     return all((d / f).exists() for f in ("curve.json", "eval.json", "agreement.json"))
 
 
-def training_levels(args: argparse.Namespace) -> tuple[Any, np.ndarray]:
-    """The second measure's levels (the jaxued preset's generator, as both sides train on it)
-    and which of them are solvable (a path from agent to goal)."""
+def training_levels(domain: Any) -> tuple[Any, np.ndarray]:
+    """The second measure's levels, drawn by ``domain`` (the jaxued preset's generator, which
+    every algorithm of the preset shares, as both sides train on it), and which of them are
+    solvable (a path from agent to goal)."""
     import jax
 
-    from openended.ued.experiment import make_trainer
-
-    domain = make_trainer(our_config(args, "dr")).domain
     levels = domain.sample(jax.random.PRNGKey(TRAIN_LEVEL_KEY), TRAIN_LEVELS)
     solvable = np.asarray(domain.measures(levels)["shortest_path"]) >= 0
     return levels, solvable
 
 
-def train_level_eval(args: argparse.Namespace, algo: str, seed: int, params: Any) -> dict:
-    """One run's final parameters on the shared training-generator levels."""
+def train_level_eval(cfg: Any, domain: Any, net: Any, seed: int, params: Any) -> dict:
+    """One run's final parameters on the shared training-generator levels (``cfg``, ``domain``
+    and ``net`` as :func:`jaxued_evaluator` gives them)."""
     import jax
 
-    from openended.ued.experiment import make_trainer
     from openended.ued.heldout import episode_fn
 
-    cfg = our_config(args, algo, seed)
-    trainer = make_trainer(cfg)
-    levels, solvable = training_levels(args)
-    domain = trainer.domain
-    play = episode_fn(trainer.net, domain.env, domain.env_params, cfg.max_episode_steps, False)
+    levels, solvable = training_levels(domain)
+    play = episode_fn(net, domain.env, domain.env_params, cfg.max_episode_steps, False)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), SALT_TRAIN_PLAY)
     res = jax.device_get(play(params, levels, key)[0])
     solved = np.asarray(res["solved"], bool)
@@ -191,13 +186,17 @@ def write_train_levels(args: argparse.Namespace, algo: str) -> None:
     """The ``levels:ALGO`` unit: the second measure for finished runs that lack it."""
     from openended import runs
 
-    for side, s in levels_missing(args, algo):
+    missing = levels_missing(args, algo)
+    if not missing:
+        return
+    cfg, domain, net = jaxued_evaluator(args, algo, args.seeds[0])  # the seed only names the run
+    for side, s in missing:
         try:
             params = final_params(args, side, algo, s)
         except (FileNotFoundError, runs.RunDirError) as e:
             print(f"[levels] {side} {algo} s{s}: parameters gone from --work ({e})", flush=True)
             continue
-        result = train_level_eval(args, algo, s, params)
+        result = train_level_eval(cfg, domain, net, s, params)
         runs.write_json(_run_root(args, side, algo, s) / LEVELS_FILE, result)
         print(f"[levels] {side} {algo} s{s}: {result['solved_rate']:.3f}", flush=True)
 
@@ -327,7 +326,7 @@ def evaluate_jaxued(args: argparse.Namespace, algo: str, seed: int) -> None:
     runs.write_json(out / "agreement.json", agreement)
     runs.write_json(out / "eval.json", result)
     runs.write_json(out / "curve.json", {"levels": list(LEVELS), "points": curve})
-    runs.write_json(out / LEVELS_FILE, train_level_eval(args, algo, seed, final))
+    runs.write_json(out / LEVELS_FILE, train_level_eval(cfg, domain, net, seed, final))
     a = agreement["solved_rate"]
     print(
         f"[agreement] jaxued {algo} s{seed}: ours {a['mean_ours']:.3f} vs its evaluate_rnn "
