@@ -4,28 +4,22 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 from collections import deque
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from _scripts import load_script
 from openended.ued.config import TrainConfig
 from openended.ued.domain import Domain, HostDomain, domain_names, register_domain
 from openended.ued.train import UEDTrainer
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "custom_domain.py"
-
 
 def _example():
-    spec = importlib.util.spec_from_file_location("custom_domain", EXAMPLE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("examples/custom_domain.py")
 
 
 def _bfs(text: str) -> int:
