@@ -558,7 +558,12 @@ def plot(args: argparse.Namespace, path: Path) -> None:
         if i == 0:
             ax.set_ylabel("solved rate, mean of 8 held-out mazes")
         if ax.lines:
-            ax.legend(loc="upper left", fontsize=8, title="mean; band: min-max over seeds", title_fontsize=8)
+            ax.legend(
+                loc="upper left",
+                fontsize=8,
+                title="mean; band: min-max over seeds",
+                title_fontsize=8,
+            )
         else:
             ax.text(0.5, 0.5, "not yet run", ha="center", transform=ax.transAxes)
     save_figure(fig, path)
